@@ -1,0 +1,41 @@
+# eqrl-offline: every target bootstraps .venv from a Python >= 3.12 (PATH or pyenv).
+SHELL := /bin/bash
+VENV := .venv
+PY := $(VENV)/bin/python
+STAMP := $(VENV)/.installed
+export HF_HUB_OFFLINE := 1
+export MUJOCO_GL ?= egl
+export PYTHONUNBUFFERED := 1
+
+.PHONY: setup test lint demo bench bench-quick clean
+
+$(STAMP): pyproject.toml
+	@set -e; \
+	if [ ! -x $(PY) ]; then \
+	  base=$$(scripts/find-python.sh); \
+	  echo "creating $(VENV) with $$base"; \
+	  "$$base" -m venv $(VENV); \
+	fi; \
+	$(PY) -m pip install -q --upgrade pip; \
+	$(PY) -m pip install -q -e '.[dev]'; \
+	touch $(STAMP)
+
+setup: $(STAMP)
+
+lint: $(STAMP)
+	$(VENV)/bin/ruff check cli eqrl_offline tests scripts
+
+test: $(STAMP) lint
+	$(VENV)/bin/pytest
+
+demo: $(STAMP)
+	bash scripts/demo.sh
+
+bench: $(STAMP)
+	bash scripts/bench.sh full
+
+bench-quick: $(STAMP)
+	bash scripts/bench.sh quick
+
+clean:
+	rm -rf demo-out .pytest_cache .ruff_cache

@@ -1,0 +1,58 @@
+"""``eqrl ingest SOURCE --out STORE``."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import typer
+from rich.table import Table
+
+from eqrl_offline.data import ingest
+
+from .common import handles_errors, out
+
+
+def summary_table(m: dict) -> Table:
+    t = Table(title=f"store: {m['episodes']} episodes from {Path(m['source']).name} ({m['codebase_version']})")
+    t.add_column("field")
+    t.add_column("value")
+    t.add_row("episodes", str(m["episodes"]))
+    t.add_row("frames", str(m["frames"]))
+    t.add_row("fps", f"{m['fps']:g}")
+    t.add_row("state dim", str(m["features"]["observation.state"]["shape"][0]))
+    t.add_row("action dim", str(m["features"]["action"]["shape"][0]))
+    t.add_row("tasks", "; ".join(m["tasks"].values()))
+    if m["images"]:
+        t.add_row("images", ", ".join(m["images"]))
+    a = m["stats"]["action"]
+    for i, (lo, hi) in enumerate(zip(a["min"], a["max"], strict=True)):
+        t.add_row(f"action[{i}] range", f"[{lo:+.3f}, {hi:+.3f}]")
+    return t
+
+
+@handles_errors
+def ingest_cmd(
+    source: Path = typer.Argument(..., help="local LeRobot dataset root (v3.0 or v2.1)"),
+    store: Path = typer.Option(..., "--out", help="store folder to write"),
+    episodes: str = typer.Option(None, "--episodes", help="episodes to keep, e.g. 0:50 or 0,3,7"),
+    state_key: str = typer.Option("observation.state", "--state-key"),
+    action_key: str = typer.Option("action", "--action-key"),
+    force: bool = typer.Option(False, "--force", help="replace an existing store"),
+    as_json: bool = typer.Option(False, "--json", help="print the summary as JSON"),
+) -> None:
+    """Read a LeRobot dataset into an analysis store (frames, episodes, manifest)."""
+    m = ingest(source, store, episodes=episodes, state_key=state_key, action_key=action_key, force=force)
+    if as_json:
+        keys = ("episodes", "frames", "fps", "codebase_version", "tasks", "images", "stats_vs_source", "source_fingerprint")
+        doc = {k: m[k] for k in keys} | {
+            "store": str(store),
+            "state_dim": m["features"]["observation.state"]["shape"][0],
+            "action_dim": m["features"]["action"]["shape"][0],
+            "action_min": m["stats"]["action"]["min"],
+            "action_max": m["stats"]["action"]["max"],
+        }
+        print(json.dumps(doc))
+    else:
+        out.print(summary_table(m))
+        out.print(f"store written to {store}")

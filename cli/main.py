@@ -1,0 +1,16 @@
+"""The ``eqrl`` Typer app: one module per verb."""
+
+from __future__ import annotations
+
+import typer
+
+from .ingest import ingest_cmd
+from .record import record_cmd
+
+app = typer.Typer(add_completion=False, no_args_is_help=True, pretty_exceptions_enable=False,
+                  help="EQRL offline: score, steer and schedule frozen flow-matching action policies.")
+app.command("record")(record_cmd)
+app.command("ingest")(ingest_cmd)
+
+if __name__ == "__main__":
+    app()

@@ -1,0 +1,47 @@
+"""``eqrl record --sim metaworld:<task> --episodes N --out DIR``."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import typer
+
+from .common import handles_errors, out, progress
+from eqrl_offline.errors import EqrlError
+
+
+@handles_errors
+def record_cmd(
+    sim: str = typer.Option(..., "--sim", help="SIM:TASK, e.g. metaworld:peg-insert-side-v3"),
+    episodes: int = typer.Option(..., "--episodes", help="episodes to keep"),
+    out_dir: Path = typer.Option(..., "--out", help="new LeRobot dataset root"),
+    seed: int = typer.Option(0, "--seed", help="episode i tries env seed SEED + attempt; also seeds the expert's noise"),
+    action_noise: float = typer.Option(0.0, "--action-noise", help="std of Gaussian noise on each executed action"),
+    via_offset: float = typer.Option(0.0, "--via-offset", help="half-width of the per-episode random via-point detour"),
+    cameras: str = typer.Option("", "--cameras", help="comma-separated camera names to record, e.g. corner,topview"),
+    image_size: int = typer.Option(64, "--image-size", help="square image size in pixels"),
+    keep_failures: bool = typer.Option(False, "--keep-failures", help="keep episodes where the expert failed"),
+    max_steps: int = typer.Option(500, "--max-steps", help="step limit per episode"),
+) -> None:
+    """Record scripted Meta-World experts into a LeRobot v3.0 dataset (LeRobot's own writer)."""
+    from eqrl_offline.sim.metaworld_env import ExpertNoise, parse_sim
+    from eqrl_offline.sim.record import RecordConfig, record
+
+    kind, task = parse_sim(sim)
+    if kind != "metaworld":
+        raise EqrlError("--sim", f"recording supports metaworld only for now, not {kind!r}")
+    cams = tuple(c for c in cameras.split(",") if c)
+    cfg = RecordConfig(task=task, episodes=episodes, out=out_dir, seed=seed, noise=ExpertNoise(action_noise, via_offset),
+                       cameras=cams, image_size=image_size, keep_failures=keep_failures, max_steps=max_steps)
+    stats = {"ok": 0, "n": 0}
+    with progress() as bar:
+        job = bar.add_task("record", total=None, info="")
+
+        def on_episode(attempts: int, success: bool) -> None:
+            stats["n"] = attempts
+            stats["ok"] += int(success)
+            bar.update(job, completed=attempts, info=f"expert success {stats['ok']}/{attempts}")
+
+        result = record(cfg, on_episode=on_episode)
+    out.print(f"recorded {result.kept} episodes, {result.frames} frames -> {out_dir}")
+    out.print(f"expert success rate: {result.success_rate:.1%} ({result.successes}/{result.attempts} attempts)")

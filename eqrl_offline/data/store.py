@@ -1,0 +1,262 @@
+"""The analysis store: ``frames.parquet``, ``episodes.parquet`` and ``manifest.json``, written atomically.
+
+The store is what every later stage reads (score, train-base, train-offline, viz). It holds the
+frames (state, action, index columns, scalar extras such as ``next.success``), one row per episode,
+and a manifest with fps, the feature schema, recomputed stats, tasks, a source fingerprint and the
+tool version.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+import polars as pl
+import pyarrow as pa
+import pyarrow.parquet as pq
+
+from eqrl_offline import __version__
+from eqrl_offline.data.lerobot_io import LeRobotSource, read_dataset
+from eqrl_offline.errors import EqrlError
+from eqrl_offline.fsutil import atomic_dir, write_json_atomic
+
+STORE_FORMAT = 1
+
+
+def fingerprint(files: list[Path], root: Path) -> str:
+    """sha256 over the relative path and the bytes of every meta and data file, in sorted order."""
+    h = hashlib.sha256()
+    for f in sorted(set(files)):
+        h.update(str(f.relative_to(root)).encode())
+        with open(f, "rb") as fh:
+            for block in iter(lambda: fh.read(1 << 20), b""):
+                h.update(block)
+    return h.hexdigest()
+
+
+def vector_stats(x: np.ndarray) -> dict:
+    """Per-dimension mean, std (population, as LeRobot), min, max and count."""
+    return {
+        "mean": x.mean(0).tolist(),
+        "std": x.std(0).tolist(),
+        "min": x.min(0).tolist(),
+        "max": x.max(0).tolist(),
+        "count": [int(x.shape[0])],
+    }
+
+
+def compare_stats(ours: dict, theirs: dict) -> dict:
+    """Max absolute difference of mean/std/min/max against the dataset's own stats (None where absent)."""
+    out = {}
+    for stat in ("mean", "std", "min", "max"):
+        if stat in theirs:
+            a = np.asarray(ours[stat], dtype=np.float64)
+            b = np.asarray(theirs[stat], dtype=np.float64).reshape(a.shape)
+            out[stat] = float(np.max(np.abs(a - b)))
+    return out
+
+
+def parse_episode_selection(text: str | None, flag: str = "--episodes") -> list[int] | None:
+    """``"0,2,5"`` or ``"0:10"`` (end exclusive) or a mix like ``"0:3,7"``; None means all."""
+    if text is None or text.strip() == "":
+        return None
+    out: list[int] = []
+    try:
+        for part in text.split(","):
+            if ":" in part:
+                a, b = part.split(":")
+                out += list(range(int(a), int(b)))
+            else:
+                out.append(int(part))
+    except ValueError:
+        raise EqrlError(flag, f"{text!r} is not a list like '0,2,5' or a range like '0:10'") from None
+    if not out:
+        raise EqrlError(flag, f"{text!r} selects no episode")
+    return sorted(set(out))
+
+
+def _select(src: LeRobotSource, episodes: list[int] | None) -> tuple[pa.Table, list[dict]]:
+    if episodes is None:
+        return src.frames, src.episodes
+    have = {int(e["episode_index"]) for e in src.episodes}
+    missing = [e for e in episodes if e not in have]
+    if missing:
+        raise EqrlError("--episodes", f"episode(s) {missing[:5]} not in {src.root} (it has {len(have)} episodes)")
+    mask = pa.compute.is_in(src.frames.column("episode_index"), pa.array(episodes, pa.int64()))
+    return src.frames.filter(mask), [e for e in src.episodes if int(e["episode_index"]) in set(episodes)]
+
+
+def episodes_table(frames: pa.Table, meta: list[dict], tasks: dict[int, str]) -> pa.Table:
+    """One row per episode: index, length, row range in frames, task, and success when the data has it."""
+    df = pl.from_arrow(frames.select(["episode_index", "task_index"]))
+    df = df.with_row_index("row")
+    agg = df.group_by("episode_index", maintain_order=True).agg(
+        pl.col("row").min().alias("from_row"),
+        (pl.col("row").max() + 1).alias("to_row"),
+        pl.len().alias("length"),
+        pl.col("task_index").first().alias("task_index"),
+    )
+    if "next.success" in frames.column_names:
+        succ = pl.from_arrow(frames.select(["episode_index", "next.success"])).group_by("episode_index", maintain_order=True).agg(
+            (pl.col("next.success").cast(pl.Float64).max() > 0.5).alias("success")
+        )
+        agg = agg.join(succ, on="episode_index", how="left")
+    agg = agg.with_columns(pl.col("task_index").map_elements(lambda i: tasks.get(int(i), ""), return_dtype=pl.Utf8).alias("task"))
+    return agg.with_columns(pl.col("from_row", "to_row", "length").cast(pl.Int64)).to_arrow()
+
+
+def ingest(
+    source: Path,
+    out: Path,
+    episodes: str | None = None,
+    state_key: str = "observation.state",
+    action_key: str = "action",
+    force: bool = False,
+) -> dict:
+    """Read a LeRobot dataset root and write the store at ``out``; returns the manifest."""
+    out = Path(out)
+    if out.exists() and not force:
+        raise EqrlError(out, "already exists; pass --force to replace it")
+    selection = parse_episode_selection(episodes)
+    src = read_dataset(Path(source), state_key=state_key, action_key=action_key)
+    frames, meta = _select(src, selection)
+    state = np.asarray(frames.column("observation.state").combine_chunks().flatten()).reshape(frames.num_rows, -1)
+    action = np.asarray(frames.column("action").combine_chunks().flatten()).reshape(frames.num_rows, -1)
+    stats = {"observation.state": vector_stats(state.astype(np.float64)), "action": vector_stats(action.astype(np.float64))}
+    meta_stats = {"observation.state": src.meta_stats.get(state_key, {}), "action": src.meta_stats.get(action_key, {})}
+    ep_table = episodes_table(frames, meta, src.tasks)
+    manifest = {
+        "format": STORE_FORMAT,
+        "tool": "eqrl-offline",
+        "tool_version": __version__,
+        "source": str(Path(source).resolve()),
+        "codebase_version": src.version,
+        "fps": float(src.info.get("fps", 0)),
+        "robot_type": src.info.get("robot_type"),
+        "state_key": state_key,
+        "action_key": action_key,
+        "features": {
+            "observation.state": {"dtype": "float32", "shape": [state.shape[1]], "names": src.info["features"][state_key].get("names")},
+            "action": {"dtype": "float32", "shape": [action.shape[1]], "names": src.info["features"][action_key].get("names")},
+            **{k: {"dtype": str(frames.schema.field(k).type), "shape": [1]} for k in frames.column_names if k.startswith("next.")},
+        },
+        "source_features": src.info["features"],
+        "images": [k for k, v in src.info["features"].items() if v.get("dtype") in ("image", "video")],
+        "episodes": ep_table.num_rows,
+        "frames": frames.num_rows,
+        "tasks": {str(k): v for k, v in sorted(src.tasks.items())},
+        "stats": stats,
+        "stats_vs_source": {k: compare_stats(stats[k], meta_stats[k]) if meta_stats[k] else None for k in stats},
+        "source_fingerprint": fingerprint(src.data_files + src.meta_files, src.root),
+    }
+    with atomic_dir(out, force=force) as tmp:
+        pq.write_table(frames, tmp / "frames.parquet", row_group_size=65536)
+        pq.write_table(ep_table, tmp / "episodes.parquet")
+        write_json_atomic(tmp / "manifest.json", manifest)
+    return manifest
+
+
+@dataclass
+class ChunkWindows:
+    """Expert action chunks: ``actions`` (B, H, A), ``mask`` (B, H) True where step t+h is in the episode."""
+
+    actions: np.ndarray
+    mask: np.ndarray
+
+
+class Store:
+    """Read access to a store written by :func:`ingest`."""
+
+    def __init__(self, path: Path):
+        self.path = Path(path)
+        mpath = self.path / "manifest.json"
+        if not mpath.is_file():
+            raise EqrlError(self.path, "not an eqrl store: manifest.json is missing (make one with 'eqrl ingest')")
+        try:
+            self.manifest = json.loads(mpath.read_text())
+        except json.JSONDecodeError as e:
+            raise EqrlError(mpath, f"not valid JSON ({e})") from None
+        if self.manifest.get("format") != STORE_FORMAT:
+            raise EqrlError(mpath, f"store format {self.manifest.get('format')!r}; expected {STORE_FORMAT}")
+        for name in ("frames.parquet", "episodes.parquet"):
+            if not (self.path / name).is_file():
+                raise EqrlError(self.path / name, "missing from the store")
+        self._frames: pl.DataFrame | None = None
+        self._state: np.ndarray | None = None
+        self._action: np.ndarray | None = None
+
+    @property
+    def fps(self) -> float:
+        return float(self.manifest["fps"])
+
+    @property
+    def state_dim(self) -> int:
+        return int(self.manifest["features"]["observation.state"]["shape"][0])
+
+    @property
+    def action_dim(self) -> int:
+        return int(self.manifest["features"]["action"]["shape"][0])
+
+    @property
+    def fingerprint(self) -> str:
+        return self.manifest["source_fingerprint"]
+
+    def stats(self, key: str) -> dict[str, np.ndarray]:
+        return {k: np.asarray(v, dtype=np.float64) for k, v in self.manifest["stats"][key].items()}
+
+    @property
+    def episodes(self) -> pl.DataFrame:
+        return pl.read_parquet(self.path / "episodes.parquet")
+
+    @property
+    def frames(self) -> pl.DataFrame:
+        if self._frames is None:
+            self._frames = pl.read_parquet(self.path / "frames.parquet")
+        return self._frames
+
+    def _matrix(self, col: str) -> np.ndarray:
+        t = pq.read_table(self.path / "frames.parquet", columns=[col]).column(col).combine_chunks()
+        return np.asarray(t.flatten(), dtype=np.float32).reshape(len(t), -1)
+
+    def states(self) -> np.ndarray:
+        """(N, S) float32 states in frame order."""
+        if self._state is None:
+            self._state = self._matrix("observation.state")
+        return self._state
+
+    def actions(self) -> np.ndarray:
+        """(N, A) float32 actions in frame order."""
+        if self._action is None:
+            self._action = self._matrix("action")
+        return self._action
+
+    def episode_end_rows(self) -> np.ndarray:
+        """For every frame row, the row index one past its episode's last frame."""
+        ep = self.episodes
+        lengths = ep["length"].to_numpy()
+        return np.repeat(ep["to_row"].to_numpy(), lengths)
+
+    def episode_rows(self, episode_index: int) -> range:
+        ep = self.episodes.filter(pl.col("episode_index") == episode_index)
+        if ep.height == 0:
+            raise EqrlError("--episode", f"episode {episode_index} not in store {self.path}")
+        return range(int(ep["from_row"][0]), int(ep["to_row"][0]))
+
+    def chunk_windows(self, rows: np.ndarray, horizon: int) -> ChunkWindows:
+        """Expert actions rows t..t+H-1 of the same episode, with the mask False past the episode's end.
+
+        Masked steps repeat the episode's last action (a harmless pad, never scored).
+        """
+        rows = np.asarray(rows, dtype=np.int64)
+        end = self.episode_end_rows()[rows]
+        idx = rows[:, None] + np.arange(horizon)[None, :]
+        mask = idx < end[:, None]
+        idx = np.minimum(idx, end[:, None] - 1)
+        return ChunkWindows(actions=self.actions()[idx], mask=mask)
+
+
+def open_store(path: Path) -> Store:
+    return Store(path)

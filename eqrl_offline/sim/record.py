@@ -1,0 +1,173 @@
+"""``eqrl record``: scripted Meta-World experts -> a LeRobot v3.0 dataset, through LeRobot's own writer."""
+
+from __future__ import annotations
+
+import os
+import shutil
+from collections.abc import Callable
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from eqrl_offline.errors import EqrlError
+from eqrl_offline.fsutil import write_json_atomic
+from eqrl_offline.sim.metaworld_env import CONTROL_HZ, ExpertNoise, NoisyExpert, make_metaworld, reset_seeded
+
+
+@dataclass
+class RecordConfig:
+    task: str
+    episodes: int
+    out: Path
+    seed: int = 0
+    noise: ExpertNoise = field(default_factory=ExpertNoise)
+    cameras: tuple[str, ...] = ()
+    image_size: int = 64
+    keep_failures: bool = False
+    max_steps: int = 500
+    post_success_steps: int = 5
+    max_attempts_factor: int = 4
+
+
+@dataclass
+class RecordResult:
+    attempts: int
+    successes: int
+    kept: int
+    frames: int
+    seeds: list[int]
+
+    @property
+    def success_rate(self) -> float:
+        return self.successes / max(self.attempts, 1)
+
+
+def dataset_features(state_dim: int, action_dim: int, cameras: tuple[str, ...], size: int) -> dict:
+    feats = {
+        "observation.state": {"dtype": "float32", "shape": (state_dim,), "names": None},
+        "action": {"dtype": "float32", "shape": (action_dim,), "names": None},
+        "next.reward": {"dtype": "float32", "shape": (1,), "names": None},
+        "next.success": {"dtype": "bool", "shape": (1,), "names": None},
+        "next.done": {"dtype": "bool", "shape": (1,), "names": None},
+    }
+    for cam in cameras:
+        feats[f"observation.images.{cam}"] = {"dtype": "image", "shape": (size, size, 3), "names": ["height", "width", "channels"]}
+    return feats
+
+
+class CameraRig:
+    """Offscreen renders of named MuJoCo cameras, with shadows and multisampling off (much faster headless)."""
+
+    def __init__(self, env, cameras: tuple[str, ...], size: int):
+        import mujoco
+
+        model = env.unwrapped.model
+        names = [model.camera(i).name for i in range(model.ncam)]
+        for c in cameras:
+            if c not in names:
+                raise EqrlError("--cameras", f"camera {c!r} not in this scene; cameras are: {', '.join(names)}")
+        model.vis.quality.shadowsize = 0
+        model.vis.quality.offsamples = 0
+        self.env = env
+        self.cameras = cameras
+        self.renderer = mujoco.Renderer(model, size, size) if cameras else None
+
+    def frames(self) -> dict[str, np.ndarray]:
+        out = {}
+        for cam in self.cameras:
+            self.renderer.update_scene(self.env.unwrapped.data, camera=cam)
+            out[f"observation.images.{cam}"] = self.renderer.render().copy()
+        return out
+
+
+def rollout_expert(env, expert: NoisyExpert, seed: int, cfg: RecordConfig, rig: CameraRig | None) -> tuple[list[dict], bool]:
+    """One expert episode; each frame holds the state before the action, the action, and what followed it."""
+    obs = reset_seeded(env, seed)
+    expert.start_episode()
+    frames: list[dict] = []
+    success_at = None
+    for t in range(cfg.max_steps):
+        images = rig.frames() if rig is not None and rig.cameras else {}
+        action = expert.act(obs)
+        next_obs, reward, terminated, truncated, info = env.step(action)
+        success = bool(info.get("success", 0.0) > 0.5)
+        if success and success_at is None:
+            success_at = t
+        stop = terminated or truncated or t == cfg.max_steps - 1
+        stop = stop or (success_at is not None and t >= success_at + cfg.post_success_steps)
+        frames.append({
+            "observation.state": obs.astype(np.float32),
+            "action": action.astype(np.float32),
+            "next.reward": np.array([reward], dtype=np.float32),
+            "next.success": np.array([success], dtype=bool),
+            "next.done": np.array([stop], dtype=bool),
+            **images,
+        })
+        obs = np.asarray(next_obs, dtype=np.float64)
+        if stop:
+            break
+    return frames, success_at is not None
+
+
+def record(cfg: RecordConfig, on_episode: Callable[[int, bool], None] | None = None) -> RecordResult:
+    """Record ``cfg.episodes`` kept episodes (failures dropped unless ``keep_failures``) into ``cfg.out``.
+
+    Written to a temporary sibling and renamed, so an interrupted run leaves nothing at ``cfg.out``.
+    """
+    from lerobot.datasets.lerobot_dataset import LeRobotDataset
+
+    out = Path(cfg.out)
+    if out.exists():
+        raise EqrlError(out, "already exists; choose a new --out (LeRobot refuses to write into an existing root)")
+    if cfg.episodes < 1:
+        raise EqrlError("--episodes", f"{cfg.episodes} episodes requested; expected at least 1")
+    env = make_metaworld(cfg.task)
+    rig = CameraRig(env, cfg.cameras, cfg.image_size) if cfg.cameras else None
+    expert = NoisyExpert(cfg.task, cfg.noise, np.random.default_rng(cfg.seed))
+    state_dim = env.observation_space.shape[0]
+    action_dim = env.action_space.shape[0]
+    tmp = out.parent / f".{out.name}.tmp-{os.getpid()}"
+    shutil.rmtree(tmp, ignore_errors=True)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    try:
+        ds = LeRobotDataset.create(
+            repo_id=f"eqrl/{cfg.task}",
+            fps=int(CONTROL_HZ),
+            features=dataset_features(state_dim, action_dim, cfg.cameras, cfg.image_size),
+            root=tmp,
+            robot_type="sawyer",
+            use_videos=False,
+        )
+        result = RecordResult(attempts=0, successes=0, kept=0, frames=0, seeds=[])
+        task_text = cfg.task.removesuffix("-v3").replace("-", " ")
+        while result.kept < cfg.episodes:
+            if result.attempts >= cfg.max_attempts_factor * cfg.episodes:
+                raise EqrlError("--episodes", f"only {result.kept} of {cfg.episodes} expert episodes succeeded in {result.attempts} attempts; lower the noise or pass --keep-failures")
+            seed = cfg.seed + result.attempts
+            frames, success = rollout_expert(env, expert, seed, cfg, rig)
+            result.attempts += 1
+            result.successes += int(success)
+            if success or cfg.keep_failures:
+                for f in frames:
+                    ds.add_frame({**f, "task": task_text})
+                ds.save_episode()
+                result.kept += 1
+                result.frames += len(frames)
+                result.seeds.append(seed)
+            if on_episode is not None:
+                on_episode(result.attempts, success)
+        ds.finalize()
+        write_json_atomic(tmp / "meta" / "eqrl_record.json", {
+            "task": cfg.task, "seed": cfg.seed, "episode_seeds": result.seeds, "attempts": result.attempts,
+            "expert_successes": result.successes, "noise": asdict(cfg.noise), "cameras": list(cfg.cameras),
+            "image_size": cfg.image_size, "keep_failures": cfg.keep_failures, "max_steps": cfg.max_steps,
+            "post_success_steps": cfg.post_success_steps,
+        })
+        tmp.rename(out)
+    except BaseException:
+        shutil.rmtree(tmp, ignore_errors=True)
+        raise
+    finally:
+        env.close()
+    return result
