@@ -6,11 +6,13 @@ import typer
 
 from .ingest import ingest_cmd
 from .record import record_cmd
+from .train_base import train_base_cmd
 
 app = typer.Typer(add_completion=False, no_args_is_help=True, pretty_exceptions_enable=False,
                   help="EQRL offline: score, steer and schedule frozen flow-matching action policies.")
 app.command("record")(record_cmd)
 app.command("ingest")(ingest_cmd)
+app.command("train-base")(train_base_cmd)
 
 if __name__ == "__main__":
     app()

@@ -1,0 +1,68 @@
+"""The frozen sampler interface A = Π_θ^K(x; w) (paper §3.1, "Flow-based VLA models").
+
+A frozen sampler maps an observation batch, a controllable latent w and a step budget K to an action
+chunk A = (a^0, ..., a^{H-1}) in the dataset's action units. It is deterministic given w (no hidden RNG),
+runs batched under ``torch.no_grad``, and counts NFE (K network evaluations per query).
+"""
+
+from __future__ import annotations
+
+from abc import ABC, abstractmethod
+
+import numpy as np
+import torch
+
+
+class FrozenSampler(ABC):
+    """Abstract frozen action generator F(o, w, K) -> (B, H, A).
+
+    Attributes:
+        horizon: H, actions per generated chunk.
+        action_dim: A, width of one action.
+        latent_shape: shape of w for one query (without the batch dimension).
+        nfe: total network function evaluations so far (K per query, per batch row).
+        sampler_id: a string that identifies the weights and config (used for provenance and refusals).
+    """
+
+    horizon: int
+    action_dim: int
+    latent_shape: tuple[int, ...]
+    obs_dim: int
+    sampler_id: str
+    device: torch.device
+
+    def __init__(self) -> None:
+        self.nfe = 0
+        self.queries = 0
+
+    @abstractmethod
+    def _generate(self, obs: torch.Tensor, w: torch.Tensor, k: int) -> torch.Tensor:
+        """(B, obs_dim), (B, *latent_shape), K -> (B, H, A) in action units."""
+
+    def sample(self, obs: np.ndarray | torch.Tensor, w: np.ndarray | torch.Tensor, k: int) -> np.ndarray:
+        """Generate one chunk per row with K denoising steps from latent w. Deterministic given (obs, w, K)."""
+        if int(k) < 1:
+            raise ValueError(f"K must be >= 1, got {k}")
+        obs_t = torch.as_tensor(np.asarray(obs, dtype=np.float32), device=self.device)
+        w_t = torch.as_tensor(np.asarray(w, dtype=np.float32), device=self.device)
+        if obs_t.ndim != 2 or obs_t.shape[1] != self.obs_dim:
+            raise ValueError(f"obs batch has shape {tuple(obs_t.shape)}; expected (B, {self.obs_dim})")
+        if tuple(w_t.shape[1:]) != tuple(self.latent_shape) or w_t.shape[0] != obs_t.shape[0]:
+            raise ValueError(f"w has shape {tuple(w_t.shape)}; expected ({obs_t.shape[0]}, {', '.join(map(str, self.latent_shape))})")
+        with torch.no_grad():
+            out = self._generate(obs_t, w_t, int(k))
+        self.nfe += int(k) * obs_t.shape[0]
+        self.queries += obs_t.shape[0]
+        return out.float().cpu().numpy()
+
+    def gaussian_latent(self, rng: np.random.Generator, batch: int) -> np.ndarray:
+        """w ~ N(0, I) of ``latent_shape``, drawn from an explicit generator (the base policy's own prior)."""
+        return rng.standard_normal((batch, *self.latent_shape)).astype(np.float32)
+
+    def zero_latent(self, batch: int) -> np.ndarray:
+        return np.zeros((batch, *self.latent_shape), dtype=np.float32)
+
+
+def tile_latent(w: torch.Tensor, horizon: int) -> torch.Tensor:
+    """DSRL-π0 latent convention: one noise vector per query, (B, D) -> (B, H, D) repeated over the chunk."""
+    return w.unsqueeze(1).expand(w.shape[0], horizon, w.shape[-1])

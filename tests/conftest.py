@@ -1,0 +1,60 @@
+"""Shared fixtures: LeRobot-written test data from ../shared/fixtures, and a tiny real Meta-World recording."""
+
+from __future__ import annotations
+
+import os
+import shutil
+from pathlib import Path
+
+import pytest
+
+os.environ.setdefault("HF_HUB_OFFLINE", "1")
+os.environ.setdefault("MUJOCO_GL", "egl")
+
+REPO = Path(__file__).resolve().parents[1]
+SHARED_FIXTURES = Path(os.environ.get("EQRL_FIXTURES", REPO.parent / "shared" / "fixtures"))
+
+
+@pytest.fixture(scope="session")
+def shared_fixtures() -> Path:
+    if not SHARED_FIXTURES.is_dir():
+        pytest.fail(f"LeRobot fixtures not found at {SHARED_FIXTURES}; set EQRL_FIXTURES")
+    return SHARED_FIXTURES
+
+
+@pytest.fixture
+def v21(tmp_path, shared_fixtures) -> Path:
+    dst = tmp_path / "v21"
+    shutil.copytree(shared_fixtures / "lerobot_v21_tiny", dst)
+    return dst
+
+
+@pytest.fixture
+def v30(tmp_path, shared_fixtures) -> Path:
+    dst = tmp_path / "v30"
+    shutil.copytree(shared_fixtures / "lerobot_v30_video", dst)
+    return dst
+
+
+@pytest.fixture(scope="session")
+def recorded3(tmp_path_factory) -> Path:
+    """A 3-episode peg-insert-side dataset recorded by the real ``eqrl record`` CLI (noisy expert, one camera)."""
+    from typer.testing import CliRunner
+
+    from eqrl_cli.main import app
+
+    out = tmp_path_factory.mktemp("rec") / "peg3"
+    r = CliRunner().invoke(app, ["record", "--sim", "metaworld:peg-insert-side", "--episodes", "3", "--seed", "5",
+                                 "--action-noise", "0.1", "--via-offset", "0.3", "--cameras", "corner",
+                                 "--image-size", "16", "--out", str(out)])
+    assert r.exit_code == 0, r.output
+    return out
+
+
+@pytest.fixture(scope="session")
+def store3(recorded3, tmp_path_factory) -> Path:
+    from eqrl_offline.data import ingest
+
+    out = tmp_path_factory.mktemp("store") / "peg3"
+    ingest(recorded3, out)
+    return out
