@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import math
 import multiprocessing as mp
+import queue as queue_mod
 import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
@@ -222,7 +223,13 @@ def evaluate(task: str, sampler_dir: str, methods: list[MethodSpec], episodes: l
         ended = 0
         try:
             while ended < len(procs):
-                kind, name, payload = queue.get()
+                try:
+                    kind, name, payload = queue.get(timeout=1.0)
+                except queue_mod.Empty:
+                    dead = [p for p in procs if p.exitcode not in (None, 0)]
+                    if dead:
+                        raise EqrlError("--workers", f"an eval worker died with exit code {dead[0].exitcode}") from None
+                    continue
                 if kind == "done":
                     collect(name, payload)
                 elif kind == "end":
