@@ -4,8 +4,10 @@ from __future__ import annotations
 
 import typer
 
+from .eval import eval_cmd
 from .ingest import ingest_cmd
 from .record import record_cmd
+from .score import score_cmd
 from .train_base import train_base_cmd
 
 app = typer.Typer(add_completion=False, no_args_is_help=True, pretty_exceptions_enable=False,
@@ -13,6 +15,8 @@ app = typer.Typer(add_completion=False, no_args_is_help=True, pretty_exceptions_
 app.command("record")(record_cmd)
 app.command("ingest")(ingest_cmd)
 app.command("train-base")(train_base_cmd)
+app.command("eval")(eval_cmd)
+app.command("score")(score_cmd)
 
 if __name__ == "__main__":
     app()

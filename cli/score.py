@@ -1,0 +1,48 @@
+"""``eqrl score STORE --sampler DIR --out scores.parquet``."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import typer
+
+from .common import handles_errors, out, progress
+
+
+@handles_errors
+def score_cmd(
+    store: Path = typer.Argument(..., help="store written by 'eqrl ingest'"),
+    sampler: Path = typer.Option(..., "--sampler", help="frozen sampler checkpoint"),
+    out_path: Path = typer.Option(..., "--out", help="scores.parquet to write (with a .meta.json twin)"),
+    k: str = typer.Option("1:15", "--k", help="K grid: range a:b[:step] or list"),
+    c: str = typer.Option("5:40:5", "--c", help="C grid: range a:b[:step] or list"),
+    seeds: int = typer.Option(4, "--seeds", help="latent draws per state"),
+    stride: int = typer.Option(10, "--stride", help="score every stride-th frame"),
+    latent: str = typer.Option("gaussian", "--latent", help="gaussian | zero | adaptor:DIR"),
+    batch: int = typer.Option(256, "--batch", help="chunks per sampler call"),
+    discrete: str = typer.Option("", "--discrete", help="discrete action dims scored separately, e.g. 3"),
+    seed: int = typer.Option(0, "--seed"),
+    device: str = typer.Option("cpu", "--device"),
+    report: bool = typer.Option(False, "--report", help="also write reports/scores-<dataset>.md"),
+    report_dir: Path = typer.Option(Path("reports"), "--report-dir"),
+) -> None:
+    """Generate chunks at every (K, C) and score them against the expert's actions."""
+    from eqrl_offline.data import Store
+    from eqrl_offline.proxy.score import ScoreConfig, parse_grid
+    from eqrl_offline.proxy.score import score as run_score
+    from eqrl_offline.sampler import load_sampler
+
+    st = Store(store)
+    smp = load_sampler(sampler, device=device)
+    cfg = ScoreConfig(ks=parse_grid(k, "--k"), cs=parse_grid(c, "--c"), seeds=seeds, stride=stride, latent=latent,
+                      batch=batch, discrete_dims=tuple(int(d) for d in discrete.split(",") if d), seed=seed)
+    with progress() as bar:
+        job = bar.add_task("score", total=None, info="")
+        meta = run_score(st, smp, out_path, cfg, on_block=lambda d, n: bar.update(job, completed=d, total=n, info="states"))
+    out.print(f"{meta['rows']} rows, {meta['query_states']} states x {cfg.seeds} draws x {len(cfg.ks)} K, "
+              f"{meta['chunks_per_s']:.0f} chunks/s -> {out_path}")
+    if report:
+        from eqrl_offline.report.scores_report import scores_report
+
+        path = scores_report(out_path, st, report_dir)
+        out.print(f"report -> {path}")

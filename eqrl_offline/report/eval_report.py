@@ -1,0 +1,140 @@
+"""Markdown + JSON + PNG reports of closed-loop evaluations (fixed-schedule table, method comparison)."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import matplotlib
+
+matplotlib.use("Agg")
+import matplotlib.pyplot as plt  # noqa: E402
+import polars as pl  # noqa: E402
+
+from eqrl_offline.fsutil import write_json_atomic, write_text_atomic  # noqa: E402
+
+
+def _pct(x: float) -> str:
+    return f"{100 * x:.0f}%"
+
+
+def base_schedule_report(out_dir: Path, task: str, summary: dict, info: dict, seeds_note: str) -> dict:
+    """``base-schedule.md`` + ``.json``: success of the base sampler at every fixed (K, C), Gaussian w."""
+    cells = []
+    for name, m in summary.items():
+        k, c = (int(v) for v in name.split(":")[1].split(","))
+        cells.append({"K": k, "C": c, "success": m["success"], "ci": m["ci"], "episodes": m["episodes"],
+                      "rel_nfe": k / c, "mean_length": m["mean_length"], "time_s": m["time_s"]})
+    doc = {"task": task, "cells": cells, "latency_ms_per_nfe": 1000 * info["latency_s_per_nfe"],
+           "latency_ms_intercept": 1000 * info["latency_s_intercept"], "sampler_id": info["sampler_id"],
+           "seeds": seeds_note}
+    ks = sorted({c["K"] for c in cells})
+    cs = sorted({c["C"] for c in cells})
+    by = {(c["K"], c["C"]): c for c in cells}
+    lines = [f"# Fixed-schedule table: {task}", "",
+             f"Closed-loop success of the frozen base sampler with Gaussian w at each fixed (K, C); "
+             f"{cells[0]['episodes']} episodes per cell on held-out seeds ({seeds_note}).", "",
+             "| K \\ C | " + " | ".join(str(c) for c in cs) + " |", "|---|" + "---|" * len(cs)]
+    for k in ks:
+        row = [f"{_pct(by[(k, c)]['success'])} [{_pct(by[(k, c)]['ci'][0])}, {_pct(by[(k, c)]['ci'][1])}]" for c in cs]
+        lines.append(f"| **{k}** | " + " | ".join(row) + " |")
+    lines += ["", "Amortized NFE of a cell is K / C.", "",
+              f"Inference latency at batch 1 on this CPU: {doc['latency_ms_intercept']:.3f} ms + "
+              f"{doc['latency_ms_per_nfe']:.3f} ms per NFE.", "", "![success heatmap](base-schedule.png)", ""]
+    _heatmap(out_dir / "base-schedule.png", ks, cs, by, task)
+    write_text_atomic(out_dir / "base-schedule.md", "\n".join(lines))
+    write_json_atomic(out_dir / "base-schedule.json", doc)
+    return doc
+
+
+def _heatmap(path: Path, ks, cs, by, task) -> None:
+    import numpy as np
+
+    grid = np.array([[by[(k, c)]["success"] for c in cs] for k in ks])
+    fig, ax = plt.subplots(figsize=(5, 4))
+    im = ax.imshow(grid, vmin=0, vmax=1, cmap="viridis", origin="lower")
+    ax.set_xticks(range(len(cs)), [str(c) for c in cs])
+    ax.set_yticks(range(len(ks)), [str(k) for k in ks])
+    ax.set_xlabel("C (executed actions per query)")
+    ax.set_ylabel("K (denoising steps)")
+    for i in range(len(ks)):
+        for j in range(len(cs)):
+            ax.text(j, i, f"{grid[i, j]:.2f}", ha="center", va="center", color="w" if grid[i, j] < 0.6 else "k", fontsize=8)
+    fig.colorbar(im, label="success")
+    ax.set_title(f"base sampler success: {task}")
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+
+
+def method_table(methods: dict, ref: str | None) -> list[str]:
+    """The paper's Table 1 / 2a format: success, Rel. NFE, time, with differences against DSRL in parentheses."""
+    lines = ["| method | success [95% CI] | Rel. NFE | mean K | mean C | modeled time (s) | inference (s/ep) |",
+             "|---|---|---|---|---|---|---|"]
+    r = methods.get(ref) if ref else None
+    for name, m in methods.items():
+        d_s = f" ({m['success'] - r['success']:+.2f})" if r and name != ref else ""
+        d_n = f" ({100 * (m['rel_nfe'] - r['rel_nfe']) / r['rel_nfe']:+.1f}%)" if r and name != ref and r["rel_nfe"] else ""
+        d_t = f" ({100 * (m['time_s'] - r['time_s']) / r['time_s']:+.1f}%)" if r and name != ref and r["time_s"] else ""
+        lines.append(f"| {name} | {m['success']:.2f} [{m['ci'][0]:.2f}, {m['ci'][1]:.2f}]{d_s} | {m['rel_nfe']:.3f}{d_n} | "
+                     f"{m['mean_K']:.1f} | {m['mean_C']:.1f} | {m['time_s']:.2f}{d_t} | {m['inference_s']:.3f} |")
+    return lines
+
+
+def frontier_plot(path: Path, methods: dict, fixed_cells: list[dict] | None, task: str) -> None:
+    fig, ax = plt.subplots(figsize=(5.5, 4))
+    if fixed_cells:
+        ax.scatter([c["rel_nfe"] for c in fixed_cells], [c["success"] for c in fixed_cells], c="lightgray",
+                   edgecolor="gray", label="fixed (K, C) cells")
+        for c in fixed_cells:
+            ax.annotate(f"{c['K']},{c['C']}", (c["rel_nfe"], c["success"]), fontsize=6, color="gray")
+    for name, m in methods.items():
+        ax.errorbar([m["rel_nfe"]], [m["success"]], yerr=[[m["success"] - m["ci"][0]], [m["ci"][1] - m["success"]]],
+                    fmt="o", capsize=3, label=name)
+    ax.set_xscale("log")
+    ax.set_xlabel("amortized NFE ΣK/ΣC (log)")
+    ax.set_ylabel("success")
+    ax.set_ylim(-0.02, 1.02)
+    ax.set_title(f"success vs NFE: {task}")
+    ax.legend(fontsize=7)
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+
+
+def timeline_plot(path: Path, queries: pl.DataFrame, method: str, episode: int) -> None:
+    q = queries.filter((pl.col("method") == method) & (pl.col("episode") == episode)).sort("t")
+    fig, ax = plt.subplots(figsize=(7, 3))
+    if q.height:
+        t = q["t"].to_numpy()
+        ax.step(t, q["K"].to_numpy(), where="post", label="K (steps)")
+        ax.step(t, q["C"].to_numpy(), where="post", label="C (chunk)")
+        ax2 = ax.twinx()
+        ax2.plot(t, q["s"].to_numpy(), "k.--", lw=0.8, label="s(o)")
+        ax2.set_ylim(-1.05, 1.05)
+        ax2.set_ylabel("s(o)")
+    ax.set_xlabel("env step")
+    ax.set_title(f"schedule of {method}, episode {episode}")
+    ax.legend(loc="upper left", fontsize=7)
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+
+
+def eval_report(out_dir: Path, task: str, methods: dict, queries: pl.DataFrame, ref: str | None,
+                fixed_cells: list[dict] | None, timeline_method: str, seeds_note: str) -> dict:
+    slug = task.removesuffix("-v3")
+    doc = {"task": task, "episodes": max(m["episodes"] for m in methods.values()),
+           "methods": {n: {k: m[k] for k in ("success", "ci", "rel_nfe", "mean_K", "mean_C", "time_s", "episodes",
+                                             "inference_s", "mean_length")} for n, m in methods.items()},
+           "reference": ref, "seeds": seeds_note}
+    frontier_plot(out_dir / f"eval-{slug}-frontier.png", methods, fixed_cells, task)
+    ep = int(queries.filter(pl.col("method") == timeline_method)["episode"].min() or 0) if queries.height else 0
+    timeline_plot(out_dir / f"eval-{slug}-timeline.png", queries, timeline_method, ep)
+    lines = [f"# Closed-loop evaluation: {task}", "",
+             f"Held-out seeds: {seeds_note}. Differences in parentheses are against `{ref}`." if ref else f"Held-out seeds: {seeds_note}.",
+             "", *method_table(methods, ref), "",
+             "Rel. NFE is ΣK/ΣC per episode, averaged over episodes. Modeled time = steps / 80 Hz + Σ batch-1 query latency.",
+             "", f"![frontier](eval-{slug}-frontier.png)", "", f"![timeline](eval-{slug}-timeline.png)", ""]
+    write_text_atomic(out_dir / f"eval-{slug}.md", "\n".join(lines))
+    write_json_atomic(out_dir / f"eval-{slug}.json", doc)
+    return doc
