@@ -1,0 +1,171 @@
+"""The EQRL SAC agent (paper §3.3–3.4): critic ensemble over (o, [w, K̄, C̄]), latent-schedule actor,
+temperature, difficulty-guided schedule and the alignment loss. Every loss is visible below.
+
+    q_std(o)  = Std_i Q^(i)(o, [w_π(o), K̄0, C̄0])                                  (difficulty source)
+    s(o)      = tanh(τ r_c(d(o)))                                               (signed difficulty)
+    y         = R + γ^L (1 − d) · (1/M) Σ_i Q_targ^(i)(o′, ũ′),  ũ′ ~ π(·|o′)         (Bellman target)
+    L_critic  = Σ_i mean (Q^(i)(o, ũ) − y)²
+    L_actor   = E[α log π(u|o) − Q̄(o, ũ)] + λ_align · L_align(a_alloc, s)
+    L_α       = −E[log α · (log π(u|o) + H_target)]
+"""
+
+from __future__ import annotations
+
+import copy
+from dataclasses import dataclass
+
+import numpy as np
+import torch
+
+from eqrl_offline.eqrl import schedule as S
+from eqrl_offline.eqrl.config import EQRLConfig
+from eqrl_offline.eqrl.networks import Actor, CriticEnsemble
+
+
+@dataclass
+class Decision:
+    """A batch of query actions: latent w, z heads, continuous and integer schedule, critic input ũ."""
+
+    w: torch.Tensor
+    z_k: torch.Tensor
+    z_c: torch.Tensor
+    k_hat: torch.Tensor
+    c_hat: torch.Tensor
+    K: torch.Tensor
+    C: torch.Tensor
+    u: torch.Tensor
+    s: torch.Tensor
+    q_std: torch.Tensor
+    logp: torch.Tensor
+
+
+class EQRLAgent:
+    def __init__(self, cfg: EQRLConfig, obs_dim: int, w_dim: int, obs_mean: np.ndarray, obs_std: np.ndarray):
+        self.cfg = cfg
+        self.obs_dim, self.w_dim = obs_dim, w_dim
+        self.u_dim = w_dim + 2
+        self.obs_mean = torch.as_tensor(obs_mean, dtype=torch.float32)
+        self.obs_std = torch.as_tensor(obs_std, dtype=torch.float32).clamp_min(1e-2)
+        self.actor = Actor(obs_dim, w_dim, cfg.hidden, cfg.action_magnitude)
+        self.critic = CriticEnsemble(obs_dim, self.u_dim, cfg.hidden, cfg.num_qs)
+        self.critic_targ = copy.deepcopy(self.critic).requires_grad_(False)
+        self.log_alpha = torch.tensor(float(np.log(cfg.init_temperature)), requires_grad=True)
+        self.opt_actor = torch.optim.Adam(self.actor.parameters(), lr=cfg.lr_actor)
+        self.opt_critic = torch.optim.Adam(self.critic.parameters(), lr=cfg.lr_critic)
+        self.opt_alpha = torch.optim.Adam([self.log_alpha], lr=cfg.lr_temp)
+        active = w_dim + int(cfg.elastic_k) + int(cfg.elastic_c)
+        self.target_entropy = cfg.resolved_target_entropy(active)
+        self.running = S.RunningStats(cfg.running_momentum)
+        self.k0_bar = S.normalize_k(torch.tensor(float(cfg.k0)), cfg)
+        self.c0_bar = S.normalize_c(torch.tensor(float(cfg.c0)), cfg)
+
+    # ---- difficulty ---------------------------------------------------------------------------------
+    def norm_obs(self, obs: torch.Tensor) -> torch.Tensor:
+        return (obs - self.obs_mean) / self.obs_std
+
+    def q_std(self, obs_n: torch.Tensor) -> torch.Tensor:
+        """q_std(o) = Std_i Q^(i)(o, [w_π(o), K̄0, C̄0]), the ensemble's disagreement at the base schedule."""
+        with torch.no_grad():
+            w = self.actor.mode_w(obs_n) / self.cfg.action_magnitude
+            b = obs_n.shape[0]
+            u0 = torch.cat([w, self.k0_bar.expand(b, 1), self.c0_bar.expand(b, 1)], dim=-1)
+            return self.critic(obs_n, u0).std(0)
+
+    def difficulty_batch(self, obs_n: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """s(o) with batch statistics (during updates): d standardized within the batch, r_c its centered rank."""
+        q = self.q_std(obs_n)
+        d = (q - q.mean()) / (q.std() + 1e-8) if q.numel() > 1 else torch.zeros_like(q)
+        return S.signed_difficulty(d, self.cfg), q
+
+    def difficulty_running(self, obs_n: torch.Tensor, update: bool = True) -> tuple[torch.Tensor, torch.Tensor]:
+        """s(o) with running statistics (during rollout), so a single query has a defined rank."""
+        q = self.q_std(obs_n)
+        d = self.running.normalize(q)
+        rank = self.running.percentile(q)
+        s = S.signed_difficulty(d, self.cfg, rank=rank)
+        if update:
+            self.running.update(q)
+        return s, q
+
+    # ---- acting -------------------------------------------------------------------------------------
+    def decide(self, obs_n: torch.Tensor, s: torch.Tensor, q: torch.Tensor, deterministic: bool = False) -> Decision:
+        cfg = self.cfg
+        w, z_k, z_c, logp = self.actor(obs_n, deterministic, cfg.elastic_k, cfg.elastic_c)
+        k_hat, c_hat = S.continuous_schedule(s, z_k, z_c, cfg)
+        k, c = S.execute(k_hat, c_hat, cfg)
+        u = torch.cat([w / cfg.action_magnitude, S.normalize_k(k_hat, cfg)[:, None], S.normalize_c(c_hat, cfg)[:, None]], -1)
+        return Decision(w, z_k, z_c, k_hat, c_hat, k, c, u, s, q, logp)
+
+    def act(self, obs: np.ndarray, deterministic: bool = False, update_stats: bool = True) -> Decision:
+        with torch.no_grad():
+            obs_n = self.norm_obs(torch.as_tensor(obs, dtype=torch.float32))
+            s, q = self.difficulty_running(obs_n, update=update_stats)
+            return self.decide(obs_n, s, q, deterministic)
+
+    @property
+    def alpha(self) -> torch.Tensor:
+        return self.log_alpha.exp()
+
+    # ---- learning -----------------------------------------------------------------------------------
+    def critic_loss(self, b: dict[str, torch.Tensor]) -> tuple[torch.Tensor, dict]:
+        """Mean-squared Bellman error of every member against y = R + γ^L (1 − d) Q̄_targ(o′, ũ′)."""
+        obs_n, next_n = self.norm_obs(b["obs"]), self.norm_obs(b["next_obs"])
+        with torch.no_grad():
+            s_next, q_next = self.difficulty_batch(next_n)
+            nxt = self.decide(next_n, s_next, q_next)
+            q_targ = self.critic_targ(next_n, nxt.u).mean(0)
+            y = b["reward"] + self.cfg.discount ** b["length"] * (1.0 - b["done"]) * q_targ
+        q = self.critic(obs_n, b["u"])
+        loss = ((q - y[None]) ** 2).mean(1).sum()
+        return loss, {"critic_loss": float(loss.detach()), "q_mean": float(q.mean().detach()), "y_mean": float(y.mean())}
+
+    def actor_loss(self, b: dict[str, torch.Tensor]) -> tuple[torch.Tensor, torch.Tensor, dict]:
+        """L_sac = E[α log π − Q̄(o, ũ)] plus λ_align · L_align(a_alloc, s); returns log π for the α loss."""
+        obs_n = self.norm_obs(b["obs"])
+        s, q_std = self.difficulty_batch(obs_n)
+        d = self.decide(obs_n, s, q_std)
+        q_bar = self.critic(obs_n, d.u).mean(0)
+        sac = (self.alpha.detach() * d.logp - q_bar).mean()
+        loss = sac
+        align = torch.zeros(())
+        if self.cfg.difficulty_weight > 0 and (self.cfg.elastic_k or self.cfg.elastic_c):
+            a_alloc = S.allocation(S.normalize_k(d.k_hat, self.cfg), S.normalize_c(d.c_hat, self.cfg))
+            align = S.alignment_loss(a_alloc, s)
+            loss = loss + self.cfg.difficulty_weight * align
+        info = {"actor_loss": float(sac.detach()), "align_loss": float(align.detach()), "q_std": float(q_std.mean()),
+                "entropy": float(-d.logp.mean().detach()), "mean_K_hat": float(d.k_hat.mean().detach()),
+                "mean_C_hat": float(d.c_hat.mean().detach())}
+        return loss, d.logp.detach(), info
+
+    def temperature_loss(self, logp: torch.Tensor) -> torch.Tensor:
+        """L_α = −E[log α · (log π + H_target)]."""
+        return -(self.log_alpha * (logp + self.target_entropy)).mean()
+
+    def update(self, b: dict[str, torch.Tensor]) -> dict:
+        c_loss, info = self.critic_loss(b)
+        self.opt_critic.zero_grad(set_to_none=True)
+        c_loss.backward()
+        self.opt_critic.step()
+        a_loss, logp, a_info = self.actor_loss(b)
+        self.opt_actor.zero_grad(set_to_none=True)
+        a_loss.backward()
+        self.opt_actor.step()
+        t_loss = self.temperature_loss(logp)
+        self.opt_alpha.zero_grad(set_to_none=True)
+        t_loss.backward()
+        self.opt_alpha.step()
+        self.polyak()
+        return {**info, **a_info, "alpha": float(self.alpha.detach())}
+
+    @torch.no_grad()
+    def polyak(self) -> None:
+        tau = self.cfg.tau_polyak
+        for p, pt in zip(self.critic.parameters(), self.critic_targ.parameters(), strict=True):
+            pt.mul_(1 - tau).add_(p, alpha=tau)
+
+    # ---- state for checkpoints ----------------------------------------------------------------------
+    def modules(self) -> dict[str, torch.nn.Module]:
+        return {"actor": self.actor, "critic": self.critic, "critic_targ": self.critic_targ}
+
+    def optimizers(self) -> dict[str, torch.optim.Optimizer]:
+        return {"actor": self.opt_actor, "critic": self.opt_critic, "alpha": self.opt_alpha}

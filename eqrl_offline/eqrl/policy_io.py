@@ -1,0 +1,116 @@
+"""Adaptor checkpoints (safetensors + JSON, never pickles) and the adaptor as an eval scheduler.
+
+Layout of an adaptor folder:
+    config.json              the resolved EQRLConfig, plus sampler id / latent shape / obs dim it was trained for
+    adaptor.safetensors      actor, critic, target critic, log α, observation normalization
+    train_state.safetensors  optimizer moments, replay arrays, torch RNG state (for --resume)
+    train_state.json         counters, numpy RNG state, running q_std stats, in-flight episodes, metrics so far
+    metrics.parquet          the training log
+"""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import numpy as np
+import torch
+from safetensors.torch import load_file, save_file
+
+from eqrl_offline.eqrl.agent import EQRLAgent
+from eqrl_offline.eqrl.config import config_dict, config_from_dict
+from eqrl_offline.errors import EqrlError
+from eqrl_offline.sim.rollout import QueryDecision
+
+CONFIG = "config.json"
+WEIGHTS = "adaptor.safetensors"
+
+
+def agent_tensors(agent: EQRLAgent) -> dict[str, torch.Tensor]:
+    out = {f"{name}.{k}": v.detach().clone().contiguous() for name, m in agent.modules().items() for k, v in m.state_dict().items()}
+    out["log_alpha"] = agent.log_alpha.detach().clone().reshape(1)
+    out["obs_mean"] = agent.obs_mean.clone()
+    out["obs_std"] = agent.obs_std.clone()
+    return out
+
+
+def load_agent_tensors(agent: EQRLAgent, tensors: dict[str, torch.Tensor], where: Path) -> None:
+    for name, m in agent.modules().items():
+        expected = m.state_dict()
+        state = {}
+        for k, v in expected.items():
+            key = f"{name}.{k}"
+            if key not in tensors:
+                raise EqrlError(where, f"tensor {key!r} missing; the weights do not match {CONFIG}")
+            if tuple(tensors[key].shape) != tuple(v.shape):
+                raise EqrlError(where, f"tensor {key!r} has shape {tuple(tensors[key].shape)}, {CONFIG} implies {tuple(v.shape)}")
+            state[k] = tensors[key]
+        m.load_state_dict(state)
+    with torch.no_grad():
+        agent.log_alpha.copy_(tensors["log_alpha"].reshape(()))
+    agent.obs_mean = tensors["obs_mean"].clone()
+    agent.obs_std = tensors["obs_std"].clone()
+
+
+def save_adaptor(out: Path, agent: EQRLAgent, meta: dict) -> None:
+    out = Path(out)
+    (out / CONFIG).write_text(json.dumps({"eqrl": config_dict(agent.cfg), **meta}, indent=2) + "\n")
+    save_file(agent_tensors(agent), out / WEIGHTS)
+
+
+def read_adaptor_config(path: Path) -> tuple[dict, dict]:
+    path = Path(path)
+    cp = path / CONFIG
+    if not cp.is_file():
+        raise EqrlError(path, f"not an adaptor: {CONFIG} is missing (make one with 'eqrl train-offline')")
+    try:
+        raw = json.loads(cp.read_text())
+    except json.JSONDecodeError as e:
+        raise EqrlError(cp, f"not valid JSON ({e})") from None
+    if "eqrl" not in raw:
+        raise EqrlError(cp, "not an adaptor config (no 'eqrl' section)")
+    return raw["eqrl"], raw
+
+
+def load_agent(path: Path, sampler=None) -> tuple[EQRLAgent, dict]:
+    """Rebuild the agent; refuse it by name if it was trained for another sampler or observation size."""
+    path = Path(path)
+    cfg_d, meta = read_adaptor_config(path)
+    cfg = config_from_dict(cfg_d, path / CONFIG)
+    if sampler is not None:
+        if meta.get("sampler_id") and meta["sampler_id"] != sampler.sampler_id:
+            raise EqrlError(path, f"adaptor was trained for sampler {meta['sampler_id']}, not {sampler.sampler_id}")
+        if list(meta.get("latent_shape", [])) != list(sampler.latent_shape):
+            raise EqrlError(path, f"adaptor latent shape {meta.get('latent_shape')} does not match the sampler's {list(sampler.latent_shape)}")
+        if int(meta.get("obs_dim", -1)) != sampler.obs_dim:
+            raise EqrlError(path, f"adaptor observation size {meta.get('obs_dim')} does not match the sampler's {sampler.obs_dim}")
+    if not (path / WEIGHTS).is_file():
+        raise EqrlError(path / WEIGHTS, "missing from the adaptor")
+    agent = EQRLAgent(cfg, int(meta["obs_dim"]), int(np.prod(meta["latent_shape"])), np.zeros(meta["obs_dim"]), np.ones(meta["obs_dim"]))
+    load_agent_tensors(agent, load_file(path / WEIGHTS), path / WEIGHTS)
+    state_path = path / "train_state.json"
+    if state_path.is_file():
+        agent.running.load(json.loads(state_path.read_text())["running"])
+    return agent, meta
+
+
+class AdaptorScheduler:
+    """An adaptor acting at eval time: deterministic (mode) actions, running q_std statistics for s(o)."""
+
+    def __init__(self, agent: EQRLAgent, latent_shape: tuple[int, ...], name: str = "adaptor", deterministic: bool = True):
+        self.agent, self.latent_shape, self.name, self.deterministic = agent, tuple(latent_shape), name, deterministic
+
+    def decide(self, obs: np.ndarray, rng: np.random.Generator) -> QueryDecision:
+        d = self.agent.act(obs, deterministic=self.deterministic, update_stats=True)
+        w = d.w.numpy().reshape(len(obs), *self.latent_shape).astype(np.float32)
+        return QueryDecision(w=w, K=d.K.numpy(), C=d.C.numpy(), s=d.s.numpy(), q_std=d.q_std.numpy())
+
+    def latent_mode(self, obs: np.ndarray) -> np.ndarray:
+        with torch.no_grad():
+            w = self.agent.actor.mode_w(self.agent.norm_obs(torch.as_tensor(obs, dtype=torch.float32)))
+        return w.numpy().reshape(len(obs), *self.latent_shape)
+
+
+def load_adaptor_scheduler(path, sampler, name: str = "adaptor") -> AdaptorScheduler:
+    agent, meta = load_agent(Path(path), sampler)
+    return AdaptorScheduler(agent, tuple(meta["latent_shape"]), name=name)
