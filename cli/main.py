@@ -9,6 +9,7 @@ from .ingest import ingest_cmd
 from .record import record_cmd
 from .score import score_cmd
 from .train_base import train_base_cmd
+from .train_offline import train_offline_cmd
 
 app = typer.Typer(add_completion=False, no_args_is_help=True, pretty_exceptions_enable=False,
                   help="EQRL offline: score, steer and schedule frozen flow-matching action policies.")
@@ -17,6 +18,7 @@ app.command("ingest")(ingest_cmd)
 app.command("train-base")(train_base_cmd)
 app.command("eval")(eval_cmd)
 app.command("score")(score_cmd)
+app.command("train-offline")(train_offline_cmd)
 
 if __name__ == "__main__":
     app()

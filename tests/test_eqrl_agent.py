@@ -1,0 +1,157 @@
+"""Agent-level checks: Bellman target, vectorized ensemble, actor bounds, learning on a known problem, resume."""
+
+from __future__ import annotations
+
+import numpy as np
+import polars as pl
+import pytest
+import torch
+from synthetic import EasyHardSampler, write_easy_hard_dataset
+
+from eqrl_offline.data import Store, ingest
+from eqrl_offline.eqrl.agent import EQRLAgent
+from eqrl_offline.eqrl.config import build_config
+from eqrl_offline.eqrl.networks import CriticEnsemble, LoopCriticEnsemble
+from eqrl_offline.eqrl.policy_io import load_agent
+from eqrl_offline.eqrl.trainer import OfflineTrainer
+
+
+@pytest.fixture(scope="module")
+def easy_hard_store(tmp_path_factory):
+    root = tmp_path_factory.mktemp("eh")
+    write_easy_hard_dataset(root / "ds")
+    ingest(root / "ds", root / "store")
+    return Store(root / "store")
+
+
+def small_cfg(preset="metaworld", **kw):
+    base = dict(k_min=1, k0=4, k_max=8, c_min=2, c0=10, c_max=20, num_qs=4, hidden=64, batch=128, train_steps=1200,
+                warmup_queries=64, log_every=20, checkpoint_every=400, episodes_per_collection=8,
+                grad_steps_per_collection=10, nfe_lower=0.1, nfe_upper=0.6, nfe_upper_anneal=0.6, lr_actor=3e-4,
+                proxy_reward_scale=5.0, proxy_success_threshold=0.05, discount=0.99, lambda_cost=5.0)
+    base.update(kw)
+    return build_config(preset, overrides=[f"{k}={v}" for k, v in base.items()])
+
+
+def test_bellman_target_uses_gamma_to_the_L_and_ensemble_mean():
+    cfg = small_cfg()
+    agent = EQRLAgent(cfg, 2, 2, np.zeros(2), np.ones(2))
+    torch.manual_seed(0)
+    b = {"obs": torch.randn(5, 2), "u": torch.rand(5, 4) * 2 - 1, "reward": torch.randn(5),
+         "next_obs": torch.randn(5, 2), "length": torch.tensor([1.0, 5, 10, 20, 3]), "done": torch.tensor([0.0, 0, 1, 0, 0])}
+    rng_state = torch.get_rng_state()
+    loss, _ = agent.critic_loss(b)
+    torch.set_rng_state(rng_state)
+    with torch.no_grad():
+        nxt_n = agent.norm_obs(b["next_obs"])
+        s, q = agent.difficulty_batch(nxt_n)
+        d = agent.decide(nxt_n, s, q)
+        y = b["reward"] + cfg.discount ** b["length"] * (1 - b["done"]) * agent.critic_targ(nxt_n, d.u).mean(0)
+        expected = ((agent.critic(agent.norm_obs(b["obs"]), b["u"]) - y[None]) ** 2).mean(1).sum()
+    assert float(loss) == pytest.approx(float(expected), rel=1e-5)
+
+
+def test_vectorized_ensemble_equals_a_loop_of_critics():
+    torch.manual_seed(0)
+    vec = CriticEnsemble(3, 4, 16, 5)
+    loop = LoopCriticEnsemble(3, 4, 16, 5)
+    with torch.no_grad():
+        for i, net in enumerate(loop.nets):
+            net[0].weight.copy_(vec.l1.weight[i].T)
+            net[0].bias.copy_(vec.l1.bias[i, 0])
+            net[3].weight.copy_(vec.l2.weight[i].T)
+            net[3].bias.copy_(vec.l2.bias[i, 0])
+            net[6].weight.copy_(vec.l3.weight[i].T)
+            net[6].bias.copy_(vec.l3.bias[i, 0])
+    o, u = torch.randn(7, 3), torch.randn(7, 4)
+    torch.testing.assert_close(vec(o, u), loop(o, u), rtol=1e-5, atol=1e-5)
+    assert vec(o, u).shape == (5, 7)
+
+
+def test_actor_heads_are_bounded_and_schedule_in_range():
+    cfg = small_cfg()
+    agent = EQRLAgent(cfg, 2, 3, np.zeros(2), np.ones(2))
+    d = agent.act(np.random.default_rng(0).normal(size=(64, 2)) * 10)
+    assert d.w.abs().max() <= cfg.action_magnitude
+    assert d.z_k.abs().max() <= 1 and d.z_c.abs().max() <= 1
+    assert d.K.min() >= cfg.k_min and d.K.max() <= cfg.k_max and d.C.min() >= cfg.c_min and d.C.max() <= cfg.c_max
+    assert d.u.shape == (64, 5) and d.u[:, 3:].abs().max() <= 1
+
+
+def _train(store, cfg, out):
+    torch.set_num_threads(1)
+    tr = OfflineTrainer(cfg, store, EasyHardSampler(), out)
+    tr.train()
+    return tr
+
+
+def _schedule_by_difficulty(agent, store):
+    st = store.states()
+    d = agent.act(st, deterministic=True, update_stats=False)
+    hard = st[:, 0] > 0.5
+    return (d.K[hard].float().mean().item(), d.C[hard].float().mean().item(),
+            d.K[~hard].float().mean().item(), d.C[~hard].float().mean().item())
+
+
+def test_eqrl_learns_more_steps_and_shorter_chunks_in_hard_states(easy_hard_store, tmp_path):
+    tr = _train(easy_hard_store, small_cfg(), tmp_path / "eqrl")
+    kh, ch, ke, ce = _schedule_by_difficulty(tr.agent, easy_hard_store)
+    assert kh > ke + 1.0, (kh, ke)
+    assert ch < ce - 2.0, (ch, ce)
+    nfe = pl.read_parquet(tmp_path / "eqrl" / "metrics.parquet")["episode_nfe"].tail(5).mean()
+    assert tr.cfg.nfe_lower - 0.05 <= nfe <= tr.cfg.nfe_upper + tr.cfg.budget_debt_tolerance, nfe
+
+
+def test_dsrl_never_moves_k_or_c(easy_hard_store, tmp_path):
+    tr = _train(easy_hard_store, small_cfg("dsrl", train_steps=200), tmp_path / "dsrl")
+    d = tr.agent.act(easy_hard_store.states(), deterministic=False, update_stats=False)
+    assert set(d.K.tolist()) == {4} and set(d.C.tolist()) == {10}
+    m = pl.read_parquet(tmp_path / "dsrl" / "metrics.parquet")
+    assert set(m["mean_K"].drop_nans().to_list()) == {4.0} and set(m["mean_C"].drop_nans().to_list()) == {10.0}
+
+
+def test_budget_only_schedule_ignores_difficulty(easy_hard_store, tmp_path):
+    """The trained budget-only adaptor gives the same (K, C) whatever the difficulty signal s(o) says."""
+    tr = _train(easy_hard_store, small_cfg("budget-only", train_steps=400), tmp_path / "bo")
+    obs_n = tr.agent.norm_obs(torch.as_tensor(easy_hard_store.states()))
+    n = obs_n.shape[0]
+    with torch.no_grad():
+        torch.manual_seed(1)
+        lo = tr.agent.decide(obs_n, torch.full((n,), -1.0), torch.zeros(n), deterministic=True)
+        hi = tr.agent.decide(obs_n, torch.full((n,), 1.0), torch.zeros(n), deterministic=True)
+    assert torch.equal(lo.K, hi.K) and torch.equal(lo.C, hi.C)
+    eqrl = small_cfg()
+    agent = EQRLAgent(eqrl, 2, 2, np.zeros(2), np.ones(2))
+    with torch.no_grad():
+        lo = agent.decide(obs_n, torch.full((n,), -1.0), torch.zeros(n), deterministic=True)
+        hi = agent.decide(obs_n, torch.full((n,), 1.0), torch.zeros(n), deterministic=True)
+    assert (hi.K > lo.K).all() and (hi.C < lo.C).all()  # the full method does respond to s(o)
+
+
+def test_resume_reproduces_an_uninterrupted_run(easy_hard_store, tmp_path):
+    cfg = small_cfg(train_steps=300, checkpoint_every=100)
+    full = OfflineTrainer(cfg, easy_hard_store, EasyHardSampler(), tmp_path / "full")
+    full.train()
+    part = OfflineTrainer(cfg, easy_hard_store, EasyHardSampler(), tmp_path / "part")
+    part.train(stop_at=140)
+    again = OfflineTrainer(cfg, easy_hard_store, EasyHardSampler(), tmp_path / "part")
+    again.resume()
+    assert again.step == 140
+    again.train()
+    a = pl.read_parquet(tmp_path / "full" / "metrics.parquet")
+    b = pl.read_parquet(tmp_path / "part" / "metrics.parquet")
+    assert a.equals(b)
+    for k, v in full.agent.actor.state_dict().items():
+        torch.testing.assert_close(v, again.agent.actor.state_dict()[k], rtol=0, atol=0)
+
+
+def test_same_seed_same_numbers_and_checkpoint_roundtrip(easy_hard_store, tmp_path):
+    cfg = small_cfg(train_steps=120)
+    a = _train(easy_hard_store, cfg, tmp_path / "a")
+    b = _train(easy_hard_store, cfg, tmp_path / "b")
+    assert pl.read_parquet(tmp_path / "a" / "metrics.parquet").equals(pl.read_parquet(tmp_path / "b" / "metrics.parquet"))
+    agent, meta = load_agent(tmp_path / "a", EasyHardSampler())
+    obs = easy_hard_store.states()[:16]
+    torch.testing.assert_close(agent.actor.mode_w(agent.norm_obs(torch.as_tensor(obs))),
+                               a.agent.actor.mode_w(a.agent.norm_obs(torch.as_tensor(obs))))
+    assert meta["sampler_id"] == "easy-hard" and b.step == 120
