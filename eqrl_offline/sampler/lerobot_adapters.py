@@ -1,0 +1,122 @@
+"""Adapters from LeRobot ``PreTrainedPolicy`` objects to the frozen sampler interface F(o, w, K).
+
+Each adapter builds the sampler's full noise (B, chunk, noise width) from w — tiled over the chunk by
+default (DSRL-π0: w ∈ R^{noise width}), or w as the whole noise with ``latent="full"`` — passes it with
+the step budget K, and slices the output to the real action dims.
+
+  * pi0 / pi05: ``predict_action_chunk(batch, noise=..., num_steps=K)``; noise width = ``max_action_dim`` (32).
+  * SmolVLA:    ``predict_action_chunk(batch, noise=...)`` with K set through ``config.num_steps``.
+  * Diffusion:  DDIM only, ``noise=...`` with K set through ``diffusion.num_inference_steps``. DDPM adds
+                fresh noise at every step, so its output is not a function of w: it is refused.
+
+Observation rows are the state, followed by ``observation.environment_state`` when the policy takes one.
+Outputs are in the policy's own output space; pass ``postprocess`` (e.g. LeRobot's post-processor pipeline)
+to return the dataset's action units.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from pathlib import Path
+
+import torch
+
+from eqrl_offline.errors import EqrlError
+from eqrl_offline.sampler.interface import FrozenSampler, tile_latent
+
+KINDS = ("pi0", "pi05", "smolvla", "diffusion")
+ENV_KEY = "observation.environment_state"
+
+
+def policy_kind(policy) -> str:
+    name = getattr(policy, "name", None) or getattr(policy.config, "type", "")
+    name = str(name).lower()
+    if name in KINDS:
+        return name
+    raise EqrlError("--sampler", f"LeRobot policy type {name!r} has no adapter; supported: {', '.join(KINDS)}")
+
+
+class LeRobotChunkSampler(FrozenSampler):
+    """A LeRobot pi0 / pi05 / SmolVLA / DDIM-diffusion policy seen as F(o, w, K)."""
+
+    def __init__(self, policy, state_key: str = "observation.state", latent: str = "tiled",
+                 extra_inputs: Callable[[torch.Tensor], dict] | None = None,
+                 postprocess: Callable[[torch.Tensor], torch.Tensor] | None = None, device: str = "cpu",
+                 sampler_id: str = ""):
+        super().__init__()
+        self.kind = policy_kind(policy)
+        cfg = policy.config
+        if self.kind == "diffusion" and str(cfg.noise_scheduler_type).upper() != "DDIM":
+            raise EqrlError("--sampler", f"diffusion policy uses {cfg.noise_scheduler_type}: DDPM adds fresh noise at "
+                                         "every step, so the chunk is not deterministic given w; use a DDIM policy")
+        if latent not in ("tiled", "full"):
+            raise EqrlError("--latent", f"{latent!r}; expected tiled or full")
+        self.policy = policy.to(device).eval()
+        self.device = torch.device(device)
+        self.state_key = state_key
+        self.latent = latent
+        self.extra_inputs = extra_inputs
+        self.postprocess = postprocess
+        self.action_dim = int(cfg.output_features["action"].shape[0])
+        self.state_dim = int(cfg.input_features[state_key].shape[0])
+        env = cfg.input_features.get(ENV_KEY)
+        self.env_dim = int(env.shape[0]) if env is not None else 0
+        self.obs_dim = self.state_dim + self.env_dim  # obs rows are [state, environment_state]
+        if self.kind == "diffusion":
+            self.noise_len, self.noise_width = int(cfg.horizon), self.action_dim
+            self.horizon = int(cfg.n_action_steps)
+        else:
+            self.noise_len, self.noise_width = int(cfg.chunk_size), int(cfg.max_action_dim)
+            self.horizon = int(cfg.chunk_size)
+        self.latent_shape = (self.noise_width,) if latent == "tiled" else (self.noise_len, self.noise_width)
+        self.sampler_id = sampler_id or f"lerobot-{self.kind}"
+
+    def full_noise(self, w: torch.Tensor) -> torch.Tensor:
+        """(B, noise width) tiled to (B, chunk, noise width), or (B, chunk, noise width) as is."""
+        return tile_latent(w, self.noise_len).contiguous() if self.latent == "tiled" else w
+
+    def _batch(self, obs: torch.Tensor) -> dict:
+        parts = {self.state_key: obs[:, : self.state_dim]}
+        if self.env_dim:
+            parts[ENV_KEY] = obs[:, self.state_dim:]
+        if self.kind == "diffusion":
+            n = int(self.policy.config.n_obs_steps)
+            batch = {k: v[:, None].expand(-1, n, -1) for k, v in parts.items()}
+        else:
+            batch = parts
+        if self.extra_inputs is not None:
+            batch.update(self.extra_inputs(obs))
+        return batch
+
+    def _generate(self, obs: torch.Tensor, w: torch.Tensor, k: int) -> torch.Tensor:
+        noise = self.full_noise(w)
+        batch = self._batch(obs)
+        if self.kind in ("pi0", "pi05"):
+            out = self.policy.predict_action_chunk(batch, noise=noise, num_steps=k)
+        elif self.kind == "smolvla":
+            self.policy.config.num_steps = k
+            out = self.policy.predict_action_chunk(batch, noise=noise)
+        else:
+            self.policy.diffusion.num_inference_steps = k
+            self.policy.reset()  # empty the select_action queues: predict from this batch alone
+            out = self.policy.predict_action_chunk(batch, noise=noise)
+        out = out[:, : self.horizon, : self.action_dim]
+        return self.postprocess(out) if self.postprocess is not None else out
+
+
+def load_lerobot_sampler(path: Path, device: str = "cpu", latent: str = "tiled") -> LeRobotChunkSampler:
+    """Load a LeRobot policy saved with ``save_pretrained`` from a local folder (no hub access)."""
+    path = Path(path)
+    if not (path / "config.json").is_file():
+        raise EqrlError(path, "not a sampler checkpoint: config.json is missing")
+    try:
+        from lerobot.configs.policies import PreTrainedConfig
+        from lerobot.policies.factory import get_policy_class
+
+        cfg = PreTrainedConfig.from_pretrained(path, local_files_only=True)
+        policy = get_policy_class(cfg.type).from_pretrained(path, config=cfg, local_files_only=True)
+    except EqrlError:
+        raise
+    except Exception as e:  # noqa: BLE001 - LeRobot raises many types for an unusable folder
+        raise EqrlError(path, f"could not load a LeRobot policy ({type(e).__name__}: {str(e).splitlines()[0][:160]})") from None
+    return LeRobotChunkSampler(policy, latent=latent, device=device, sampler_id=f"lerobot-{cfg.type}:{path.name}")
