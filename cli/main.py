@@ -10,6 +10,7 @@ from .record import record_cmd
 from .score import score_cmd
 from .train_base import train_base_cmd
 from .train_offline import train_offline_cmd
+from .viz import viz_app
 
 app = typer.Typer(add_completion=False, no_args_is_help=True, pretty_exceptions_enable=False,
                   help="EQRL offline: score, steer and schedule frozen flow-matching action policies.")
@@ -19,6 +20,7 @@ app.command("train-base")(train_base_cmd)
 app.command("eval")(eval_cmd)
 app.command("score")(score_cmd)
 app.command("train-offline")(train_offline_cmd)
+app.add_typer(viz_app, name="viz")
 
 if __name__ == "__main__":
     app()

@@ -25,10 +25,11 @@ def score_cmd(
     device: str = typer.Option("cpu", "--device"),
     report: bool = typer.Option(False, "--report", help="also write reports/scores-<dataset>.md"),
     report_dir: Path = typer.Option(Path("reports"), "--report-dir"),
+    fidelity: Path = typer.Option(None, "--fidelity", help="base-schedule.json: also write proxy-fidelity.md/.json"),
 ) -> None:
     """Generate chunks at every (K, C) and score them against the expert's actions."""
     from eqrl_offline.data import Store
-    from eqrl_offline.proxy.score import ScoreConfig, parse_grid
+    from eqrl_offline.proxy.score import ScoreConfig, parse_grid, validate_inputs
     from eqrl_offline.proxy.score import score as run_score
     from eqrl_offline.sampler import load_sampler
 
@@ -36,6 +37,7 @@ def score_cmd(
     smp = load_sampler(sampler, device=device)
     cfg = ScoreConfig(ks=parse_grid(k, "--k"), cs=parse_grid(c, "--c"), seeds=seeds, stride=stride, latent=latent,
                       batch=batch, discrete_dims=tuple(int(d) for d in discrete.split(",") if d), seed=seed)
+    validate_inputs(st, smp, cfg)
     with progress() as bar:
         job = bar.add_task("score", total=None, info="")
         meta = run_score(st, smp, out_path, cfg, on_block=lambda d, n: bar.update(job, completed=d, total=n, info="states"))
@@ -44,5 +46,11 @@ def score_cmd(
     if report:
         from eqrl_offline.report.scores_report import scores_report
 
-        path = scores_report(out_path, st, report_dir)
+        path = scores_report(out_path, st, report_dir, sampler=smp)
         out.print(f"report -> {path}")
+    if fidelity is not None:
+        from eqrl_offline.proxy.fidelity import write_fidelity_report
+
+        doc = write_fidelity_report(out_path, fidelity, report_dir)
+        ranked = ", ".join(f"{k} {v:+.2f}" for k, v in sorted(doc["variants"].items(), key=lambda kv: -kv[1]))
+        out.print(f"proxy fidelity (Spearman vs closed-loop success): {ranked}; default {doc['default']}")

@@ -71,6 +71,7 @@ class EQRLConfig:
     # offline proxy reward
     proxy_reward_scale: float = 1.0
     proxy_success_threshold: float = 0.5
+    proxy_drift_weight: float = 0.0  # β_drift of the proxy reward (set from the fidelity report's default)
     # loop
     train_steps: int = 500_000
     grad_steps_per_collection: int = 20

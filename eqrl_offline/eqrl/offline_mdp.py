@@ -18,7 +18,13 @@ from eqrl_offline.eqrl.agent import EQRLAgent
 from eqrl_offline.eqrl.budget import budget_rewards, episode_nfe
 from eqrl_offline.eqrl.config import EQRLConfig
 from eqrl_offline.eqrl.replay import Replay
-from eqrl_offline.proxy.metrics import ProxyConfig, episode_success_proxy, per_step_error, query_reward
+from eqrl_offline.proxy.metrics import (
+    ProxyConfig,
+    drift_after_prefix,
+    episode_success_proxy,
+    per_step_error,
+    query_reward,
+)
 
 
 @dataclass
@@ -50,18 +56,20 @@ class OfflineMDP:
         self.bounds = list(zip(ep["from_row"].to_list(), ep["to_row"].to_list(), strict=True))
         self.std = store.stats("action")["std"].clip(1e-6)
         self.continuous = np.arange(store.action_dim)
-        self.proxy = ProxyConfig(cfg.proxy_reward_scale, cfg.proxy_success_threshold)
+        self.proxy = ProxyConfig(cfg.proxy_reward_scale, cfg.proxy_success_threshold, cfg.proxy_drift_weight)
         self.slots = [self._new_slot() for _ in range(parallel)]
 
     def _new_slot(self) -> Slot:
         a, b = self.bounds[int(self.rng.integers(len(self.bounds)))]
         return Slot(a, b, a)
 
-    def executed_error(self, chunk: np.ndarray, t: int, end: int, c: int) -> tuple[int, float]:
-        """L = min(C, frames left) and Σ_{h<L} e_h of the chunk against the expert's actions t..t+L−1."""
+    def executed_error(self, chunk: np.ndarray, t: int, end: int, c: int) -> tuple[int, float, float]:
+        """L = min(C, frames left), Σ_{h<L} e_h and drift_L of the chunk against the expert's actions t..t+L−1."""
         length = int(min(c, end - t))
-        err = per_step_error(chunk[None, :length], self.actions[None, t:t + length], self.std, self.continuous)
-        return length, float(err.sum())
+        pred, expert = chunk[None, :length], self.actions[None, t:t + length]
+        err = per_step_error(pred, expert, self.std, self.continuous)
+        drift = drift_after_prefix(pred, expert, np.ones((1, length), bool), self.std, self.continuous, [length])
+        return length, float(err.sum()), float(drift[0, 0])
 
     def step(self, agent: EQRLAgent, replay: Replay, progress: float) -> list[EpisodeStats]:
         """One query in every slot; finished episodes are rewarded, pushed to the replay and replaced."""
@@ -76,10 +84,10 @@ class OfflineMDP:
         finished = []
         for i, slot in enumerate(self.slots):
             c = int(min(d.C[i], self.sampler.horizon))
-            length, err = self.executed_error(chunks[i], slot.t, slot.end, c)
+            length, err, drift = self.executed_error(chunks[i], slot.t, slot.end, c)
             nxt = slot.t + length
             done = nxt >= slot.end
-            slot.pending.append({"obs": obs[i], "u": d.u[i].numpy(), "r": float(query_reward(err, self.sampler.horizon, self.proxy)),
+            slot.pending.append({"obs": obs[i], "u": d.u[i].numpy(), "r": float(query_reward(err, self.sampler.horizon, self.proxy, drift)),
                                  "next_obs": self.states[min(nxt, slot.end - 1)], "L": length, "done": float(done),
                                  "K": int(k[i]), "C": c, "err": err})
             slot.t = nxt

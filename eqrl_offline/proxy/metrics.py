@@ -11,8 +11,10 @@ and discrete dimensions D_d (a gripper, say) are scored separately.
     discrete error    for each d ∈ D_d: mismatch_h = 1[sign(Â_{h,d} − θ_d) ≠ sign(A*_{h,d} − θ_d)], θ_d the
                       dimension's midrange; reported as the mean over the prefix.
 
+    drift             drift_C = mean_a (Σ_{h<C, m_h} (Â_{h,a} − A*_{h,a}) / σ_a)²   (open-loop state drift)
+
 Query reward (executed prefix L = min(C, frames left)):
-    R_proxy = −λ_proxy · sum_L / H          (the whole episode's proxy return is −λ/H · Σ_t e_t)
+    R_proxy = −λ_proxy · (sum_L + β_drift · drift_L) / H     (β_drift = 0: the episode's return is −λ/H Σ_t e_t)
 Episode success proxy:
     success_proxy = 1[ (Σ_j sum_{L_j}) / (Σ_j L_j) ≤ θ_succ ]
 """
@@ -30,6 +32,7 @@ class ProxyConfig:
 
     reward_scale: float = 1.0
     success_threshold: float = 0.5
+    drift_weight: float = 0.0
     discrete_dims: tuple[int, ...] = ()
 
 
@@ -46,6 +49,16 @@ def discrete_mismatch(pred: np.ndarray, expert: np.ndarray, mids: np.ndarray, di
     a = pred[..., dims] > mids[dims]
     b = expert[..., dims] > mids[dims]
     return (a != b).mean(axis=-1)
+
+
+def drift_after_prefix(pred: np.ndarray, expert: np.ndarray, mask: np.ndarray, std: np.ndarray,
+                       continuous: np.ndarray, cs: list[int]) -> np.ndarray:
+    """How far the state after executing the prefix open-loop drifts from the expert's, in action units:
+    drift_C = (1/|D_c|) Σ_{a∈D_c} (Σ_{h<C, m_h} (Â_{h,a} − A*_{h,a}) / σ_a)²  (delta-action control integrates
+    the action error into a position error). Returns (B, |cs|)."""
+    z = np.where(mask[..., None], (pred[..., continuous] - expert[..., continuous]) / std[continuous], 0.0)
+    cum = np.cumsum(z, axis=1)[:, np.asarray(cs) - 1]
+    return (cum**2).mean(axis=-1)
 
 
 def prefix_metrics(err: np.ndarray, mask: np.ndarray, cs: list[int]) -> dict[str, np.ndarray]:
@@ -66,9 +79,11 @@ def prefix_metrics(err: np.ndarray, mask: np.ndarray, cs: list[int]) -> dict[str
     return {"mse": mse, "sum": s, "last": np.where(n > 0, last, np.nan), "n_valid": n}
 
 
-def query_reward(sum_err_executed: np.ndarray | float, horizon: int, cfg: ProxyConfig) -> np.ndarray:
-    """R_proxy = −λ_proxy · Σ_{h<L} e_h / H for the executed prefix."""
-    return -cfg.reward_scale * np.asarray(sum_err_executed, dtype=np.float64) / horizon
+def query_reward(sum_err_executed: np.ndarray | float, horizon: int, cfg: ProxyConfig,
+                 drift_executed: np.ndarray | float = 0.0) -> np.ndarray:
+    """R_proxy = −λ_proxy · (Σ_{h<L} e_h + β_drift · drift_L) / H for the executed prefix."""
+    total = np.asarray(sum_err_executed, dtype=np.float64) + cfg.drift_weight * np.asarray(drift_executed, dtype=np.float64)
+    return -cfg.reward_scale * total / horizon
 
 
 def episode_success_proxy(sum_errs: np.ndarray, lengths: np.ndarray, cfg: ProxyConfig) -> bool:

@@ -21,7 +21,7 @@ import pyarrow.parquet as pq
 from eqrl_offline.data.store import Store
 from eqrl_offline.errors import EqrlError
 from eqrl_offline.fsutil import write_json_atomic
-from eqrl_offline.proxy.metrics import discrete_mismatch, per_step_error, prefix_metrics
+from eqrl_offline.proxy.metrics import discrete_mismatch, drift_after_prefix, per_step_error, prefix_metrics
 
 METRIC_DOC = {
     "mse": "mean over valid steps h<C of e_h = mean_a ((pred-expert)/std_a)^2 over continuous dims",
@@ -30,6 +30,7 @@ METRIC_DOC = {
     "n_valid": "valid (in-episode) steps in the prefix",
     "truncated": "the prefix runs past the episode's end (n_valid < C)",
     "disc_mismatch": "mean over valid steps of sign mismatches on discrete dims around their midrange",
+    "drift": "mean_a (sum over valid h<C of (pred-expert)/std_a)^2: open-loop state drift after the prefix",
 }
 
 
@@ -116,7 +117,7 @@ def score_block(sampler, store: Store, rows: np.ndarray, w: np.ndarray, ks: list
     mids = 0.5 * (store.stats("action")["min"] + store.stats("action")["max"])
     flat_w = w.reshape(b * s, *w.shape[2:])
     cols: dict[str, list[np.ndarray]] = {k: [] for k in ("row", "K", "C", "seed", "mse", "sum", "last", "n_valid",
-                                                         "disc_mismatch")}
+                                                         "disc_mismatch", "drift")}
     for k in ks:
         pred = sampler.sample(states, flat_w, k)
         err = per_step_error(pred, win.actions, std, continuous)
@@ -130,6 +131,7 @@ def score_block(sampler, store: Store, rows: np.ndarray, w: np.ndarray, ks: list
         for name in ("mse", "sum", "last", "n_valid"):
             cols[name].append(m[name].reshape(-1))
         cols["disc_mismatch"].append(np.nan_to_num(dm.reshape(-1)))
+        cols["drift"].append(drift_after_prefix(pred, win.actions, win.mask, std, continuous, cs).reshape(-1))
     return {k: np.concatenate(v) for k, v in cols.items()}
 
 
@@ -150,11 +152,12 @@ def _to_table(cols: dict[str, np.ndarray], store: Store) -> pa.Table:
         "n_valid": pa.array(cols["n_valid"], pa.int32()),
         "truncated": pa.array(cols["n_valid"] < cols["C"]),
         "disc_mismatch": pa.array(cols["disc_mismatch"], pa.float32()),
+        "drift": pa.array(cols["drift"], pa.float32()),
     })
 
 
-def score(store: Store, sampler, out: Path, cfg: ScoreConfig, on_block: Callable[[int, int], None] | None = None) -> dict:
-    """Write ``out`` (scores.parquet, streamed in row groups) and ``out``'s ``.meta.json`` twin."""
+def validate_inputs(store: Store, sampler, cfg: ScoreConfig) -> None:
+    """Refuse a bad grid, a sampler of another action/state size, or bad counts, before any work."""
     check_grid(cfg.ks, cfg.cs, sampler.horizon)
     if sampler.action_dim != store.action_dim:
         raise EqrlError("--sampler", f"sampler {sampler.sampler_id} has action dim {sampler.action_dim}, store {store.path} has {store.action_dim}")
@@ -162,9 +165,14 @@ def score(store: Store, sampler, out: Path, cfg: ScoreConfig, on_block: Callable
         raise EqrlError("--sampler", f"sampler {sampler.sampler_id} has state dim {sampler.obs_dim}, store {store.path} has {store.state_dim}")
     if cfg.seeds < 1 or cfg.stride < 1 or cfg.batch < 1:
         raise EqrlError("--seeds/--stride/--batch", "each must be >= 1")
+    if any(d < 0 or d >= store.action_dim for d in cfg.discrete_dims):
+        raise EqrlError("--discrete", f"dims {list(cfg.discrete_dims)} out of range for action dim {store.action_dim}")
+
+
+def score(store: Store, sampler, out: Path, cfg: ScoreConfig, on_block: Callable[[int, int], None] | None = None) -> dict:
+    """Write ``out`` (scores.parquet, streamed in row groups) and ``out``'s ``.meta.json`` twin."""
+    validate_inputs(store, sampler, cfg)
     discrete = np.asarray(sorted(cfg.discrete_dims), dtype=np.int64)
-    if discrete.size and (discrete.max() >= store.action_dim or discrete.min() < 0):
-        raise EqrlError("--discrete", f"dims {discrete.tolist()} out of range for action dim {store.action_dim}")
     continuous = np.asarray([d for d in range(store.action_dim) if d not in set(discrete.tolist())], dtype=np.int64)
     rows = query_rows(store, cfg.stride)
     latents = LatentSource(cfg.latent, sampler, cfg.seed, store.states())

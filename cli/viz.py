@@ -1,0 +1,65 @@
+"""``eqrl viz trajectory SOURCE --episode N``."""
+
+from __future__ import annotations
+
+import tempfile
+from pathlib import Path
+
+import typer
+
+from .common import handles_errors, out
+
+viz_app = typer.Typer(no_args_is_help=True, help="Rerun recordings of per-state schedules.")
+
+
+def _parse_slice(text: str | None) -> slice | None:
+    from eqrl_offline.errors import EqrlError
+
+    if text is None:
+        return None
+    try:
+        a, b = (int(v) for v in text.split(":"))
+    except ValueError:
+        raise EqrlError("--ee-slice", f"{text!r} is not START:STOP, e.g. 0:3") from None
+    if b - a != 3:
+        raise EqrlError("--ee-slice", f"{text!r} selects {b - a} dims; an end-effector position has 3")
+    return slice(a, b)
+
+
+@viz_app.command("trajectory")
+@handles_errors
+def trajectory_cmd(
+    source: Path = typer.Argument(..., help="an eval output dir, a store (with --adaptor/--sampler), or a LeRobot dataset root"),
+    episode: int = typer.Option(0, "--episode", help="episode index"),
+    method: list[str] = typer.Option([], "--method", help="method(s) of an eval dir to show (repeat to compare)"),
+    adaptor: Path = typer.Option(None, "--adaptor", help="adaptor dir, for offline schedules on a store"),
+    sampler: Path = typer.Option(None, "--sampler", help="sampler dir, with --adaptor"),
+    out_file: Path = typer.Option(Path("trajectory.rrd"), "--out", help=".rrd file to write"),
+    ee_slice: str = typer.Option(None, "--ee-slice", help="state dims of the end-effector position, e.g. 0:3"),
+    spawn: bool = typer.Option(False, "--spawn", help="open the Rerun viewer (needs a display)"),
+    serve: bool = typer.Option(False, "--serve", help="serve a web viewer on localhost"),
+) -> None:
+    """Write a Rerun recording of one episode's schedule: K, C, NFE, s(o), actions, 3D path, images."""
+    from eqrl_offline.errors import EqrlError
+    from eqrl_offline.viz.trajectory import (
+        METAWORLD_LAYOUT,
+        trace_from_store,
+        traces_from_dataset,
+        traces_from_eval,
+        write_recording,
+    )
+
+    if not source.exists():
+        raise EqrlError(source, "no such file or directory")
+    if (source / "summary.json").is_file():
+        traces = traces_from_eval(source, episode, method or None)
+    elif (source / "manifest.json").is_file():
+        traces = [trace_from_store(source, episode, adaptor, sampler)]
+    elif (source / "meta" / "info.json").is_file():
+        traces = [traces_from_dataset(source, episode, Path(tempfile.mkdtemp()) / "store")]
+    else:
+        raise EqrlError(source, "not an eval dir (summary.json), a store (manifest.json) or a LeRobot dataset (meta/info.json)")
+    sl = _parse_slice(ee_slice)
+    path = write_recording(traces, out_file, ee_slice=sl or METAWORLD_LAYOUT["ee"], layout=None if sl else METAWORLD_LAYOUT,
+                           spawn=spawn, serve=serve)
+    out.print(f"recording of episode {episode} ({', '.join(t.method for t in traces)}) -> {path}")

@@ -1,0 +1,80 @@
+"""Proxy fidelity: how well per-cell proxy scores rank the fixed (K, C) cells by closed-loop success.
+
+Each variant reduces a scores table to one number per (K, C) cell (lower = better chunks); its fidelity
+is the Spearman rank correlation between −score and the cell's success in ``base-schedule.json``.
+
+    mean_draws_full    mean over states and draws of the whole-chunk mse (C = max of the grid): K only
+    mean_draws         mean over states and draws of the executed-prefix mse at C
+    best_of_draws      mean over states of min over draws of the prefix mse (what steering w can reach)
+    drift              mean over states and draws of mse_C + drift_C / C (open-loop drift after the prefix)
+    best_of_draws_drift  mean over states of min over draws of (mse_C + drift_C / C)
+"""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import numpy as np
+import polars as pl
+from scipy.stats import spearmanr
+
+from eqrl_offline.errors import EqrlError
+from eqrl_offline.fsutil import write_json_atomic, write_text_atomic
+
+VARIANTS = ("mean_draws_full", "mean_draws", "best_of_draws", "drift", "best_of_draws_drift")
+DRIFT_WEIGHT_FOR = {"drift": 1.0, "best_of_draws_drift": 1.0}
+
+
+def cell_scores(scores: pl.DataFrame) -> pl.DataFrame:
+    """One row per (K, C) with every variant's score."""
+    c_max = scores["C"].max()
+    d = scores.with_columns((pl.col("mse") + pl.col("drift") / pl.col("C")).alias("mse_drift"))
+    per_state = d.group_by("row", "K", "C").agg(
+        pl.col("mse").mean().alias("mean_draws"), pl.col("mse").min().alias("best_of_draws"),
+        pl.col("mse_drift").mean().alias("drift"), pl.col("mse_drift").min().alias("best_of_draws_drift"))
+    cells = per_state.group_by("K", "C").agg(pl.col(v).mean() for v in VARIANTS[1:])
+    full = d.filter(pl.col("C") == c_max).group_by("K").agg(pl.col("mse").mean().alias("mean_draws_full"))
+    return cells.join(full, on="K").sort("K", "C")
+
+
+def fidelity(scores: pl.DataFrame, base_schedule: dict) -> dict:
+    cells = cell_scores(scores)
+    succ = pl.DataFrame([{"K": c["K"], "C": c["C"], "success": c["success"]} for c in base_schedule["cells"]],
+                        schema={"K": pl.Int32, "C": pl.Int32, "success": pl.Float64})
+    joined = cells.with_columns(pl.col("K").cast(pl.Int32), pl.col("C").cast(pl.Int32)).join(succ, on=["K", "C"])
+    if joined.height < 3:
+        raise EqrlError("scores", f"only {joined.height} (K, C) cells in common with the fixed-schedule table; "
+                                  "score with --k 1,2,3,5,10,15 --c 5,10,20,40")
+    out = {}
+    for v in VARIANTS:
+        rho = spearmanr(-joined[v].to_numpy(), joined["success"].to_numpy()).statistic
+        out[v] = float(0.0 if np.isnan(rho) else rho)
+    default = max(out, key=out.get)
+    return {"variants": out, "default": default, "cells": joined.to_dicts(),
+            "drift_weight": DRIFT_WEIGHT_FOR.get(default, 0.0)}
+
+
+def write_fidelity_report(scores_path: Path, base_schedule_path: Path, out_dir: Path) -> dict:
+    bp = Path(base_schedule_path)
+    if not bp.is_file():
+        raise EqrlError(bp, "missing; run 'eqrl eval --sim ... --fixed-grid --report-dir reports' first")
+    base = json.loads(bp.read_text())
+    doc = fidelity(pl.read_parquet(scores_path), base)
+    doc["task"] = base.get("task")
+    lines = [f"# Proxy fidelity: {doc['task']}", "",
+             "Spearman rank correlation between each fixed (K, C) cell's proxy score (lower error = better) and that "
+             "cell's closed-loop success in `base-schedule.json`.", "", "| variant | Spearman |", "|---|---|"]
+    for v, r in sorted(doc["variants"].items(), key=lambda kv: -kv[1]):
+        lines.append(f"| {v}{' (default)' if v == doc['default'] else ''} | {r:+.3f} |")
+    lines += ["", "Variants (see `eqrl_offline/proxy/fidelity.py`): whole-chunk mse (K only), executed-prefix mse "
+              "averaged over latent draws, best of draws (min over w, what a steering adaptor can reach), and both "
+              "with the open-loop drift after the prefix added.", "",
+              "Known trap: with noisy, multimodal demonstrations the mean-squared error against the one expert sample "
+              "is lowest for the mode-averaging K = 1–2, while closed loop favours more steps.", "",
+              "| K | C | " + " | ".join(VARIANTS) + " | success |", "|---" * (len(VARIANTS) + 3) + "|"]
+    for c in doc["cells"]:
+        lines.append(f"| {c['K']} | {c['C']} | " + " | ".join(f"{c[v]:.3f}" for v in VARIANTS) + f" | {c['success']:.2f} |")
+    write_text_atomic(Path(out_dir) / "proxy-fidelity.md", "\n".join(lines) + "\n")
+    write_json_atomic(Path(out_dir) / "proxy-fidelity.json", {k: doc[k] for k in ("task", "variants", "default", "drift_weight")})
+    return doc

@@ -1,0 +1,217 @@
+"""``eqrl viz trajectory``: per-state schedules in Rerun (paper Figures 1 and 5).
+
+Timelines ``frame`` (sequence) and ``time`` (duration, frame / fps). Under one root per method:
+    schedule/{K, C, nfe_running, s, q_std, success}   scalars
+    queries                                            text log "(K, C, L)" at every query t_j
+    actions/{executed, expert}/dim{i}                  scalars;  plan/dim{i} each query's planned chunk
+    world/{ee_path, ee, object, goal}                  3D, the path coloured by difficulty s(o)
+    camera/<name>                                      images when the dataset has them
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+import polars as pl
+
+from eqrl_offline.errors import EqrlError
+
+METAWORLD_LAYOUT = {"ee": slice(0, 3), "object": slice(4, 7), "goal": slice(36, 39)}
+
+
+@dataclass
+class Trace:
+    """One episode of one method, as viz needs it (from an eval log, a store + adaptor, or a dataset)."""
+
+    method: str
+    fps: float
+    states: np.ndarray  # (T, S)
+    actions: np.ndarray  # (T, A) executed
+    expert: np.ndarray | None = None  # (T, A)
+    success: np.ndarray | None = None  # (T,)
+    queries: list[dict] = field(default_factory=list)  # t, K, C, L, s, q_std, plan (H, A)
+    images: dict[str, list] = field(default_factory=dict)  # camera -> list of HxWx3 arrays per frame
+
+
+def colour(s: float) -> list[int]:
+    """s ∈ [−1, 1] -> blue (easy) .. red (hard)."""
+    u = (float(np.clip(s, -1, 1)) + 1) / 2
+    return [int(255 * u), 60, int(255 * (1 - u))]
+
+
+def difficulty_per_frame(trace: Trace) -> np.ndarray:
+    s = np.zeros(len(trace.states))
+    for q in trace.queries:
+        s[q["t"]:q["t"] + max(q["L"], 1)] = q["s"]
+    return s
+
+
+def blueprint(roots: list[str]):
+    import rerun.blueprint as rrb
+
+    cols = []
+    for r in roots:
+        cols.append(rrb.Vertical(
+            rrb.TimeSeriesView(origin=f"{r}/schedule", name=f"{r}: schedule"),
+            rrb.TimeSeriesView(origin=f"{r}/actions", name=f"{r}: actions"),
+            rrb.TextLogView(origin=f"{r}/queries", name=f"{r}: queries"),
+        ))
+    cols.append(rrb.Vertical(rrb.Spatial3DView(origin="/", contents=[f"{r}/world/**" for r in roots], name="3D"),
+                             rrb.Spatial2DView(origin=f"{roots[0]}/camera", name="camera")))
+    return rrb.Blueprint(rrb.Horizontal(*cols), collapse_panels=True)
+
+
+def log_trace(rec, trace: Trace, root: str, ee_slice: slice | None, layout: dict | None) -> None:
+    import rerun as rr
+
+    T = len(trace.states)
+    s_frame = difficulty_per_frame(trace)
+    q_at = {q["t"]: q for q in trace.queries}
+    sum_k = sum_c = 0
+    for t in range(T):
+        rr.set_time("frame", sequence=t, recording=rec)
+        rr.set_time("time", duration=t / trace.fps, recording=rec)
+        if t in q_at:
+            q = q_at[t]
+            sum_k += q["K"]
+            sum_c += q["C"]
+            rr.log(f"{root}/schedule/K", rr.Scalars(q["K"]), recording=rec)
+            rr.log(f"{root}/schedule/C", rr.Scalars(q["C"]), recording=rec)
+            rr.log(f"{root}/schedule/s", rr.Scalars(q["s"]), recording=rec)
+            rr.log(f"{root}/schedule/q_std", rr.Scalars(q["q_std"]), recording=rec)
+            rr.log(f"{root}/schedule/nfe_running", rr.Scalars(sum_k / max(sum_c, 1)), recording=rec)
+            rr.log(f"{root}/queries", rr.TextLog(f"t={t} K={q['K']} C={q['C']} L={q['L']}"), recording=rec)
+            plan = np.asarray(q["plan"]).reshape(-1, trace.actions.shape[1])[: max(q["C"], 1)]
+            for i in range(plan.shape[1]):
+                pts = np.stack([t + np.arange(len(plan)), plan[:, i]], -1)
+                rr.log(f"{root}/plan/dim{i}", rr.LineStrips2D([pts], colors=[colour(q["s"])]), recording=rec)
+        for i, v in enumerate(trace.actions[t]):
+            rr.log(f"{root}/actions/executed/dim{i}", rr.Scalars(float(v)), recording=rec)
+        if trace.expert is not None:
+            for i, v in enumerate(trace.expert[t]):
+                rr.log(f"{root}/actions/expert/dim{i}", rr.Scalars(float(v)), recording=rec)
+        if trace.success is not None:
+            rr.log(f"{root}/schedule/success", rr.Scalars(float(trace.success[t])), recording=rec)
+        if ee_slice is not None:
+            rr.log(f"{root}/world/ee", rr.Points3D([trace.states[t, ee_slice]], colors=[colour(s_frame[t])], radii=0.01), recording=rec)
+            for name, sl in (layout or {}).items():
+                if name != "ee" and trace.states.shape[1] >= sl.stop:
+                    rr.log(f"{root}/world/{name}", rr.Points3D([trace.states[t, sl]], radii=0.015), recording=rec)
+        for cam, frames in trace.images.items():
+            if t < len(frames):
+                rr.log(f"{root}/camera/{cam}", rr.Image(frames[t]), recording=rec)
+    if ee_slice is not None and T > 1:
+        path = trace.states[:, ee_slice]
+        segs = [path[i:i + 2] for i in range(T - 1)]
+        rr.log(f"{root}/world/ee_path", rr.LineStrips3D(segs, colors=[colour(s) for s in s_frame[:-1]]), static=True,
+               recording=rec)
+
+
+def write_recording(traces: list[Trace], out: Path, ee_slice: slice | None = METAWORLD_LAYOUT["ee"],
+                    layout: dict | None = METAWORLD_LAYOUT, spawn: bool = False, serve: bool = False) -> Path:
+    """Log each trace under its own root (a comparison sits one above the other) and save ``out`` (.rrd)."""
+    import rerun as rr
+
+    if not traces:
+        raise EqrlError("--method", "nothing to record")
+    rec = rr.RecordingStream("eqrl-viz")
+    roots = [t.method.replace(":", "_").replace(",", "_") for t in traces]
+    for trace, root in zip(traces, roots, strict=True):
+        sl = ee_slice if ee_slice is not None and trace.states.shape[1] >= ee_slice.stop else None
+        log_trace(rec, trace, root, sl, layout)
+    out = Path(out)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    tmp = out.with_name(f".{out.name}.tmp")
+    rec.save(tmp, default_blueprint=blueprint(roots))
+    rec.flush()
+    tmp.replace(out)
+    if spawn:
+        rec.spawn(default_blueprint=blueprint(roots))
+    if serve:
+        rec.serve_grpc()
+    return out
+
+
+# ---- sources -----------------------------------------------------------------------------------------
+def traces_from_eval(path: Path, episode: int, methods: list[str] | None) -> list[Trace]:
+    from eqrl_offline.sim.eval_io import read_eval_log
+    from eqrl_offline.sim.metaworld_env import CONTROL_HZ
+
+    summary, queries, steps = read_eval_log(path)
+    names = methods or list(summary["methods"])
+    out = []
+    for m in names:
+        if m not in summary["methods"]:
+            raise EqrlError("--method", f"method {m!r} not in {path}; it has {', '.join(summary['methods'])}")
+        st = steps.filter((pl.col("method") == m) & (pl.col("episode") == episode)).sort("t")
+        q = queries.filter((pl.col("method") == m) & (pl.col("episode") == episode)).sort("t")
+        if st.height == 0:
+            raise EqrlError("--episode", f"episode {episode} of {m!r} has no step log in {path} (was it run with --no-steps?)")
+        out.append(Trace(method=m, fps=CONTROL_HZ, states=np.array(st["obs"].to_list(), np.float32),
+                         actions=np.array(st["action"].to_list(), np.float32),
+                         success=st["success"].cast(pl.Float64).to_numpy(), queries=q.to_dicts()))
+    return out
+
+
+def trace_from_store(store_path: Path, episode: int, adaptor: Path | None, sampler_path: Path | None) -> Trace:
+    """The adaptor's choices along an expert episode (no sim): replay the expert frames, query at t_j, jump by L."""
+    from eqrl_offline.data.store import Store
+
+    store = Store(store_path)
+    rows = store.episode_rows(episode)
+    states, expert = store.states()[rows.start:rows.stop], store.actions()[rows.start:rows.stop]
+    images = _store_images(store, rows)
+    if adaptor is None:
+        return Trace("dataset", store.fps, states, expert, expert=expert, images=images)
+    if sampler_path is None:
+        raise EqrlError("--sampler", "offline schedules need --sampler DIR beside --adaptor DIR")
+    from eqrl_offline.eqrl.policy_io import load_adaptor_scheduler
+    from eqrl_offline.sampler import load_sampler
+
+    sampler = load_sampler(sampler_path)
+    sched = load_adaptor_scheduler(adaptor, sampler, name=Path(adaptor).name)
+    executed = np.zeros_like(expert)
+    queries, t = [], 0
+    rng = np.random.default_rng(0)
+    while t < len(states):
+        d = sched.decide(states[t:t + 1], rng)
+        plan = sampler.sample(states[t:t + 1], d.w, int(d.K[0]))[0]
+        length = int(min(d.C[0], len(states) - t, sampler.horizon))
+        executed[t:t + length] = plan[:length]
+        queries.append({"t": t, "K": int(d.K[0]), "C": int(d.C[0]), "L": length, "s": float(d.s[0]),
+                        "q_std": float(d.q_std[0]), "plan": plan})
+        t += length
+    return Trace(Path(adaptor).name, store.fps, states, executed, expert=expert, queries=queries, images=images)
+
+
+def _store_images(store, rows: range) -> dict[str, list]:
+    """Decode embedded image columns of the source dataset for these rows, when the dataset has them."""
+    import io
+
+    import pyarrow.parquet as pq
+    from PIL import Image
+
+    src = Path(store.manifest["source"])
+    keys = [k for k in store.manifest.get("images", []) if store.manifest["source_features"][k]["dtype"] == "image"]
+    if not keys or not src.is_dir():
+        return {}
+    ep = int(store.frames["episode_index"][rows.start])
+    out: dict[str, list] = {k.split(".")[-1]: [] for k in keys}
+    for f in sorted((src / "data").glob("chunk-*/*.parquet")):
+        t = pq.read_table(f, columns=["episode_index", "frame_index", *keys])
+        df = pl.from_arrow(t.select(["episode_index", "frame_index"]))
+        idx = np.flatnonzero(df["episode_index"].to_numpy() == ep)
+        for k in keys:
+            col = t.column(k).to_pylist()
+            for i in idx:
+                out[k.split(".")[-1]].append(np.asarray(Image.open(io.BytesIO(col[i]["bytes"])).convert("RGB")))
+    return out
+
+
+def traces_from_dataset(root: Path, episode: int, tmp_store: Path) -> Trace:
+    from eqrl_offline.data.store import ingest
+
+    ingest(root, tmp_store, force=True)
+    return trace_from_store(tmp_store, episode, None, None)
