@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import os
+import sys
 from pathlib import Path
 
 import typer
@@ -48,7 +50,11 @@ def eval_cmd(
         job = bar.add_task("eval", total=total, info="")
         done = {"n": 0, "ok": 0}
 
+        lines = os.environ.get("EQRL_PROGRESS_LINES") == "1"
+
         def on_done(name, r):
+            if lines:
+                print(f"done {name} {r.episode} {int(r.success)}", file=sys.stderr, flush=True)
             done["n"] += 1
             done["ok"] += int(r.success)
             bar.update(job, completed=done["n"], info=f"{name} | success so far {done['ok']}/{done['n']}")

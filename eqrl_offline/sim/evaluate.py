@@ -165,7 +165,9 @@ def run_job(job: EvalJob, on_done: Callable[[str, EpisodeResult], None] | None =
 
 
 def _worker(job: EvalJob, queue) -> None:
-    from eqrl_offline.sim.rollout import EpisodeResult  # noqa: F401
+    import signal
+
+    signal.signal(signal.SIGINT, signal.SIG_IGN)  # the parent handles Ctrl-C and ends the workers
 
     def on_done(name, r):
         queue.put(("done", name, r))

@@ -1,0 +1,200 @@
+"""The elastic rollout loop and eval: C actions executed, L at episode end, NFE sums, failures, SIGINT."""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+import torch
+
+from eqrl_offline.errors import EqrlError
+from eqrl_offline.sampler.flow import FlowConfig, Normalizer, VelocityNet, load_flow_sampler, save_checkpoint
+from eqrl_offline.sampler.interface import FrozenSampler
+from eqrl_offline.sim.evaluate import parse_method, summarize, wilson_interval
+from eqrl_offline.sim.rollout import FixedSchedule, QueryDecision, run_episodes
+
+
+class CountingSampler(FrozenSampler):
+    """Chunk step h of a query holds the action [query number, h] so the env can see what was executed."""
+
+    def __init__(self, horizon=10):
+        super().__init__()
+        self.horizon, self.action_dim, self.obs_dim, self.latent_shape = horizon, 2, 2, (2,)
+        self.sampler_id, self.device = "counting", torch.device("cpu")
+
+    def _generate(self, obs, w, k):
+        h = torch.arange(self.horizon, dtype=torch.float32)
+        return torch.stack([obs[:, :1].expand(-1, self.horizon), h.expand(obs.shape[0], -1)], -1)
+
+
+class LineEnv:
+    """obs = [queries so far (set by the test's scheduler), t]; succeeds at step ``succeed_at``; may fail."""
+
+    def __init__(self, length=23, succeed_at=None, raise_at=None, nan_at=None):
+        self.length, self.succeed_at, self.raise_at, self.nan_at = length, succeed_at, raise_at, nan_at
+        self.t = 0
+        self.executed = []
+
+    def reset_to(self, seed):
+        self.t = 0
+        self.executed = []
+        return np.array([0.0, 0.0])
+
+    def step(self, action):
+        if self.raise_at is not None and self.t == self.raise_at:
+            raise RuntimeError("simulator exploded")
+        self.executed.append(np.asarray(action).copy())
+        self.t += 1
+        obs = np.array([0.0, float(self.t)]) if self.t != self.nan_at else np.array([np.nan, 0.0])
+        success = self.succeed_at is not None and self.t >= self.succeed_at
+        return obs, 0.0, False, self.t >= self.length, {"success": float(success)}
+
+    def close(self):
+        pass
+
+
+class Alternating:
+    """K alternates 2, 3; C alternates 4, 7."""
+
+    name = "alt"
+
+    def __init__(self):
+        self.n = 0
+
+    def decide(self, obs, rng):
+        b = len(obs)
+        k = np.array([2 + (self.n + i) % 2 for i in range(b)])
+        c = np.array([4 + 3 * ((self.n + i) % 2) for i in range(b)])
+        self.n += b
+        return QueryDecision(w=np.zeros((b, 2), np.float32), K=k, C=c, s=np.zeros(b), q_std=np.zeros(b))
+
+
+def _run(env, sched, sampler=None, max_steps=100):
+    sampler = sampler or CountingSampler()
+    return run_episodes(lambda: env, lambda e, s: e.reset_to(s), sampler, sched, [(0, 1)], max_steps, batch_envs=1)[0], sampler
+
+
+def test_elastic_loop_executes_c_actions_and_l_at_episode_end():
+    env = LineEnv(length=23)
+    r, smp = _run(env, Alternating())
+    cs = [q["C"] for q in r.queries]
+    ls = [q["L"] for q in r.queries]
+    assert cs == [4, 7, 4, 7, 4] and ls == [4, 7, 4, 7, 1]  # 4+7+4+7 = 22, one step left at the end
+    assert [q["t"] for q in r.queries] == [0, 4, 11, 15, 22]
+    assert r.length == 23 == sum(ls)
+    # within a query the env executed chunk steps h = 0..L-1 in order
+    hs = [int(a[1]) for a in env.executed]
+    assert hs == [h for length in ls for h in range(length)]
+    assert r.sum_k == 2 + 3 + 2 + 3 + 2 and r.sum_c == sum(cs)
+    assert smp.nfe == r.sum_k
+
+
+def test_success_ends_the_episode_and_counts():
+    r, _ = _run(LineEnv(length=50, succeed_at=9), Alternating())
+    assert r.success and r.length == 9 and r.queries[-1]["L"] == 5
+
+
+@pytest.mark.parametrize("env,reason", [(LineEnv(raise_at=6), "step 6 raised RuntimeError: simulator exploded"),
+                                        (LineEnv(nan_at=3), "step 2 returned a non-finite observation")])
+def test_failing_env_is_a_failed_episode_with_the_reason(env, reason):
+    r, _ = _run(env, Alternating())
+    assert not r.success and r.failure == reason
+    s = summarize([r, _run(LineEnv(succeed_at=5), Alternating())[0]], fps=10.0)
+    assert s["success"] == 0.5 and s["failures"] == {0: reason}
+
+
+def test_fixed_schedule_rel_nfe_and_wilson():
+    class Z:
+        latent_shape = (2,)
+
+        def zero_latent(self, b):
+            return np.zeros((b, 2), np.float32)
+
+    r, _ = _run(LineEnv(length=30), FixedSchedule(5, 10, "zero", sampler=Z()))
+    s = summarize([r], fps=10.0)
+    assert s["rel_nfe"] == 0.5 and s["mean_K"] == 5 and s["mean_C"] == 10
+    assert s["time_s"] == pytest.approx(30 / 10 + sum(q["latency_s"] for q in r.queries))
+    lo, hi = wilson_interval(8, 10)
+    assert lo == pytest.approx(0.4902, abs=1e-3) and hi == pytest.approx(0.9433, abs=1e-3)
+
+
+def test_method_parsing():
+    assert parse_method("fixed:3,10").K == 3 and parse_method("base").C == 20 and parse_method("base-zero").latent == "zero"
+    with pytest.raises(EqrlError, match="fixed:K,C"):
+        parse_method("fixed:3")
+    with pytest.raises(EqrlError, match="does not exist"):
+        parse_method("eqrl=/no/such/dir")
+
+
+@pytest.fixture(scope="module")
+def mw_sampler(tmp_path_factory):
+    d = tmp_path_factory.mktemp("mwsmp")
+    cfg = FlowConfig(obs_dim=39, action_dim=4, horizon=16, latent="full", hidden=32, layers=1)
+    torch.manual_seed(0)
+    save_checkpoint(d, cfg, VelocityNet(cfg), Normalizer.from_stats({"mean": [0.0] * 39, "std": [1.0] * 39},
+                                                                    {"mean": [0.0] * 4, "std": [0.5] * 4}))
+    return d
+
+
+def test_eval_cli_on_metaworld_writes_the_log(mw_sampler, tmp_path):
+    from typer.testing import CliRunner
+
+    from eqrl_cli.main import app
+
+    r = CliRunner().invoke(app, ["eval", "--sim", "metaworld:peg-insert-side", "--sampler", str(mw_sampler), "--out",
+                                 str(tmp_path / "ev"), "--method", "fixed:2,8", "--method", "base-zero", "--episodes", "2",
+                                 "--max-steps", "40", "--report-dir", str(tmp_path / "rep"), "--reference", "base-zero"])
+    assert r.exit_code == 0, r.output
+    summary = json.loads((tmp_path / "ev" / "summary.json").read_text())
+    assert summary["env_seeds"] == [1_000_000, 1_000_001]
+    m = summary["methods"]["fixed:2,8"]
+    assert m["episodes"] == 2 and m["rel_nfe"] == 0.25 and m["mean_length"] == 40
+    import polars as pl
+
+    q = pl.read_parquet(tmp_path / "ev" / "queries.parquet").filter(pl.col("method") == "fixed:2,8")
+    assert q["L"].sum() == 80 and set(q["K"].to_list()) == {2}
+    assert (tmp_path / "rep" / "eval-peg-insert-side.md").is_file()
+    doc = json.loads((tmp_path / "rep" / "eval-peg-insert-side.json").read_text())
+    assert set(doc["methods"]) == {"fixed:2,8", "base-zero"} and len(doc["methods"]["base-zero"]["ci"]) == 2
+
+
+def test_adaptor_for_another_sampler_is_refused_by_name(mw_sampler, tmp_path):
+    from eqrl_offline.eqrl.agent import EQRLAgent
+    from eqrl_offline.eqrl.config import build_config
+    from eqrl_offline.eqrl.policy_io import load_agent, save_adaptor
+
+    smp = load_flow_sampler(mw_sampler)
+    agent = EQRLAgent(build_config("metaworld", overrides=["hidden=16", "num_qs=2"]), 39, 64, np.zeros(39), np.ones(39))
+    save_adaptor(tmp_path, agent, {"sampler_id": "someone-else", "latent_shape": [16, 4], "obs_dim": 39})
+    with pytest.raises(EqrlError, match=f"trained for sampler someone-else, not {smp.sampler_id}"):
+        load_agent(tmp_path, smp)
+    save_adaptor(tmp_path, agent, {"sampler_id": smp.sampler_id, "latent_shape": [16, 4], "obs_dim": 38})
+    with pytest.raises(EqrlError, match="observation size 38 does not match the sampler's 39"):
+        load_agent(tmp_path, smp)
+
+
+def test_sigint_writes_everything_finished_so_far(mw_sampler, tmp_path):
+    env = {**os.environ, "EQRL_PROGRESS_LINES": "1", "HF_HUB_OFFLINE": "1"}
+    cmd = [str(Path(sys.executable).with_name("eqrl")), "eval", "--sim", "metaworld:peg-insert-side", "--sampler",
+           str(mw_sampler), "--out", str(tmp_path / "ev"), "--method", "fixed:1,16", "--episodes", "200",
+           "--batch-envs", "1", "--max-steps", "30"]
+    p = subprocess.Popen(cmd, stderr=subprocess.PIPE, stdout=subprocess.PIPE, text=True, env=env)
+    done = 0
+    t0 = time.time()
+    while done < 3 and time.time() - t0 < 120:
+        line = p.stderr.readline()
+        done += line.startswith("done ")
+    p.send_signal(signal.SIGINT)
+    out, _ = p.communicate(timeout=60)
+    assert p.returncode == 0, out
+    summary = json.loads((tmp_path / "ev" / "summary.json").read_text())
+    assert summary["info"]["interrupted"] is True
+    n = summary["methods"]["fixed:1,16"]["episodes"]
+    assert 3 <= n < 200
