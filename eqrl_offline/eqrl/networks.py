@@ -78,11 +78,15 @@ class EnsembleLinear(nn.Module):
 
 
 class CriticEnsemble(nn.Module):
-    """{Q^(i)(o, ũ)}_{i=1..M}, ũ = [w/m, K̄, C̄]; vectorized over members (stacked weights, no Python loop)."""
+    """{Q^(i)(o, ũ)}_{i=1..M}, ũ = [w/m, K̄, C̄]; vectorized over members (stacked weights, no Python loop).
+
+    The first layer sees the same input in every member, so it runs as ONE matmul against the members'
+    weights laid side by side; the later layers are one batched matmul each."""
 
     def __init__(self, obs_dim: int, u_dim: int, hidden: int, members: int):
         super().__init__()
         self.members = members
+        self.hidden = hidden
         self.l1 = EnsembleLinear(members, obs_dim + u_dim, hidden)
         self.l2 = EnsembleLinear(members, hidden, hidden)
         self.l3 = EnsembleLinear(members, hidden, 1)
@@ -91,8 +95,11 @@ class CriticEnsemble(nn.Module):
 
     def forward(self, obs_n: torch.Tensor, u: torch.Tensor) -> torch.Tensor:
         """(B, obs), (B, u) -> (M, B) Q-values."""
-        x = torch.cat([obs_n, u], dim=-1).unsqueeze(0).expand(self.members, -1, -1)
-        h = torch.nn.functional.silu(self.norm1(self.l1(x)))
+        x = torch.cat([obs_n, u], dim=-1)
+        m, d_in, hid = self.l1.weight.shape
+        w1 = self.l1.weight.permute(1, 0, 2).reshape(d_in, m * hid)
+        h = (x @ w1).reshape(x.shape[0], m, hid).transpose(0, 1) + self.l1.bias
+        h = torch.nn.functional.silu(self.norm1(h))
         h = torch.nn.functional.silu(self.norm2(self.l2(h)))
         return self.l3(h).squeeze(-1)
 

@@ -1,0 +1,205 @@
+"""Benchmarks behind ``make bench``: every figure measured in one run, written to reports/*.md + .json.
+
+    python -m eqrl_offline.report.bench ingest|sampler|score|train|eval [--quick]
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from eqrl_offline.fsutil import write_json_atomic, write_text_atomic
+
+REPORTS = Path("reports")
+DATASET = Path("datasets/peg-insert-side-v3")
+BASE = Path("models/peg-insert-side-v3-base")
+
+
+def _write(name: str, doc: dict, lines: list[str]) -> None:
+    REPORTS.mkdir(exist_ok=True)
+    write_json_atomic(REPORTS / f"{name}.json", doc)
+    write_text_atomic(REPORTS / f"{name}.md", "\n".join(lines) + "\n")
+    print(f"reports/{name}.md: " + ", ".join(f"{k}={v:.4g}" if isinstance(v, float) else f"{k}={v}" for k, v in doc.items()
+                                             if not isinstance(v, dict | list)))
+
+
+def bench_ingest(quick: bool) -> None:
+    """Our columnar ingest against iterating the same dataset with LeRobotDataset.__getitem__."""
+    from lerobot.datasets.lerobot_dataset import LeRobotDataset
+
+    from eqrl_offline.data import ingest
+
+    with tempfile.TemporaryDirectory() as tmp:
+        t0 = time.perf_counter()
+        m = ingest(DATASET, Path(tmp) / "store")
+        ours = time.perf_counter() - t0
+    ds = LeRobotDataset("eqrl/peg-insert-side-v3", root=DATASET)
+    n = min(len(ds), 1000 if quick else 4000)
+    t0 = time.perf_counter()
+    for i in range(n):
+        ds[i]
+    theirs = (time.perf_counter() - t0) / n
+    doc = {"frames": m["frames"], "frames_per_s": m["frames"] / ours, "lerobot_frames_per_s": 1.0 / theirs,
+           "ratio": (m["frames"] / ours) * theirs, "lerobot_frames_timed": n}
+    _write("ingest", doc, ["# Ingest throughput", "",
+                           f"Dataset `{DATASET}` ({m['frames']} frames), measured in one run on this machine.", "",
+                           "| reader | frames/s |", "|---|---|",
+                           f"| `eqrl ingest` (pyarrow, whole store written) | {doc['frames_per_s']:.0f} |",
+                           f"| `LeRobotDataset.__getitem__` loop ({n} frames) | {doc['lerobot_frames_per_s']:.0f} |", "",
+                           f"Ratio: **{doc['ratio']:.0f}x**."])
+
+
+def _nfe_rate(sampler, batch: int, k: int, seconds: float) -> float:
+    obs = np.zeros((batch, sampler.obs_dim), np.float32)
+    w = sampler.zero_latent(batch)
+    sampler.sample(obs, w, k)
+    n, t0 = 0, time.perf_counter()
+    while time.perf_counter() - t0 < seconds:
+        sampler.sample(obs, w, k)
+        n += 1
+    return n * batch * k / (time.perf_counter() - t0)
+
+
+def bench_sampler(quick: bool) -> None:
+    from eqrl_offline.sampler import load_sampler
+
+    torch.set_num_threads(int(os.environ.get("EQRL_THREADS", "2")))
+    s = load_sampler(BASE)
+    rates = {b: _nfe_rate(s, b, 10, 1.0 if quick else 3.0) for b in (1, 64, 1024)}
+    doc = {"sampler_id": s.sampler_id, "threads": torch.get_num_threads(),
+           "nfe_per_s": {str(b): r for b, r in rates.items()}, "ms_per_nfe_batch1": 1000 / rates[1]}
+    _write("sampler", doc, ["# Sampler throughput", "", f"Built-in flow sampler `{BASE}` (K = 10), CPU, "
+                            f"{doc['threads']} threads.", "", "| batch | NFE/s | chunks/s at K=10 |", "|---|---|---|",
+                            *[f"| {b} | {r:.0f} | {r / 10:.0f} |" for b, r in rates.items()]])
+
+
+def bench_score(quick: bool) -> None:
+    """Prefix sharing + batching against a naive loop that regenerates a chunk per (K, C) cell."""
+    from eqrl_offline.data import Store, ingest
+    from eqrl_offline.proxy.score import ScoreConfig, score
+    from eqrl_offline.proxy.metrics import per_step_error
+    from eqrl_offline.sampler import load_sampler
+
+    torch.set_num_threads(int(os.environ.get("EQRL_THREADS", "2")))
+    s = load_sampler(BASE)
+    ks, cs = [1, 2, 3, 5, 10, 15], [5, 10, 20, 40]
+    with tempfile.TemporaryDirectory() as tmp:
+        ingest(DATASET, Path(tmp) / "store")
+        st = Store(Path(tmp) / "store")
+        cfg = ScoreConfig(ks=ks, cs=cs, seeds=4, stride=40 if quick else 20, batch=256)
+        meta = score(st, s, Path(tmp) / "s.parquet", cfg)
+        fast = meta["chunks_per_s"]
+        rows = np.flatnonzero(st.frames["frame_index"].to_numpy() % cfg.stride == 0)[: 20 if quick else 40]
+        std = st.stats("action")["std"].clip(1e-6)
+        rng = np.random.default_rng(0)
+        t0 = time.perf_counter()
+        n = 0
+        for r in rows:
+            win = st.chunk_windows(np.array([r]), s.horizon)
+            for k in ks:
+                for c in cs:
+                    pred = s.sample(st.states()[[r]], s.gaussian_latent(rng, 1), k)
+                    per_step_error(pred[:, :c], win.actions[:, :c], std, np.arange(st.action_dim)).mean()
+                n += 1
+        naive = n / (time.perf_counter() - t0)  # chunks per (state, K), as counted for the fast path
+    raw = _nfe_rate(s, 256, 10, 2.0)
+    score_nfe_rate = meta["nfe"] / meta["seconds"]
+    doc = {"chunks_per_s": fast, "naive_chunks_per_s": naive, "ratio": fast / naive,
+           "raw_nfe_fraction": score_nfe_rate / raw, "raw_nfe_per_s_batch256": raw, "score_nfe_per_s": score_nfe_rate}
+    _write("score-bench", doc, ["# Score throughput", "",
+                                f"Grid K {ks} x C {cs}, 4 latent draws, batch 256, measured in one run.", "",
+                                f"- prefix sharing + batching: **{fast:.0f} chunks/s** (a chunk = one (state, draw, K); all C from it)",
+                                f"- naive loop, one chunk per (K, C) cell at batch 1: {naive:.1f} chunks/s",
+                                f"- ratio: **{fast / naive:.0f}x**",
+                                f"- sampler NFE/s inside score vs raw NFE/s at batch 256: {score_nfe_rate:.0f} / {raw:.0f} = "
+                                f"**{doc['raw_nfe_fraction']:.2f}**", "",
+                                "Results stream to parquet in row groups (one per state block), so memory stays flat."])
+
+
+def bench_train(quick: bool) -> None:
+    """Gradient steps/s at batch 256 with M = 10: vectorized ensemble against a loop of 10 critics."""
+    from eqrl_offline.eqrl.agent import EQRLAgent
+    from eqrl_offline.eqrl.config import build_config
+    from eqrl_offline.eqrl.networks import LoopCriticEnsemble
+
+    torch.set_num_threads(int(os.environ.get("EQRL_THREADS", "2")))
+    cfg = build_config("metaworld", overrides=["num_qs=10", "batch=256"])
+    obs_dim, w_dim = 39, 200
+    rng = np.random.default_rng(0)
+
+    def batch():
+        return {"obs": torch.randn(256, obs_dim), "u": torch.rand(256, w_dim + 2) * 2 - 1, "reward": torch.randn(256),
+                "next_obs": torch.randn(256, obs_dim), "length": torch.full((256,), 20.0), "done": torch.zeros(256)}
+
+    def rate(agent, steps):
+        b = batch()
+        agent.update(b)
+        t0 = time.perf_counter()
+        for _ in range(steps):
+            agent.update(b)
+        return steps / (time.perf_counter() - t0)
+
+    steps = 20 if quick else 60
+    vec = EQRLAgent(cfg, obs_dim, w_dim, np.zeros(obs_dim), np.ones(obs_dim))
+    loop = EQRLAgent(cfg, obs_dim, w_dim, np.zeros(obs_dim), np.ones(obs_dim))
+    import copy
+
+    loop.critic = LoopCriticEnsemble(obs_dim, w_dim + 2, cfg.hidden, cfg.num_qs)
+    loop.critic_targ = copy.deepcopy(loop.critic).requires_grad_(False)
+    loop.opt_critic = torch.optim.Adam(loop.critic.parameters(), lr=cfg.lr_critic)
+    v, lp = rate(vec, steps), rate(loop, steps)
+    _ = rng
+    doc = {"steps_per_s": v, "loop_steps_per_s": lp, "ratio": v / lp, "projected_hours_500k": 500_000 / v / 3600,
+           "batch": 256, "num_qs": 10, "threads": torch.get_num_threads(), "w_dim": w_dim}
+    _write("train-bench", doc, ["# Train-offline update throughput", "",
+                                f"One SAC update (critic, actor with alignment loss, temperature, Polyak) at batch 256, "
+                                f"M = 10, w of width {w_dim}, {doc['threads']} CPU threads, measured in one run.", "",
+                                "| critic ensemble | grad steps/s |", "|---|---|",
+                                f"| vectorized (stacked weights, batched matmul) | {v:.1f} |",
+                                f"| loop of 10 modules | {lp:.1f} |", "",
+                                f"Ratio **{v / lp:.2f}x**; 500k steps (the paper's budget) would take "
+                                f"**{doc['projected_hours_500k']:.1f} h** here (collection excluded)."])
+
+
+def bench_eval(quick: bool) -> None:
+    """Episodes/s of closed-loop eval at 1 and 2 workers (sampler batched across envs in each)."""
+    from eqrl_offline.sim.evaluate import MethodSpec, eval_seeds, evaluate
+
+    n = 10 if quick else 24
+    eps = eval_seeds(n, seed=9)
+    out = {}
+    for w in (1, 2):
+        t0 = time.perf_counter()
+        evaluate("peg-insert-side-v3", str(BASE), [MethodSpec("fixed:10,20", 10, 20)], eps, workers=w,
+                 batch_envs=max(1, n // w), log_steps=False)
+        out[w] = n / (time.perf_counter() - t0)
+    doc = {"episodes": n, "episodes_per_s_1_worker": out[1], "episodes_per_s_2_workers": out[2], "speedup": out[2] / out[1]}
+    _write("eval-bench", doc, ["# Eval throughput", "", f"{n} peg-insert-side episodes at fixed (10, 20), measured in one run "
+                               "(workers are processes; each batches the sampler across its envs; worker start-up included).", "",
+                               "| workers | episodes/s |", "|---|---|", f"| 1 | {out[1]:.2f} |", f"| 2 | {out[2]:.2f} |", "",
+                               f"Speed-up {doc['speedup']:.2f}x on 2 cores."])
+
+
+BENCHES = {"ingest": bench_ingest, "sampler": bench_sampler, "score": bench_score, "train": bench_train, "eval": bench_eval}
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser()
+    ap.add_argument("which", nargs="+", choices=[*BENCHES, "all"])
+    ap.add_argument("--quick", action="store_true")
+    a = ap.parse_args()
+    from eqrl_cli.common import quiet_libraries
+
+    quiet_libraries()
+    for name in BENCHES if "all" in a.which else a.which:
+        BENCHES[name](a.quick)
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,97 @@
+"""eqrl viz trajectory: the .rrd read back has the entity paths and the logged values."""
+
+from __future__ import annotations
+
+import polars as pl
+import pytest
+import torch
+from typer.testing import CliRunner
+
+from eqrl_cli.main import app
+from eqrl_offline.sampler.flow import FlowConfig, Normalizer, VelocityNet, save_checkpoint
+from eqrl_offline.viz.readback import read_scalars, verify
+
+
+@pytest.fixture(scope="module")
+def eval_dir(tmp_path_factory):
+    d = tmp_path_factory.mktemp("viz")
+    cfg = FlowConfig(obs_dim=39, action_dim=4, horizon=16, latent="full", hidden=32, layers=1)
+    torch.manual_seed(0)
+    (d / "smp").mkdir()
+    save_checkpoint(d / "smp", cfg, VelocityNet(cfg),
+                    Normalizer.from_stats({"mean": [0.0] * 39, "std": [1.0] * 39}, {"mean": [0.0] * 4, "std": [0.5] * 4}))
+    r = CliRunner().invoke(app, ["eval", "--sim", "metaworld:peg-insert-side", "--sampler", str(d / "smp"), "--out",
+                                 str(d / "ev"), "--method", "fixed:3,10", "--method", "fixed:1,16", "--episodes", "1",
+                                 "--max-steps", "30"])
+    assert r.exit_code == 0, r.output
+    return d / "ev"
+
+
+def test_recording_from_eval_dir_reads_back(eval_dir, tmp_path):
+    out = tmp_path / "t.rrd"
+    r = CliRunner().invoke(app, ["viz", "trajectory", str(eval_dir), "--episode", "0", "--method", "fixed:3,10",
+                                 "--method", "fixed:1,16", "--out", str(out)])
+    assert r.exit_code == 0, r.output
+    verify(out)
+    data = read_scalars(out)
+    for root in ("fixed_3_10", "fixed_1_16"):
+        for ent in ("schedule/K", "schedule/C", "schedule/nfe_running", "schedule/s", "schedule/q_std", "schedule/success",
+                    "actions/executed/dim0", "world/ee", "world/ee_path", "queries", "plan/dim0"):
+            assert f"/{root}/{ent}" in data, (root, ent, sorted(data)[:20])
+    q = pl.read_parquet(eval_dir / "queries.parquet").filter(pl.col("method") == "fixed:3,10").sort("t")
+    ks = data["/fixed_3_10/schedule/K"]
+    assert [f for f, _ in ks] == q["t"].to_list() == [0, 10, 20]
+    assert [v[0] for _, v in ks] == [3.0, 3.0, 3.0]
+    assert [v[0] for _, v in data["/fixed_1_16/schedule/C"]] == [16.0, 16.0]
+    assert [v[0] for _, v in data["/fixed_3_10/schedule/nfe_running"]] == pytest.approx([0.3, 0.3, 0.3])
+    steps = pl.read_parquet(eval_dir / "steps.parquet").filter(pl.col("method") == "fixed:3,10").sort("t")
+    executed = data["/fixed_3_10/actions/executed/dim2"]
+    assert len(executed) == steps.height == 30
+    assert executed[5][1][0] == pytest.approx(steps["action"][5][2], rel=1e-5)
+
+
+def test_recording_from_a_dataset_root(recorded3, tmp_path):
+    out = tmp_path / "d.rrd"
+    r = CliRunner().invoke(app, ["viz", "trajectory", str(recorded3), "--episode", "1", "--out", str(out)])
+    assert r.exit_code == 0, r.output
+    data = read_scalars(out)
+    assert "/dataset/actions/expert/dim3" in data and "/dataset/world/object" in data
+
+
+@pytest.mark.parametrize("make", ["missing", "corrupt", "empty"])
+def test_bad_source_gives_one_clear_line(tmp_path, make, eval_dir):
+    import shutil
+
+    src = tmp_path / "src"
+    if make == "corrupt":
+        shutil.copytree(eval_dir, src)
+        (src / "queries.parquet").write_bytes(b"not parquet")
+    elif make == "empty":
+        src.mkdir()
+    r = CliRunner().invoke(app, ["viz", "trajectory", str(src), "--out", str(tmp_path / "x.rrd")])
+    assert r.exit_code == 2
+    lines = r.output.strip().splitlines()
+    assert len(lines) == 1 and str(src) in lines[0]
+    assert not (tmp_path / "x.rrd").exists()
+
+
+def test_offline_schedule_from_store_and_adaptor(store3, eval_dir, tmp_path):
+    """train-offline through the CLI (tiny run), then the adaptor's schedule along an expert episode, no sim."""
+    smp = eval_dir.parent / "smp"
+    r = CliRunner().invoke(app, ["train-offline", str(store3), "--sampler", str(smp), "--preset", "metaworld",
+                                 "--steps", "40", "--out", str(tmp_path / "ad"), "--set", "num_qs=3", "--set", "hidden=32",
+                                 "--set", "warmup_queries=16", "--set", "batch=32", "--set", "k_max=4", "--set", "c_max=16",
+                                 "--set", "c0=10", "--set", "k0=3", "--set", "k_min=1", "--set", "log_every=10"])
+    assert r.exit_code == 0, r.output
+    assert (tmp_path / "ad" / "metrics.parquet").is_file() and (tmp_path / "ad" / "adaptor.safetensors").is_file()
+    out = tmp_path / "s.rrd"
+    r = CliRunner().invoke(app, ["viz", "trajectory", str(store3), "--episode", "0", "--adaptor", str(tmp_path / "ad"),
+                                 "--sampler", str(smp), "--out", str(out)])
+    assert r.exit_code == 0, r.output
+    data = read_scalars(out)
+    ks = [v[0] for _, v in data["/ad/schedule/K"]]
+    frames = [f for f, _ in data["/ad/schedule/C"]]
+    cs = [v[0] for _, v in data["/ad/schedule/C"]]
+    assert all(1 <= k <= 4 for k in ks) and frames[0] == 0
+    assert all(b - a == c for a, b, c in zip(frames, frames[1:], cs, strict=False))  # next query at t + L
+    assert "/ad/actions/expert/dim0" in data
