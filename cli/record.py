@@ -6,8 +6,9 @@ from pathlib import Path
 
 import typer
 
-from .common import handles_errors, out, progress
 from eqrl_offline.errors import EqrlError
+
+from .common import handles_errors, out, progress
 
 
 @handles_errors

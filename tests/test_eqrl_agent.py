@@ -6,7 +6,6 @@ import numpy as np
 import polars as pl
 import pytest
 import torch
-from synthetic import EasyHardSampler, write_easy_hard_dataset
 
 from eqrl_offline.data import Store, ingest
 from eqrl_offline.eqrl.agent import EQRLAgent
@@ -14,6 +13,7 @@ from eqrl_offline.eqrl.config import build_config
 from eqrl_offline.eqrl.networks import CriticEnsemble, LoopCriticEnsemble
 from eqrl_offline.eqrl.policy_io import load_agent
 from eqrl_offline.eqrl.trainer import OfflineTrainer
+from synthetic import EasyHardSampler, write_easy_hard_dataset
 
 
 @pytest.fixture(scope="module")

@@ -10,7 +10,14 @@ import torch
 
 from eqrl_offline.errors import EqrlError
 from eqrl_offline.sampler import load_sampler
-from eqrl_offline.sampler.flow import FlowConfig, Normalizer, VelocityNet, euler_sample, load_flow_sampler, save_checkpoint
+from eqrl_offline.sampler.flow import (
+    FlowConfig,
+    Normalizer,
+    VelocityNet,
+    euler_sample,
+    load_flow_sampler,
+    save_checkpoint,
+)
 
 
 def tiny_flow(tmp_path, latent="tiled"):

@@ -147,7 +147,7 @@ PRESETS["metaworld"] = dict(
     k0=10, c0=20, k_min=2, k_max=15, c_min=5, c_max=40, action_magnitude=2.0, target_entropy="auto",
     nfe_lower=0.15, nfe_upper=0.35, nfe_upper_anneal=0.30, nfe_under_weight=0.35, nfe_saving_weight=0.08,
     difficulty_weight=0.045, prior_scale=0.65, signal="rank_tanh", train_steps=3000, grad_steps_per_collection=20,
-    batch=256, num_qs=10, hidden=128,
+    batch=256, num_qs=10, hidden=128, proxy_drift_weight=1.0, proxy_success_threshold=0.3, episodes_per_collection=32,
 )
 
 _BASELINE_OFF = dict(elastic_k=False, elastic_c=False, use_budget=False, use_difficulty_prior=False, difficulty_weight=0.0)

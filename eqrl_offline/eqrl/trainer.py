@@ -21,7 +21,12 @@ from eqrl_offline.data.store import Store
 from eqrl_offline.eqrl.agent import EQRLAgent
 from eqrl_offline.eqrl.config import EQRLConfig, config_dict
 from eqrl_offline.eqrl.offline_mdp import OfflineMDP
-from eqrl_offline.eqrl.policy_io import CONFIG, agent_tensors, load_agent_tensors, read_adaptor_config, save_adaptor
+from eqrl_offline.eqrl.policy_io import (
+    CONFIG,
+    load_agent_tensors,
+    read_adaptor_config,
+    save_adaptor,
+)
 from eqrl_offline.eqrl.replay import Replay
 from eqrl_offline.errors import EqrlError
 

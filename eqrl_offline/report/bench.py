@@ -82,8 +82,8 @@ def bench_sampler(quick: bool) -> None:
 def bench_score(quick: bool) -> None:
     """Prefix sharing + batching against a naive loop that regenerates a chunk per (K, C) cell."""
     from eqrl_offline.data import Store, ingest
-    from eqrl_offline.proxy.score import ScoreConfig, score
     from eqrl_offline.proxy.metrics import per_step_error
+    from eqrl_offline.proxy.score import ScoreConfig, score
     from eqrl_offline.sampler import load_sampler
 
     torch.set_num_threads(int(os.environ.get("EQRL_THREADS", "2")))

@@ -22,8 +22,8 @@ def main(out: Path) -> None:
     ]
     doc = ["# Demo: the EQRL pipeline on peg-insert-side", "",
            "Produced by `make demo` (ingest, score, train-offline EQRL and DSRL, eval --sim, viz).", "", "```", *lines, "```", "",
-           f"- evaluation table and plots: [eval-peg-insert-side.md](eval-peg-insert-side.md)",
-           f"- scores analysis: [scores-store.md](scores-store.md)", f"- recording: `{out / 'demo.rrd'}` (open with `rerun`)", ""]
+           "- evaluation table and plots: [eval-peg-insert-side.md](eval-peg-insert-side.md)",
+           "- scores analysis: [scores-store.md](scores-store.md)", f"- recording: `{out / 'demo.rrd'}` (open with `rerun`)", ""]
     write_text_atomic(out / "demo.md", "\n".join(doc))
     print(f"report: {out / 'demo.md'}\nrecording: {out / 'demo.rrd'}")
     print("\n".join(lines))
