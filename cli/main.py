@@ -7,6 +7,7 @@ import typer
 from .eval import eval_cmd
 from .ingest import ingest_cmd
 from .record import record_cmd
+from .report import report_app
 from .score import score_cmd
 from .train_base import train_base_cmd
 from .train_offline import train_offline_cmd
@@ -21,6 +22,7 @@ app.command("eval")(eval_cmd)
 app.command("score")(score_cmd)
 app.command("train-offline")(train_offline_cmd)
 app.add_typer(viz_app, name="viz")
+app.add_typer(report_app, name="report")
 
 if __name__ == "__main__":
     app()

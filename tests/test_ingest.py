@@ -131,3 +131,35 @@ def test_same_seed_records_same_dataset(recorded3, tmp_path):
     b = pq.read_table(tmp_path / "again/data/chunk-000/file-000.parquet", columns=["observation.state", "action"])
     assert a.equals(b)
     assert json.loads((tmp_path / "again/meta/eqrl_record.json").read_text())["episode_seeds"] == meta["episode_seeds"]
+
+
+def test_lerobot_written_v30_with_several_files_images_and_two_tasks(tmp_path):
+    """A dataset written by LeRobotDataset itself, with tiny file size limits so it spans several data files."""
+    from lerobot.datasets.lerobot_dataset import LeRobotDataset
+    from typer.testing import CliRunner
+
+    from eqrl_cli.main import app
+
+    feats = {"observation.state": {"dtype": "float32", "shape": (3,), "names": None},
+             "action": {"dtype": "float32", "shape": (2,), "names": None},
+             "observation.images.cam": {"dtype": "image", "shape": (8, 8, 3), "names": ["height", "width", "channels"]}}
+    ds = LeRobotDataset.create(repo_id="eqrl/multi", fps=15, features=feats, root=tmp_path / "ds", use_videos=False,
+                               data_files_size_in_mb=0.001)
+    rng = np.random.default_rng(0)
+    lengths = [7, 5, 9, 6]
+    for ep, n in enumerate(lengths):
+        for _ in range(n):
+            ds.add_frame({"observation.state": rng.normal(size=3).astype(np.float32),
+                          "action": rng.normal(size=2).astype(np.float32),
+                          "observation.images.cam": rng.integers(0, 255, (8, 8, 3), dtype=np.uint8),
+                          "task": "pick" if ep % 2 == 0 else "place"})
+        ds.save_episode()
+    ds.finalize()
+    files = sorted((tmp_path / "ds" / "data").glob("chunk-*/file-*.parquet"))
+    assert len(files) >= 2
+    r = CliRunner().invoke(app, ["ingest", str(tmp_path / "ds"), "--out", str(tmp_path / "st"), "--json"])
+    assert r.exit_code == 0, r.output
+    doc = json.loads(r.output)
+    assert doc["episodes"] == 4 and doc["frames"] == sum(lengths)
+    assert sorted(doc["tasks"].values()) == ["pick", "place"] and doc["images"] == ["observation.images.cam"]
+    assert Store(tmp_path / "st").episodes["length"].to_list() == lengths

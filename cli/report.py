@@ -1,0 +1,49 @@
+"""``eqrl report schedule SOURCE`` (and ``eqrl report scores``): diagnostics reports."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import typer
+
+from .common import handles_errors, out
+
+report_app = typer.Typer(no_args_is_help=True, help="Reports from eval logs and score tables.")
+
+
+@report_app.command("schedule")
+@handles_errors
+def schedule_cmd(
+    source: Path = typer.Argument(..., help="an eval output dir (summary.json, queries.parquet, steps.parquet)"),
+    out_dir: Path = typer.Option(Path("reports"), "--out-dir", help="where schedule-<task>.md/.json go"),
+) -> None:
+    """Per difficulty decile and task phase: mean K, mean C, amortized NFE, success; Spearman s~K, s~C."""
+    from eqrl_offline.report.schedule_report import write_schedule_report
+
+    out_dir.mkdir(parents=True, exist_ok=True)
+    doc = write_schedule_report(source, out_dir)
+    for m, t in doc["methods"].items():
+        out.print(f"{m:>16}: Spearman s~K {t['correlations']['s_K']:+.2f}, s~C {t['correlations']['s_C']:+.2f} "
+                  f"over {t['queries']} queries")
+    out.print(f"report -> {out_dir / ('schedule-' + doc['task'].removesuffix('-v3') + '.md')}")
+
+
+@report_app.command("scores")
+@handles_errors
+def scores_cmd(
+    scores: Path = typer.Argument(..., help="scores.parquet written by 'eqrl score'"),
+    store: Path = typer.Option(..., "--store", help="the store that was scored"),
+    out_dir: Path = typer.Option(Path("reports"), "--out-dir"),
+    fidelity: Path = typer.Option(None, "--fidelity", help="base-schedule.json: also write proxy-fidelity.md/.json"),
+) -> None:
+    """The analysis report of a scores table (and the proxy-fidelity report)."""
+    from eqrl_offline.data import Store
+    from eqrl_offline.report.scores_report import scores_report
+
+    path = scores_report(scores, Store(store), out_dir)
+    out.print(f"report -> {path}")
+    if fidelity is not None:
+        from eqrl_offline.proxy.fidelity import write_fidelity_report
+
+        doc = write_fidelity_report(scores, fidelity, out_dir)
+        out.print(f"proxy fidelity default: {doc['default']} ({doc['variants'][doc['default']]:+.2f})")

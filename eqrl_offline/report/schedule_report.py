@@ -1,0 +1,162 @@
+"""``eqrl report schedule``: do hard states really get more steps and shorter chunks? (paper §4, Figure 5)
+
+Every query is binned by its critic difficulty (q_std, and s(o)) into deciles; per bin: mean K, mean C,
+amortized NFE ΣK/ΣC, and the success of the episodes its queries belong to. The same figures by task
+phase, the Spearman correlations s~K and s~C per method, and, for offline schedules, the bins against
+the proxy's own hardness (error spread across latent draws from ``eqrl score``).
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import matplotlib
+
+matplotlib.use("Agg")
+import matplotlib.pyplot as plt  # noqa: E402
+import numpy as np  # noqa: E402
+import polars as pl  # noqa: E402
+from scipy.stats import spearmanr  # noqa: E402
+
+from eqrl_offline.errors import EqrlError  # noqa: E402
+from eqrl_offline.fsutil import write_json_atomic, write_text_atomic  # noqa: E402
+
+PHASES = ("approach", "grasp", "transport", "insert")
+
+
+def check_log(queries: pl.DataFrame, where: str) -> None:
+    if queries.height == 0:
+        raise EqrlError(where, "the query log is empty; nothing to bin")
+    if queries.height < 2:
+        raise EqrlError(where, "the query log has a single query; deciles and correlations need at least 2")
+
+
+def decile_bins(queries: pl.DataFrame, by: str, n_bins: int = 10) -> pl.DataFrame:
+    """Per quantile bin of ``by``: edges, queries, mean K, mean C, ΣK/ΣC and success of the episodes."""
+    x = queries[by].to_numpy()
+    edges = np.unique(np.quantile(x, np.linspace(0, 1, n_bins + 1)))
+    if len(edges) < 2:
+        edges = np.array([x.min(), x.max() + 1e-12])
+    idx = np.clip(np.searchsorted(edges, x, side="right") - 1, 0, len(edges) - 2)
+    q = queries.with_columns(pl.Series("bin", idx))
+    return q.group_by("bin").agg(
+        pl.len().alias("queries"), pl.col("K").mean().alias("mean_K"), pl.col("C").mean().alias("mean_C"),
+        (pl.col("K").sum() / pl.col("C").sum()).alias("nfe"), pl.col("episode_success").mean().alias("success"),
+        pl.col(by).min().alias("lo"), pl.col(by).max().alias("hi"),
+    ).sort("bin").with_columns(pl.lit(by).alias("by"))
+
+
+def correlations(queries: pl.DataFrame) -> dict:
+    out = {}
+    for col in ("K", "C"):
+        if queries["s"].n_unique() < 2 or queries[col].n_unique() < 2:
+            out[f"s_{col}"] = 0.0
+        else:
+            out[f"s_{col}"] = float(spearmanr(queries["s"].to_numpy(), queries[col].to_numpy()).statistic)
+    return out
+
+
+def metaworld_phase(near_object: float | None, grasp: float | None, in_place: float | None) -> str:
+    """Phase from Meta-World's info: approach (not near), grasp (near, not grasped), transport, insert (in place)."""
+    if near_object is None:
+        return "unknown"
+    if near_object < 0.5:
+        return "approach"
+    if not grasp or grasp < 0.5:
+        return "grasp"
+    return "insert" if (in_place or 0.0) > 0.5 else "transport"
+
+
+def with_phase(queries: pl.DataFrame, steps: pl.DataFrame) -> pl.DataFrame:
+    if steps.height == 0 or "near_object" not in steps.columns:
+        return queries.with_columns(pl.lit("unknown").alias("phase"))
+    ph = steps.select("method", "episode", "t", "near_object", "grasp_success", "in_place_reward").with_columns(
+        pl.struct("near_object", "grasp_success", "in_place_reward").map_elements(
+            lambda r: metaworld_phase(r["near_object"], r["grasp_success"], r["in_place_reward"]), return_dtype=pl.Utf8
+        ).alias("phase")).select("method", "episode", "t", "phase")
+    return queries.join(ph, on=["method", "episode", "t"], how="left").with_columns(pl.col("phase").fill_null("unknown"))
+
+
+def schedule_tables(queries: pl.DataFrame, steps: pl.DataFrame, episodes: pl.DataFrame, where: str = "queries") -> dict:
+    check_log(queries, where)
+    q = queries.join(episodes.select("method", "episode", pl.col("success").alias("episode_success")),
+                     on=["method", "episode"], how="left").with_columns(pl.col("episode_success").cast(pl.Float64))
+    q = with_phase(q, steps)
+    out = {}
+    for (m,), g in q.group_by(["method"], maintain_order=True):
+        check_log(g, f"{where} (method {m})")
+        phases = g.group_by("phase").agg(pl.len().alias("queries"), pl.col("K").mean().alias("mean_K"),
+                                         pl.col("C").mean().alias("mean_C"), (pl.col("K").sum() / pl.col("C").sum()).alias("nfe"),
+                                         pl.col("episode_success").mean().alias("success"))
+        out[m] = {"deciles_q_std": decile_bins(g, "q_std").to_dicts(), "deciles_s": decile_bins(g, "s").to_dicts(),
+                  "phases": phases.to_dicts(), "correlations": correlations(g), "queries": g.height}
+    return out
+
+
+def decile_figure(path: Path, tables: dict, task: str) -> None:
+    fig, (a, b) = plt.subplots(1, 2, figsize=(10, 3.6))
+    for m, t in tables.items():
+        d = t["deciles_q_std"]
+        a.plot([r["bin"] for r in d], [r["mean_K"] for r in d], "o-", label=m)
+        b.plot([r["bin"] for r in d], [r["mean_C"] for r in d], "o-", label=m)
+    a.set_xlabel("q_std decile (easy -> hard)")
+    a.set_ylabel("mean K")
+    b.set_xlabel("q_std decile (easy -> hard)")
+    b.set_ylabel("mean C")
+    a.legend(fontsize=7)
+    fig.suptitle(f"schedule vs critic difficulty: {task}")
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+
+
+def path_scatter(path: Path, queries: pl.DataFrame, steps: pl.DataFrame, method: str) -> None:
+    st = steps.filter(pl.col("method") == method)
+    q = queries.filter(pl.col("method") == method)
+    fig, ax = plt.subplots(figsize=(5, 4))
+    if st.height and q.height:
+        j = st.join(q.select("episode", "t", (pl.col("K") / pl.col("C")).alias("nfe")), on=["episode", "t"], how="inner")
+        obs = np.array(j["obs"].to_list())
+        sc = ax.scatter(obs[:, 0], obs[:, 1], c=j["nfe"].to_numpy(), s=6, cmap="plasma")
+        fig.colorbar(sc, label="chosen K / C at the query")
+    ax.set_xlabel("end-effector x")
+    ax.set_ylabel("end-effector y")
+    ax.set_title(f"{method}: where compute is spent")
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+
+
+def write_schedule_report(eval_dir: Path, out_dir: Path) -> dict:
+    from eqrl_offline.sim.eval_io import read_eval_log
+
+    summary, queries, steps = read_eval_log(eval_dir)
+    ep_path = Path(eval_dir) / "episodes.parquet"
+    if not ep_path.is_file():
+        raise EqrlError(ep_path, "missing from the eval output")
+    where = str(Path(eval_dir) / "queries.parquet")
+    tables = schedule_tables(queries, steps, pl.read_parquet(ep_path), where)
+    task = summary["task"].removesuffix("-v3")
+    out_dir = Path(out_dir)
+    decile_figure(out_dir / f"schedule-{task}-deciles.png", tables, task)
+    elastic = [m for m in tables if m not in ("base", "base-zero") and not m.startswith("fixed:")]
+    if elastic:
+        path_scatter(out_dir / f"schedule-{task}-path.png", queries, steps, elastic[-1])
+    lines = [f"# Schedule diagnostics: {task}", "", f"From `{eval_dir}` ({summary['episodes']} held-out episodes per method).", "",
+             "| method | queries | Spearman s~K | Spearman s~C |", "|---|---|---|---|"]
+    for m, t in tables.items():
+        lines.append(f"| {m} | {t['queries']} | {t['correlations']['s_K']:+.2f} | {t['correlations']['s_C']:+.2f} |")
+    for m, t in tables.items():
+        lines += ["", f"## {m}: per q_std decile", "", "| decile | q_std range | queries | mean K | mean C | ΣK/ΣC | success |",
+                  "|---|---|---|---|---|---|---|"]
+        for r in t["deciles_q_std"]:
+            lines.append(f"| {r['bin']} | [{r['lo']:.4f}, {r['hi']:.4f}] | {r['queries']} | {r['mean_K']:.2f} | "
+                         f"{r['mean_C']:.2f} | {r['nfe']:.3f} | {r['success']:.2f} |")
+        lines += ["", "| phase | queries | mean K | mean C | ΣK/ΣC | success |", "|---|---|---|---|---|---|"]
+        for r in sorted(t["phases"], key=lambda r: PHASES.index(r["phase"]) if r["phase"] in PHASES else 9):
+            lines.append(f"| {r['phase']} | {r['queries']} | {r['mean_K']:.2f} | {r['mean_C']:.2f} | {r['nfe']:.3f} | {r['success']:.2f} |")
+    lines += ["", f"![deciles](schedule-{task}-deciles.png)", "", f"![path](schedule-{task}-path.png)", ""]
+    write_text_atomic(out_dir / f"schedule-{task}.md", "\n".join(lines))
+    doc = {"task": summary["task"], "methods": tables}
+    write_json_atomic(out_dir / f"schedule-{task}.json", doc)
+    return doc

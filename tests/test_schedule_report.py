@@ -1,0 +1,77 @@
+"""Schedule diagnostics on a synthetic eval log whose answer is known."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import polars as pl
+import pytest
+from typer.testing import CliRunner
+
+from eqrl_cli.main import app
+from eqrl_offline.errors import EqrlError
+from eqrl_offline.fsutil import write_json_atomic
+from eqrl_offline.report.schedule_report import correlations, decile_bins, metaworld_phase, schedule_tables
+
+
+def synthetic_log(tmp_path, n=200, n_queries=None):
+    """'elastic': K = 2 + round(10·d), C = 30 − round(20·d) for difficulty d; 'flat': K, C constant."""
+    rng = np.random.default_rng(0)
+    rows = []
+    n_queries = n if n_queries is None else n_queries
+    for m in ("elastic", "flat"):
+        for i in range(n_queries):
+            d = rng.uniform()
+            k, c = (2 + round(10 * d), 30 - round(20 * d)) if m == "elastic" else (10, 20)
+            rows.append({"method": m, "episode": i % 10, "seed": 0, "j": i, "t": i, "K": k, "C": c, "L": c,
+                         "s": 2 * d - 1, "q_std": d, "latency_s": 0.0, "batch_wall_s": 0.0, "plan": [0.0]})
+    q = pl.DataFrame(rows)
+    eps = pl.DataFrame([{"method": m, "episode": e, "seed": 0, "success": e < 5, "length": 100, "sum_K": 0, "sum_C": 0,
+                         "queries": 0, "failure": ""} for m in ("elastic", "flat") for e in range(10)])
+    d = tmp_path / "ev"
+    d.mkdir()
+    q.write_parquet(d / "queries.parquet")
+    eps.write_parquet(d / "episodes.parquet")
+    pl.DataFrame(schema={"method": pl.Utf8, "episode": pl.Int64, "t": pl.Int64}).write_parquet(d / "steps.parquet")
+    write_json_atomic(d / "summary.json", {"task": "synthetic-v3", "episodes": 10, "methods": {"elastic": {}, "flat": {}}})
+    return d, q, eps
+
+
+def test_deciles_and_correlations_recover_the_known_schedule(tmp_path):
+    _, q, eps = synthetic_log(tmp_path)
+    t = schedule_tables(q, pl.DataFrame(), eps)
+    el = t["elastic"]
+    ks = [r["mean_K"] for r in el["deciles_q_std"]]
+    cs = [r["mean_C"] for r in el["deciles_q_std"]]
+    assert len(ks) == 10 and all(b >= a for a, b in zip(ks, ks[1:], strict=False))
+    assert all(b <= a for a, b in zip(cs, cs[1:], strict=False))
+    assert ks[0] < 3.5 and ks[-1] > 10.5
+    assert el["correlations"]["s_K"] > 0.95 and el["correlations"]["s_C"] < -0.95
+    assert t["flat"]["correlations"] == {"s_K": 0.0, "s_C": 0.0}
+    assert sum(r["queries"] for r in el["deciles_q_std"]) == 200
+    bins = decile_bins(q.filter(pl.col("method") == "flat").with_columns(pl.lit(1.0).alias("episode_success")), "q_std")
+    assert bins["nfe"].to_list() == pytest.approx([0.5] * bins.height)
+    assert correlations(q.filter(pl.col("method") == "elastic"))["s_K"] > 0.95
+
+
+def test_phases_from_metaworld_info():
+    assert metaworld_phase(0.0, 0.0, 0.0) == "approach"
+    assert metaworld_phase(1.0, 0.0, 0.0) == "grasp"
+    assert metaworld_phase(1.0, 1.0, 0.1) == "transport"
+    assert metaworld_phase(1.0, 1.0, 0.9) == "insert"
+
+
+def test_cli_writes_report_and_refuses_tiny_logs(tmp_path):
+    d, _, _ = synthetic_log(tmp_path)
+    r = CliRunner().invoke(app, ["report", "schedule", str(d), "--out-dir", str(tmp_path / "rep")])
+    assert r.exit_code == 0, r.output
+    doc = json.loads((tmp_path / "rep" / "schedule-synthetic.json").read_text())
+    assert len(doc["methods"]["elastic"]["deciles_q_std"]) == 10
+    for n, needle in ((0, "empty"), (1, "single query")):
+        (tmp_path / f"x{n}").mkdir()
+        d2, _, _ = synthetic_log(tmp_path / f"x{n}", n_queries=n)
+        r = CliRunner().invoke(app, ["report", "schedule", str(d2), "--out-dir", str(tmp_path / "rep2")])
+        assert r.exit_code == 2 and needle in r.output and len(r.output.strip().splitlines()) == 1
+    with pytest.raises(EqrlError, match="empty"):
+        schedule_tables(pl.DataFrame(schema={"K": pl.Int64}), pl.DataFrame(), pl.DataFrame())
