@@ -35,10 +35,13 @@ def eval_cmd(
     from eqrl_offline.sim.metaworld_env import CONTROL_HZ, parse_sim
 
     kind, task = parse_sim(sim)
+    control_hz = CONTROL_HZ
     if kind == "aloha":
-        from eqrl_offline.sim.aloha_env import check_aloha
+        from eqrl_offline.sim.aloha_env import ALOHA_HZ, ALOHA_MAX_STEPS, check_aloha
 
         check_aloha()
+        control_hz = ALOHA_HZ
+        max_steps = min(max_steps, ALOHA_MAX_STEPS)
     specs = [parse_method(m) for m in method] + (fixed_grid_methods() if fixed_grid else [])
     if not specs:
         raise EqrlError("--method", "no method given; pass --method base (repeatable) or --fixed-grid")
@@ -60,10 +63,10 @@ def eval_cmd(
             bar.update(job, completed=done["n"], info=f"{name} | success so far {done['ok']}/{done['n']}")
 
         results, info = evaluate(task, str(sampler), specs, eps, workers=workers, device=device, max_steps=max_steps,
-                                 batch_envs=batch_envs, log_steps=not no_steps, on_done=on_done)
+                                 batch_envs=batch_envs, log_steps=not no_steps, sim=kind, on_done=on_done)
     ref = reference if reference in results else None
-    ref_m = summarize(results[ref], CONTROL_HZ) if ref else None
-    summary = {n: summarize(r, CONTROL_HZ, ref_m if n != ref else None) for n, r in results.items()}
+    ref_m = summarize(results[ref], control_hz) if ref else None
+    summary = {n: summarize(r, control_hz, ref_m if n != ref else None) for n, r in results.items()}
     seeds_note = f"eval seeds {seed_list}, env seeds {eps[0][1]}..{eps[-1][1]}" if eps else ""
     doc = {"task": task, "sim": kind, "sampler": str(sampler), "episodes": len(eps), "eval_seeds": seed_list,
            "env_seeds": [s for _, s in eps], "info": info, "methods": summary, "reference": ref}

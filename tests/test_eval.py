@@ -198,3 +198,25 @@ def test_sigint_writes_everything_finished_so_far(mw_sampler, tmp_path):
     assert summary["info"]["interrupted"] is True
     n = summary["methods"]["fixed:1,16"]["episodes"]
     assert 3 <= n < 200
+
+
+def test_aloha_transfer_cube_state_only_rollout(tmp_path):
+    """gym-aloha's scene, joint state only (no per-step rendering), through the same elastic loop and CLI."""
+    pytest.importorskip("gym_aloha", reason="the 'aloha' extra is not installed")
+    from typer.testing import CliRunner
+
+    from eqrl_cli.main import app
+    from eqrl_offline.sim.aloha_env import make_aloha, reset_aloha
+
+    env = make_aloha("transfer-cube")
+    a, b = reset_aloha(env, 3), reset_aloha(env, 3)
+    assert a.shape == (21,) and np.array_equal(a, b) and not np.array_equal(a, reset_aloha(env, 4))
+    cfg = FlowConfig(obs_dim=21, action_dim=14, horizon=10, latent="full", hidden=16, layers=1)
+    torch.manual_seed(0)
+    save_checkpoint(tmp_path, cfg, VelocityNet(cfg), Normalizer.from_stats({"mean": a.tolist(), "std": [1.0] * 21},
+                                                                           {"mean": a[:14].tolist(), "std": [0.01] * 14}))
+    r = CliRunner().invoke(app, ["eval", "--sim", "aloha:transfer-cube", "--sampler", str(tmp_path), "--out",
+                                 str(tmp_path / "ev"), "--method", "fixed:2,4", "--episodes", "2", "--max-steps", "30"])
+    assert r.exit_code == 0, r.output
+    m = json.loads((tmp_path / "ev" / "summary.json").read_text())["methods"]["fixed:2,4"]
+    assert m["episodes"] == 2 and m["mean_length"] == 30 and m["rel_nfe"] == 0.5 and m["time_s"] > 30 / 50

@@ -133,6 +133,7 @@ class EvalJob:
     log_steps: bool = True
     latency: tuple[float, float] = (0.0, 0.0)
     torch_threads: int = 1
+    sim: str = "metaworld"
     results: dict = field(default_factory=dict)
 
 
@@ -144,6 +145,15 @@ def build_scheduler(spec: MethodSpec, sampler):
     return load_adaptor_scheduler(spec.adaptor, sampler, name=spec.name)
 
 
+def env_factory(sim: str, task: str) -> tuple[Callable, Callable]:
+    """(make_env, reset(env, seed)) for a simulator kind."""
+    if sim == "aloha":
+        from eqrl_offline.sim.aloha_env import make_aloha, reset_aloha
+
+        return (lambda: make_aloha(task)), reset_aloha
+    return (lambda: make_metaworld(task)), reset_seeded
+
+
 def run_job(job: EvalJob, on_done: Callable[[str, EpisodeResult], None] | None = None) -> dict[str, list[EpisodeResult]]:
     import torch
 
@@ -153,10 +163,11 @@ def run_job(job: EvalJob, on_done: Callable[[str, EpisodeResult], None] | None =
     sampler = load_sampler(job.sampler_dir, device=job.device)
     a, b = job.latency
     out: dict[str, list[EpisodeResult]] = {}
+    make_env, reset = env_factory(job.sim, job.task)
     for spec in job.methods:
         sched = build_scheduler(spec, sampler)
         out[spec.name] = run_episodes(
-            lambda: make_metaworld(job.task), reset_seeded, sampler, sched, job.episodes, job.max_steps,
+            make_env, reset, sampler, sched, job.episodes, job.max_steps,
             latent_seed=job.latent_seed, batch_envs=job.batch_envs, log_steps=job.log_steps,
             on_done=(lambda r, n=spec.name: on_done(n, r)) if on_done else None,
             latency_model=lambda k: a + b * k,
@@ -186,7 +197,7 @@ def eval_seeds(episodes: int, seed: int = 0) -> list[tuple[int, int]]:
 
 def evaluate(task: str, sampler_dir: str, methods: list[MethodSpec], episodes: list[tuple[int, int]],
              workers: int = 1, device: str = "cpu", max_steps: int = 500, batch_envs: int = 25,
-             latent_seed: int = 0, log_steps: bool = True,
+             latent_seed: int = 0, log_steps: bool = True, sim: str = "metaworld",
              on_done: Callable[[str, EpisodeResult], None] | None = None) -> tuple[dict[str, list[EpisodeResult]], dict]:
     """Run every method on every episode, split over ``workers`` processes.
 
@@ -202,8 +213,8 @@ def evaluate(task: str, sampler_dir: str, methods: list[MethodSpec], episodes: l
     info = {"latency_s_intercept": latency[0], "latency_s_per_nfe": latency[1], "interrupted": False,
             "sampler_id": sampler.sampler_id, "control_hz": CONTROL_HZ}
     shares = [episodes[i::workers] for i in range(workers)]
-    jobs = [EvalJob(task, str(sampler_dir), methods, share, max_steps, batch_envs, latent_seed, device, log_steps, latency)
-            for share in shares if share]
+    jobs = [EvalJob(task, str(sampler_dir), methods, share, max_steps, batch_envs, latent_seed, device, log_steps, latency,
+                    sim=sim) for share in shares if share]
     results: dict[str, list[EpisodeResult]] = {m.name: [] for m in methods}
 
     def collect(name, r):
