@@ -28,7 +28,8 @@ def small_cfg(preset="metaworld", **kw):
     base = dict(k_min=1, k0=4, k_max=8, c_min=2, c0=10, c_max=20, num_qs=4, hidden=64, batch=128, train_steps=1200,
                 warmup_queries=64, log_every=20, checkpoint_every=400, episodes_per_collection=8,
                 grad_steps_per_collection=10, nfe_lower=0.1, nfe_upper=0.6, nfe_upper_anneal=0.6, lr_actor=3e-4,
-                proxy_reward_scale=5.0, proxy_success_threshold=0.05, discount=0.99, lambda_cost=5.0)
+                proxy_reward_scale=5.0, proxy_success_threshold=0.05, discount=0.99, lambda_cost=5.0,
+                proxy_drift_weight=0.0)
     base.update(kw)
     return build_config(preset, overrides=[f"{k}={v}" for k, v in base.items()])
 

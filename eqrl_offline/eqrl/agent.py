@@ -88,19 +88,21 @@ class EQRLAgent:
         return s, q
 
     # ---- acting -------------------------------------------------------------------------------------
-    def decide(self, obs_n: torch.Tensor, s: torch.Tensor, q: torch.Tensor, deterministic: bool = False) -> Decision:
+    def decide(self, obs_n: torch.Tensor, s: torch.Tensor, q: torch.Tensor, deterministic: bool = False,
+               deterministic_z: bool | None = None) -> Decision:
         cfg = self.cfg
-        w, z_k, z_c, logp = self.actor(obs_n, deterministic, cfg.elastic_k, cfg.elastic_c)
+        w, z_k, z_c, logp = self.actor(obs_n, deterministic, cfg.elastic_k, cfg.elastic_c, deterministic_z)
         k_hat, c_hat = S.continuous_schedule(s, z_k, z_c, cfg)
         k, c = S.execute(k_hat, c_hat, cfg)
         u = torch.cat([w / cfg.action_magnitude, S.normalize_k(k_hat, cfg)[:, None], S.normalize_c(c_hat, cfg)[:, None]], -1)
         return Decision(w, z_k, z_c, k_hat, c_hat, k, c, u, s, q, logp)
 
-    def act(self, obs: np.ndarray, deterministic: bool = False, update_stats: bool = True) -> Decision:
+    def act(self, obs: np.ndarray, deterministic: bool = False, update_stats: bool = True,
+            deterministic_z: bool | None = None) -> Decision:
         with torch.no_grad():
             obs_n = self.norm_obs(torch.as_tensor(obs, dtype=torch.float32))
             s, q = self.difficulty_running(obs_n, update=update_stats)
-            return self.decide(obs_n, s, q, deterministic)
+            return self.decide(obs_n, s, q, deterministic, deterministic_z)
 
     @property
     def alpha(self) -> torch.Tensor:

@@ -143,9 +143,11 @@ PRESETS: dict[str, dict[str, Any]] = {
 }
 
 # Our default on Meta-World (state-based sampler, H = 50): tuned on training seeds only.
+# λ_cost and the band were chosen by the training-episode NFE landing in the band and, closed loop, on the
+# tuning seeds (eval seed index 9), never on the report seeds 0-2.
 PRESETS["metaworld"] = dict(
     k0=10, c0=20, k_min=2, k_max=15, c_min=5, c_max=40, action_magnitude=2.0, target_entropy="auto",
-    nfe_lower=0.15, nfe_upper=0.35, nfe_upper_anneal=0.30, nfe_under_weight=0.35, nfe_saving_weight=0.08,
+    nfe_lower=0.25, nfe_upper=0.35, lambda_cost=25.0, nfe_upper_anneal=0.30, nfe_under_weight=0.35, nfe_saving_weight=0.08,
     difficulty_weight=0.045, prior_scale=0.65, signal="rank_tanh", train_steps=3000, grad_steps_per_collection=20,
     batch=256, num_qs=10, hidden=128, proxy_drift_weight=1.0, proxy_success_threshold=0.3, episodes_per_collection=32,
 )

@@ -42,14 +42,18 @@ class Actor(nn.Module):
         self.k_head = nn.Linear(hidden, 2)
         self.c_head = nn.Linear(hidden, 2)
 
-    def forward(self, obs_n: torch.Tensor, deterministic: bool = False, use_k: bool = True, use_c: bool = True):
-        """Returns w, z^K, z^C (each (B, ·)) and log π(u|o) over the active heads."""
+    def forward(self, obs_n: torch.Tensor, deterministic: bool = False, use_k: bool = True, use_c: bool = True,
+                deterministic_z: bool | None = None):
+        """Returns w, z^K, z^C (each (B, ·)) and log π(u|o) over the active heads.
+
+        ``deterministic`` takes the mode of w; ``deterministic_z`` (default: the same) that of z^K, z^C."""
         h = torch.nn.functional.silu(self.encoder(obs_n))
         out, logps = [], []
-        for head, active in ((self.w_head, True), (self.k_head, use_k), (self.c_head, use_c)):
+        det_z = deterministic if deterministic_z is None else deterministic_z
+        for head, active, det in ((self.w_head, True, deterministic), (self.k_head, use_k, det_z), (self.c_head, use_c, det_z)):
             mean, log_std = head(h).chunk(2, dim=-1)
             log_std = torch.clamp(log_std, LOG_STD_MIN, LOG_STD_MAX)
-            y, lp = squashed_gaussian(mean, log_std, deterministic)
+            y, lp = squashed_gaussian(mean, log_std, det)
             out.append(y)
             if active:
                 logps.append(lp)

@@ -95,13 +95,21 @@ def load_agent(path: Path, sampler=None) -> tuple[EQRLAgent, dict]:
 
 
 class AdaptorScheduler:
-    """An adaptor acting at eval time: deterministic (mode) actions, running q_std statistics for s(o)."""
+    """An adaptor acting at eval time, with running q_std statistics for s(o).
 
-    def __init__(self, agent: EQRLAgent, latent_shape: tuple[int, ...], name: str = "adaptor", deterministic: bool = True):
-        self.agent, self.latent_shape, self.name, self.deterministic = agent, tuple(latent_shape), name, deterministic
+    w is the actor's mode w_π(o). The schedule heads z^K, z^C are sampled as in training (``schedule="sample"``,
+    from a torch generator seeded per query batch by the rollout's rng): the NFE budget was learned for that
+    distribution, and a squashed Gaussian's mode can sit far from its samples (tanh(mean) = −1 while samples
+    spread over [−1, 1]). ``schedule="mode"`` takes the mode of those heads too."""
+
+    def __init__(self, agent: EQRLAgent, latent_shape: tuple[int, ...], name: str = "adaptor", schedule: str = "sample"):
+        if schedule not in ("sample", "mode"):
+            raise EqrlError("--schedule", f"{schedule!r}; expected sample or mode")
+        self.agent, self.latent_shape, self.name, self.schedule = agent, tuple(latent_shape), name, schedule
 
     def decide(self, obs: np.ndarray, rng: np.random.Generator) -> QueryDecision:
-        d = self.agent.act(obs, deterministic=self.deterministic, update_stats=True)
+        torch.manual_seed(int(rng.integers(2**31)))
+        d = self.agent.act(obs, deterministic=True, update_stats=True, deterministic_z=self.schedule == "mode")
         w = d.w.numpy().reshape(len(obs), *self.latent_shape).astype(np.float32)
         return QueryDecision(w=w, K=d.K.numpy(), C=d.C.numpy(), s=d.s.numpy(), q_std=d.q_std.numpy())
 

@@ -1,0 +1,193 @@
+"""The paper's comparison (Table 1, Figure 6) on our simulator: ``python -m eqrl_offline.report.paper_table``.
+
+For each task and training seed: train DSRL, EQRL and the ablations (same command, other presets) with
+checkpoints along training; evaluate every checkpoint closed loop (success AUC = mean success over
+checkpoints, as the area under the learning curve normalized by its length) and the final adaptor on 50
+held-out episodes of eval seed index = training seed. matched-NFE DSRL takes the episode NFE that EQRL reached
+at the end of its training (same seed, offline) as its fixed schedule. The fixed-schedule base is evaluated on the same seeds.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+
+from eqrl_offline.fsutil import write_json_atomic, write_text_atomic
+from eqrl_offline.sim.evaluate import wilson_interval
+
+METHODS = ("dsrl", "eqrl", "steps-only", "chunks-only", "budget-only", "matched-nfe-dsrl")
+PRESET = {"eqrl": "metaworld"}
+PAPER = {"LIBERO-4Tasks": {"DSRL": (0.95, 0.86, 0.500), "EQRL": (0.96, 0.90, 0.303)},
+         "ALOHA-Cube": {"DSRL": (0.94, 0.81, 0.200), "EQRL": (1.00, 0.82, 0.160)},
+         "real offline (avg of 4)": {"DSRL": (0.813, None, 0.500), "EQRL": (0.838, None, 0.338)}}
+
+
+def eqrl_cmd(*args: str) -> list[str]:
+    return [str(Path(sys.executable).with_name("eqrl")), *args]
+
+
+def run(cmd: list[str]) -> None:
+    print("+", " ".join(cmd), flush=True)
+    subprocess.run(cmd, check=True)
+
+
+def run_parallel(cmds: list[list[str]], width: int = 2) -> None:
+    """Run commands two at a time (one per core; each trainer uses one thread)."""
+    for i in range(0, len(cmds), width):
+        procs = []
+        for c in cmds[i:i + width]:
+            print("+", " ".join(c), flush=True)
+            procs.append(subprocess.Popen(c, stdout=subprocess.DEVNULL))
+        for p in procs:
+            if p.wait() != 0:
+                raise SystemExit(f"failed: {' '.join(p.args)}")
+
+
+def trained_nfe(adaptor: Path) -> float:
+    """The episode NFE the adaptor reached at the end of training (last five logged points)."""
+    import polars as pl
+
+    return float(pl.read_parquet(adaptor / "metrics.parquet")["episode_nfe"].drop_nans().tail(5).mean())
+
+
+def evaluate(task: str, sampler: str, methods: dict[str, str | None], episodes: int, seed: int, out: Path) -> dict:
+    args = ["eval", "--sim", f"metaworld:{task}", "--sampler", sampler, "--episodes", str(episodes), "--seeds", str(seed),
+            "--workers", "2", "--out", str(out), "--no-steps", "--reference", "none"]
+    for name, path in methods.items():
+        args += ["--method", name if path is None else f"{name}={path}"]
+    run(eqrl_cmd(*args))
+    return json.loads((out / "summary.json").read_text())["methods"]
+
+
+def train_cmd(store: str, sampler: str, method: str, seed: int, steps: int, out: Path, extra: list[str]) -> list[str]:
+    return eqrl_cmd("train-offline", store, "--sampler", sampler, "--preset", PRESET.get(method, method), "--steps", str(steps),
+                    "--seed", str(seed), "--out", str(out), "--force", "--set", f"checkpoint_every={steps // 2}", *extra)
+
+
+def task_table(task: str, store: str, sampler: str, seeds: list[int], steps: int, episodes: int, ck_episodes: int,
+               work: Path) -> dict:
+    per_seed: dict[str, list[dict]] = {m: [] for m in ("base", *METHODS)}
+    for seed in seeds:
+        sdir = work / task / f"seed{seed}"
+        run_parallel([train_cmd(store, sampler, m, seed, steps, sdir / m, []) for m in METHODS if m != "matched-nfe-dsrl"])
+        nfe = trained_nfe(sdir / "eqrl")
+        run(train_cmd(store, sampler, "matched-nfe-dsrl", seed, steps, sdir / "matched-nfe-dsrl",
+                      ["--set", f"matched_nfe={nfe:.4f}"]))
+        ckpts = {}
+        for m in METHODS:
+            for ck in sorted((sdir / m / "checkpoints").glob("step-*"))[:-1]:
+                ckpts[f"{m}@{ck.name}"] = str(ck)
+        ck_res = evaluate(task, sampler, ckpts, ck_episodes, seed, sdir / "eval-ckpt") if ckpts else {}
+        final = evaluate(task, sampler, {"base": None, **{m: str(sdir / m) for m in METHODS}}, episodes, seed, sdir / "eval")
+        for m in ("base", *METHODS):
+            f = final[m]
+            curve = [ck_res[k]["success"] for k in sorted(ck_res) if k.startswith(f"{m}@")] + [f["success"]]
+            per_seed[m].append({"success": f["success"], "n": f["episodes"], "rel_nfe": f["rel_nfe"], "time_s": f["time_s"],
+                                "auc": float(np.mean(curve)), "curve": curve, "mean_K": f["mean_K"], "mean_C": f["mean_C"]})
+    out = {}
+    for m, rows in per_seed.items():
+        succ = int(round(sum(r["success"] * r["n"] for r in rows)))
+        n = sum(r["n"] for r in rows)
+        out[m] = {"success": succ / n, "ci": list(wilson_interval(succ, n)), "auc": float(np.mean([r["auc"] for r in rows])),
+                  "rel_nfe": float(np.mean([r["rel_nfe"] for r in rows])), "time_s": float(np.mean([r["time_s"] for r in rows])),
+                  "seeds": len(rows), "episodes": n, "per_seed": rows,
+                  "mean_K": float(np.mean([r["mean_K"] for r in rows])), "mean_C": float(np.mean([r["mean_C"] for r in rows]))}
+    return {"methods": out, "train_steps": steps}
+
+
+def learning_curves(path: Path, tasks: dict) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, axes = plt.subplots(len(tasks), 2, figsize=(10, 3.2 * len(tasks)), squeeze=False)
+    for row, (task, t) in zip(axes, tasks.items(), strict=True):
+        steps = t["train_steps"]
+        for m, r in t["methods"].items():
+            if m == "base":
+                continue
+            curves = np.array([s["curve"] for s in r["per_seed"]])
+            xs = np.linspace(steps / curves.shape[1], steps, curves.shape[1])
+            row[0].plot(xs, curves.mean(0), "o-", label=m)
+        row[0].axhline(t["methods"]["base"]["success"], color="gray", ls=":", label="base (10, 20)")
+        row[0].set_title(f"{task}: success vs training steps")
+        row[0].set_xlabel("gradient steps")
+        row[0].set_ylim(0, 1.02)
+        row[0].legend(fontsize=6)
+        names = [m for m in t["methods"] if m != "base"]
+        row[1].bar(names, [t["methods"][m]["rel_nfe"] for m in names])
+        row[1].set_title(f"{task}: Rel. NFE of the final adaptors")
+        row[1].tick_params(axis="x", rotation=30, labelsize=7)
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+
+
+def write_report(tasks: dict, out_dir: Path, note: str) -> None:
+    doc = {"tasks": {t: {"methods": {m: {k: v[k] for k in ("success", "ci", "auc", "rel_nfe", "time_s", "seeds", "episodes",
+                                                             "mean_K", "mean_C")} for m, v in d["methods"].items()},
+                         "train_steps": d["train_steps"]} for t, d in tasks.items()}, "paper": PAPER}
+    lines = ["# The paper's comparison on Meta-World", "", note, ""]
+    for task, d in tasks.items():
+        ms = d["methods"]
+        ref = ms["dsrl"]
+        lines += [f"## {task}", "", "| method | final success [95% CI] | success AUC | Rel. NFE | modeled time (s) | mean K / C |",
+                  "|---|---|---|---|---|---|"]
+        for m, r in ms.items():
+            ds = f" ({r['success'] - ref['success']:+.2f})" if m != "dsrl" else ""
+            dn = f" ({100 * (r['rel_nfe'] - ref['rel_nfe']) / ref['rel_nfe']:+.1f}%)" if m != "dsrl" else ""
+            dt = f" ({100 * (r['time_s'] - ref['time_s']) / ref['time_s']:+.1f}%)" if m != "dsrl" else ""
+            lines.append(f"| {m} | {r['success']:.2f} [{r['ci'][0]:.2f}, {r['ci'][1]:.2f}]{ds} | {r['auc']:.2f} | "
+                         f"{r['rel_nfe']:.3f}{dn} | {r['time_s']:.2f}{dt} | {r['mean_K']:.1f} / {r['mean_C']:.1f} |")
+        e = ms["eqrl"]
+        hit = e["success"] >= ref["success"] and e["rel_nfe"] <= 0.7 * ref["rel_nfe"]
+        abl = all(ms[a]["success"] < e["success"] for a in ("steps-only", "chunks-only", "budget-only", "matched-nfe-dsrl"))
+        lines += ["", f"Target (EQRL success ≥ DSRL's at ≥ 30 % lower Rel. NFE): **{'reached' if hit else 'not reached'}** "
+                  f"(success {e['success']:.2f} vs {ref['success']:.2f}, Rel. NFE {e['rel_nfe']:.3f} vs {ref['rel_nfe']:.3f}). "
+                  f"Ablations all below EQRL: **{'yes' if abl else 'no'}**.", ""]
+    lines += ["## The paper's numbers (π0, Table 1 and Table 2a)", "", "| setting | method | final success | success AUC | Rel. NFE |",
+              "|---|---|---|---|---|"]
+    for s, ms in PAPER.items():
+        for m, (a, b, c) in ms.items():
+            lines.append(f"| {s} | {m} | {a:.2f} | {'' if b is None else f'{b:.2f}'} | {c:.3f} |")
+    lines += ["", "## What differs in our setting", "",
+              "- the frozen sampler is a 0.7 M-parameter state-based flow-matching MLP (H = 50, full H×A latent), not π0;",
+              "- demonstrations come from Meta-World's scripted experts made noisy and multimodal, not humans;",
+              "- training is offline on a dataset-replay MDP with the chunk-error proxy as reward (no environment feedback),",
+              "  a few thousand gradient steps instead of 500k; evaluation is in simulation only;",
+              "- modeled time = steps / 80 Hz + Σ batch-1 query latency of our CPU sampler (ms per NFE), not robot wall-clock.",
+              "", "![learning curves](paper-learning-curves.png)", ""]
+    learning_curves(out_dir / "paper-learning-curves.png", tasks)
+    write_text_atomic(out_dir / "paper-table.md", "\n".join(lines))
+    write_json_atomic(out_dir / "paper-table.json", doc)
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser()
+    ap.add_argument("--task", action="append", required=True, help="TASK=STORE=SAMPLER (repeatable)")
+    ap.add_argument("--seeds", default="0,1,2")
+    ap.add_argument("--steps", type=int, default=2000)
+    ap.add_argument("--episodes", type=int, default=50)
+    ap.add_argument("--ckpt-episodes", type=int, default=20)
+    ap.add_argument("--work", default="runs/paper")
+    ap.add_argument("--out-dir", default="reports")
+    a = ap.parse_args()
+    seeds = [int(s) for s in a.seeds.split(",")]
+    tasks = {}
+    for spec in a.task:
+        task, store, sampler = spec.split("=")
+        tasks[task] = task_table(task, store, sampler, seeds, a.steps, a.episodes, a.ckpt_episodes, Path(a.work))
+        note = (f"Training seeds {seeds}, {a.steps} gradient steps per adaptor, {a.episodes} held-out episodes per seed "
+                f"(eval seed index = training seed), checkpoints at {a.steps // 2} and {a.steps} steps "
+                f"({a.ckpt_episodes} episodes each for the AUC). Differences in parentheses are against DSRL.")
+        write_report(tasks, Path(a.out_dir), note)
+
+
+if __name__ == "__main__":
+    main()
