@@ -95,6 +95,9 @@ class OfflineTrainer:
                 next_ckpt += self.cfg.checkpoint_every
             if on_progress is not None and self.metrics:
                 on_progress(self.metrics[-1] | {"steps_per_s": self.step / max(time.perf_counter() - t0, 1e-9)})
+        finished = self.step >= self.cfg.train_steps
+        if finished and self.step > 0 and (not self.metrics or self.metrics[-1]["step"] != self.step):
+            self.metrics.append(self.log_row())  # a complete run always logs its last step
         self.save(checkpoint=False)
         return self.metrics[-1] if self.metrics else {}
 
