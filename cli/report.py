@@ -14,13 +14,24 @@ report_app = typer.Typer(no_args_is_help=True, help="Reports from eval logs and 
 @report_app.command("schedule")
 @handles_errors
 def schedule_cmd(
-    source: Path = typer.Argument(..., help="an eval output dir (summary.json, queries.parquet, steps.parquet)"),
+    source: Path = typer.Argument(..., help="an eval output dir, or a store with --adaptor/--sampler/--scores"),
     out_dir: Path = typer.Option(Path("reports"), "--out-dir", help="where schedule-<task>.md/.json go"),
+    adaptor: Path = typer.Option(None, "--adaptor", help="offline: adaptor dir"),
+    sampler: Path = typer.Option(None, "--sampler", help="offline: sampler dir"),
+    scores: Path = typer.Option(None, "--scores", help="offline: scores.parquet of the store (proxy hardness)"),
 ) -> None:
     """Per difficulty decile and task phase: mean K, mean C, amortized NFE, success; Spearman s~K, s~C."""
-    from eqrl_offline.report.schedule_report import write_schedule_report
+    from eqrl_offline.errors import EqrlError
+    from eqrl_offline.report.schedule_report import write_offline_schedule_report, write_schedule_report
 
     out_dir.mkdir(parents=True, exist_ok=True)
+    if (source / "manifest.json").is_file():
+        if adaptor is None or sampler is None or scores is None:
+            raise EqrlError(source, "a store needs --adaptor, --sampler and --scores for offline schedule diagnostics")
+        t = write_offline_schedule_report(source, adaptor, sampler, scores, out_dir)
+        c = t["correlations"]
+        out.print(f"offline: Spearman s~K {c['s_K']:+.2f}, s~C {c['s_C']:+.2f}, q_std~proxy hardness {c['q_std_vs_proxy_hardness']:+.2f}")
+        return
     doc = write_schedule_report(source, out_dir)
     for m, t in doc["methods"].items():
         out.print(f"{m:>16}: Spearman s~K {t['correlations']['s_K']:+.2f}, s~C {t['correlations']['s_C']:+.2f} "

@@ -75,3 +75,32 @@ def test_cli_writes_report_and_refuses_tiny_logs(tmp_path):
         assert r.exit_code == 2 and needle in r.output and len(r.output.strip().splitlines()) == 1
     with pytest.raises(EqrlError, match="empty"):
         schedule_tables(pl.DataFrame(schema={"K": pl.Int64}), pl.DataFrame(), pl.DataFrame())
+
+
+def test_offline_schedule_against_proxy_hardness(store3, tmp_path):
+    import torch
+
+    from eqrl_offline.data import Store
+    from eqrl_offline.eqrl.config import build_config
+    from eqrl_offline.eqrl.trainer import OfflineTrainer
+    from eqrl_offline.proxy.score import ScoreConfig, score
+    from eqrl_offline.sampler.flow import FlowConfig, Normalizer, VelocityNet, load_flow_sampler, save_checkpoint
+
+    st = Store(store3)
+    cfg = FlowConfig(obs_dim=39, action_dim=4, horizon=12, latent="full", hidden=16, layers=1)
+    torch.manual_seed(0)
+    save_checkpoint(tmp_path, cfg, VelocityNet(cfg), Normalizer.from_stats(st.manifest["stats"]["observation.state"],
+                                                                           st.manifest["stats"]["action"]))
+    smp = load_flow_sampler(tmp_path)
+    ecfg = build_config("metaworld", overrides=["k0=3", "k_min=1", "k_max=5", "c0=6", "c_min=2", "c_max=12", "num_qs=3",
+                                                "hidden=16", "train_steps=20", "warmup_queries=8", "batch=16", "log_every=10"])
+    OfflineTrainer(ecfg, st, smp, tmp_path / "ad").train()
+    score(st, smp, tmp_path / "s.parquet", ScoreConfig(ks=[1, 3, 5], cs=[2, 6, 12], seeds=3, stride=5))
+    r = CliRunner().invoke(app, ["report", "schedule", str(store3), "--adaptor", str(tmp_path / "ad"), "--sampler",
+                                 str(tmp_path), "--scores", str(tmp_path / "s.parquet"), "--out-dir", str(tmp_path / "rep")])
+    assert r.exit_code == 0, r.output
+    doc = json.loads(next((tmp_path / "rep").glob("schedule-offline-*.json")).read_text())
+    n = pl.read_parquet(tmp_path / "s.parquet")["row"].n_unique()
+    assert doc["queries"] == n and sum(b["queries"] for b in doc["deciles_proxy_hardness"]) == n
+    assert -1 <= doc["correlations"]["q_std_vs_proxy_hardness"] <= 1
+    assert all(1 <= b["mean_K"] <= 5 and 2 <= b["mean_C"] <= 12 for b in doc["deciles_q_std"])

@@ -160,3 +160,51 @@ def write_schedule_report(eval_dir: Path, out_dir: Path) -> dict:
     doc = {"task": summary["task"], "methods": tables}
     write_json_atomic(out_dir / f"schedule-{task}.json", doc)
     return doc
+
+
+def proxy_hardness(scores: pl.DataFrame, k: int, c: int) -> pl.DataFrame:
+    """Per scored state: the spread (std) of the prefix error across latent draws at the grid cell nearest (k, c)."""
+    ks, cs = scores["K"].unique().to_numpy(), scores["C"].unique().to_numpy()
+    kk, cc = int(ks[np.argmin(abs(ks - k))]), int(cs[np.argmin(abs(cs - c))])
+    return scores.filter((pl.col("K") == kk) & (pl.col("C") == cc)).group_by("row").agg(
+        pl.col("mse").std().alias("proxy_hardness"), pl.col("mse").mean().alias("proxy_error")).sort("row")
+
+
+def offline_schedule_tables(store_path: Path, adaptor: Path, sampler_path: Path, scores_path: Path) -> dict:
+    """The adaptor's schedule at every scored expert state, binned by q_std and by the proxy's own hardness."""
+    from eqrl_offline.data.store import Store
+    from eqrl_offline.eqrl.policy_io import load_adaptor_scheduler
+    from eqrl_offline.sampler import load_sampler
+
+    store = Store(store_path)
+    sampler = load_sampler(sampler_path)
+    sched = load_adaptor_scheduler(adaptor, sampler, name=Path(adaptor).name)
+    cfg = sched.agent.cfg
+    hard = proxy_hardness(pl.read_parquet(scores_path), cfg.k0, cfg.c0)
+    check_log(hard, str(scores_path))
+    rows = hard["row"].to_numpy()
+    d = sched.decide(store.states()[rows], np.random.default_rng(0))
+    q = hard.with_columns(pl.Series("K", d.K), pl.Series("C", d.C), pl.Series("s", d.s), pl.Series("q_std", d.q_std),
+                          pl.lit(float("nan")).alias("episode_success"))
+    agree = float(spearmanr(q["q_std"].to_numpy(), q["proxy_hardness"].to_numpy()).statistic) if q.height > 2 else 0.0
+    return {"deciles_proxy_hardness": decile_bins(q, "proxy_hardness").to_dicts(), "deciles_q_std": decile_bins(q, "q_std").to_dicts(),
+            "correlations": {**correlations(q), "q_std_vs_proxy_hardness": agree}, "queries": q.height}
+
+
+def write_offline_schedule_report(store_path: Path, adaptor: Path, sampler_path: Path, scores_path: Path, out_dir: Path) -> dict:
+    t = offline_schedule_tables(store_path, adaptor, sampler_path, scores_path)
+    name = f"{Path(store_path).name}-{Path(adaptor).name}"
+    lines = [f"# Offline schedule diagnostics: {name}", "",
+             f"The adaptor `{adaptor}` at each of {t['queries']} scored expert states of `{store_path}`; proxy hardness = std of "
+             "the prefix error across latent draws at the base cell (from `eqrl score`).", "",
+             f"- Spearman(q_std, proxy hardness) = {t['correlations']['q_std_vs_proxy_hardness']:+.2f} "
+             "(do critic difficulty and proxy hardness agree?)",
+             f"- Spearman(s, K) = {t['correlations']['s_K']:+.2f}, Spearman(s, C) = {t['correlations']['s_C']:+.2f}", ""]
+    for by in ("proxy_hardness", "q_std"):
+        lines += [f"| {by} decile | range | states | mean K | mean C | ΣK/ΣC |", "|---|---|---|---|---|---|"]
+        for r in t[f"deciles_{by}"]:
+            lines.append(f"| {r['bin']} | [{r['lo']:.4f}, {r['hi']:.4f}] | {r['queries']} | {r['mean_K']:.2f} | {r['mean_C']:.2f} | {r['nfe']:.3f} |")
+        lines.append("")
+    write_text_atomic(Path(out_dir) / f"schedule-offline-{name}.md", "\n".join(lines))
+    write_json_atomic(Path(out_dir) / f"schedule-offline-{name}.json", t)
+    return t
