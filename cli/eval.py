@@ -80,6 +80,11 @@ def eval_cmd(
         cells = None
         if fixed_grid:
             cells = base_schedule_report(report_dir, task, fixed, info, seeds_note)["cells"]
+        elif (report_dir / "base-schedule.json").is_file():  # the frontier plot shows the fixed cells measured earlier
+            import json
+
+            prior = json.loads((report_dir / "base-schedule.json").read_text())
+            cells = prior["cells"] if prior.get("task") == task else None
         others = {n: m for n, m in summary.items() if not n.startswith("fixed:") or not fixed_grid}
         if others:
             first = next((n for n in others if n != ref), next(iter(others)))

@@ -56,6 +56,7 @@ def test_recording_from_a_dataset_root(recorded3, tmp_path):
     assert r.exit_code == 0, r.output
     data = read_scalars(out)
     assert "/dataset/actions/expert/dim3" in data and "/dataset/world/object" in data
+    assert "/dataset/camera/corner" in data  # the recorded camera frames
 
 
 @pytest.mark.parametrize("make", ["missing", "corrupt", "empty"])
