@@ -27,6 +27,8 @@ def eval_cmd(
     reference: str = typer.Option("dsrl", "--reference", help="method the differences are taken against"),
     report_dir: Path = typer.Option(None, "--report-dir", help="also write reports there (e.g. reports/)"),
     no_steps: bool = typer.Option(False, "--no-steps", help="do not write steps.parquet rows"),
+    engine: str = typer.Option("local", "--engine", help="local (worker processes) or ray (waves as Ray tasks)"),
+    address: str = typer.Option(None, "--address", help="ray: address of an existing cluster"),
 ) -> None:
     """Closed-loop MuJoCo evaluation: success, amortized NFE and time side by side."""
     from eqrl_offline.errors import EqrlError
@@ -63,7 +65,8 @@ def eval_cmd(
             bar.update(job, completed=done["n"], info=f"{name} | success so far {done['ok']}/{done['n']}")
 
         results, info = evaluate(task, str(sampler), specs, eps, workers=workers, device=device, max_steps=max_steps,
-                                 batch_envs=batch_envs, log_steps=not no_steps, sim=kind, on_done=on_done)
+                                 batch_envs=batch_envs, log_steps=not no_steps, sim=kind, engine=engine,
+                                 address=address, on_done=on_done)
     ref = reference if reference in results else None
     ref_m = summarize(results[ref], control_hz) if ref else None
     summary = {n: summarize(r, control_hz, ref_m if n != ref else None) for n, r in results.items()}

@@ -22,6 +22,11 @@ def score_cmd(
     batch: int = typer.Option(256, "--batch", help="chunks per sampler call"),
     discrete: str = typer.Option("", "--discrete", help="discrete action dims scored separately, e.g. 3"),
     seed: int = typer.Option(0, "--seed"),
+    engine: str = typer.Option("local", "--engine", help="local, or ray (Ray Data, one sampler per worker actor)"),
+    address: str = typer.Option(None, "--address", help="ray: address of an existing cluster (default: a local Ray)"),
+    workers: int = typer.Option(2, "--workers", help="ray: worker actors"),
+    num_cpus: float = typer.Option(1.0, "--num-cpus", help="ray: CPUs per actor"),
+    num_gpus: float = typer.Option(0.0, "--num-gpus", help="ray: GPUs per actor"),
     device: str = typer.Option("cpu", "--device"),
     report: bool = typer.Option(False, "--report", help="also write reports/scores-<dataset>.md"),
     report_dir: Path = typer.Option(Path("reports"), "--report-dir"),
@@ -38,9 +43,19 @@ def score_cmd(
     cfg = ScoreConfig(ks=parse_grid(k, "--k"), cs=parse_grid(c, "--c"), seeds=seeds, stride=stride, latent=latent,
                       batch=batch, discrete_dims=tuple(int(d) for d in discrete.split(",") if d), seed=seed)
     validate_inputs(st, smp, cfg)
-    with progress() as bar:
-        job = bar.add_task("score", total=None, info="")
-        meta = run_score(st, smp, out_path, cfg, on_block=lambda d, n: bar.update(job, completed=d, total=n, info="states"))
+    if engine == "ray":
+        from eqrl_offline.scale.ray_engine import score_ray
+
+        meta = score_ray(st, smp, out_path, cfg, str(store), str(sampler), address=address, workers=workers,
+                         num_cpus_per_actor=num_cpus, num_gpus_per_actor=num_gpus, device=device)
+    elif engine == "local":
+        with progress() as bar:
+            job = bar.add_task("score", total=None, info="")
+            meta = run_score(st, smp, out_path, cfg, on_block=lambda d, n: bar.update(job, completed=d, total=n, info="states"))
+    else:
+        from eqrl_offline.errors import EqrlError
+
+        raise EqrlError("--engine", f"{engine!r}; expected local or ray")
     out.print(f"{meta['rows']} rows, {meta['query_states']} states x {cfg.seeds} draws x {len(cfg.ks)} K, "
               f"{meta['chunks_per_s']:.0f} chunks/s -> {out_path}")
     if report:

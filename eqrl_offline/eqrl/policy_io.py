@@ -106,6 +106,11 @@ class AdaptorScheduler:
         if schedule not in ("sample", "mode"):
             raise EqrlError("--schedule", f"{schedule!r}; expected sample or mode")
         self.agent, self.latent_shape, self.name, self.schedule = agent, tuple(latent_shape), name, schedule
+        self._running0 = agent.running.state()
+
+    def reset(self) -> None:
+        """Back to the running q_std statistics the adaptor was saved with (called at every wave of envs)."""
+        self.agent.running.load(self._running0)
 
     def decide(self, obs: np.ndarray, rng: np.random.Generator) -> QueryDecision:
         torch.manual_seed(int(rng.integers(2**31)))

@@ -21,6 +21,7 @@ from scipy.stats import spearmanr
 
 from eqrl_offline.errors import EqrlError
 from eqrl_offline.fsutil import write_json_atomic, write_text_atomic
+from eqrl_offline.proxy.score import read_scores
 
 VARIANTS = ("mean_draws_full", "mean_draws", "best_of_draws", "drift", "best_of_draws_drift")
 DRIFT_WEIGHT_FOR = {"drift": 1.0, "best_of_draws_drift": 1.0}
@@ -60,7 +61,7 @@ def write_fidelity_report(scores_path: Path, base_schedule_path: Path, out_dir: 
     if not bp.is_file():
         raise EqrlError(bp, "missing; run 'eqrl eval --sim ... --fixed-grid --report-dir reports' first")
     base = json.loads(bp.read_text())
-    doc = fidelity(pl.read_parquet(scores_path), base)
+    doc = fidelity(read_scores(scores_path), base)
     doc["task"] = base.get("task")
     lines = [f"# Proxy fidelity: {doc['task']}", "",
              "Spearman rank correlation between each fixed (K, C) cell's proxy score (lower error = better) and that "

@@ -216,6 +216,7 @@ def score(store: Store, sampler, out: Path, cfg: ScoreConfig, on_block: Callable
 
 
 def meta_path(scores: Path) -> Path:
+    """``scores.parquet`` -> ``scores.meta.json`` beside it (for a ray folder too)."""
     scores = Path(scores)
     return scores.with_name(scores.name.removesuffix(".parquet") + ".meta.json")
 
@@ -225,3 +226,18 @@ def read_meta(scores: Path) -> dict:
     if not p.is_file():
         raise EqrlError(p, "missing; scores come with a .meta.json twin written by 'eqrl score'")
     return json.loads(p.read_text())
+
+
+def read_scores(path: Path):
+    """A scores table from the local engine (one file) or the ray engine (a folder of part files), row-sorted."""
+    import polars as pl
+
+    path = Path(path)
+    if path.is_dir():
+        parts = sorted(path.glob("part-*.parquet"))
+        if not parts:
+            raise EqrlError(path, "no part-*.parquet files in this scores folder")
+        return pl.concat([pl.read_parquet(p) for p in parts])
+    if not path.is_file():
+        raise EqrlError(path, "no such scores file")
+    return pl.read_parquet(path)

@@ -18,8 +18,9 @@ import numpy as np  # noqa: E402
 import polars as pl  # noqa: E402
 from scipy.stats import spearmanr  # noqa: E402
 
-from eqrl_offline.errors import EqrlError  # noqa: E402
+from eqrl_offline.errors import EqrlError
 from eqrl_offline.fsutil import write_json_atomic, write_text_atomic  # noqa: E402
+from eqrl_offline.proxy.score import read_scores  # noqa: E402
 
 PHASES = ("approach", "grasp", "transport", "insert")
 
@@ -180,7 +181,7 @@ def offline_schedule_tables(store_path: Path, adaptor: Path, sampler_path: Path,
     sampler = load_sampler(sampler_path)
     sched = load_adaptor_scheduler(adaptor, sampler, name=Path(adaptor).name)
     cfg = sched.agent.cfg
-    hard = proxy_hardness(pl.read_parquet(scores_path), cfg.k0, cfg.c0)
+    hard = proxy_hardness(read_scores(scores_path), cfg.k0, cfg.c0)
     check_log(hard, str(scores_path))
     rows = hard["row"].to_numpy()
     d = sched.decide(store.states()[rows], np.random.default_rng(0))

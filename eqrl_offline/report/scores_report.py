@@ -14,7 +14,7 @@ import polars as pl  # noqa: E402
 from eqrl_offline.data.store import Store  # noqa: E402
 from eqrl_offline.fsutil import write_text_atomic  # noqa: E402
 from eqrl_offline.proxy.metrics import per_step_error  # noqa: E402
-from eqrl_offline.proxy.score import read_meta  # noqa: E402
+from eqrl_offline.proxy.score import read_meta, read_scores  # noqa: E402
 
 
 def heatmap(path: Path, scores: pl.DataFrame) -> pl.DataFrame:
@@ -72,7 +72,7 @@ def per_episode_plot(path: Path, scores: pl.DataFrame, episode: int, k: int, c: 
 
 def scores_report(scores_path: Path, store: Store, out_dir: Path, sampler=None) -> Path:
     meta = read_meta(scores_path)
-    scores = pl.read_parquet(scores_path)
+    scores = read_scores(scores_path)
     name = Path(meta["store"]).name
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)

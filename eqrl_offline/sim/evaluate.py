@@ -190,6 +190,14 @@ def _worker(job: EvalJob, queue) -> None:
         queue.put(("error", None, f"{type(e).__name__}: {e}"))
 
 
+def wave_shares(episodes: list[tuple[int, int]], batch_envs: int, workers: int) -> list[list[tuple[int, int]]]:
+    """Split episodes into waves of ``batch_envs`` (one batched rollout each) and deal whole waves round-robin.
+
+    A wave's results depend on the wave alone, so any number of workers (or Ray tasks) gives the same numbers."""
+    waves = [episodes[i:i + batch_envs] for i in range(0, len(episodes), batch_envs)]
+    return [[ep for w in waves[i::workers] for ep in w] for i in range(workers)]
+
+
 def eval_seeds(episodes: int, seed: int = 0) -> list[tuple[int, int]]:
     """Held-out evaluation seeds: episode i of eval seed s uses env seed EVAL_SEED_BASE + 10_000·s + i."""
     return [(i, EVAL_SEED_BASE + 10_000 * seed + i) for i in range(episodes)]
@@ -197,8 +205,8 @@ def eval_seeds(episodes: int, seed: int = 0) -> list[tuple[int, int]]:
 
 def evaluate(task: str, sampler_dir: str, methods: list[MethodSpec], episodes: list[tuple[int, int]],
              workers: int = 1, device: str = "cpu", max_steps: int = 500, batch_envs: int = 25,
-             latent_seed: int = 0, log_steps: bool = True, sim: str = "metaworld",
-             on_done: Callable[[str, EpisodeResult], None] | None = None) -> tuple[dict[str, list[EpisodeResult]], dict]:
+             latent_seed: int = 0, log_steps: bool = True, sim: str = "metaworld", engine: str = "local",
+             address: str | None = None, on_done: Callable[[str, EpisodeResult], None] | None = None) -> tuple[dict[str, list[EpisodeResult]], dict]:
     """Run every method on every episode, split over ``workers`` processes.
 
     On Ctrl-C the episodes finished so far are returned with ``info["interrupted"] = True``.
@@ -212,7 +220,7 @@ def evaluate(task: str, sampler_dir: str, methods: list[MethodSpec], episodes: l
     latency = calibrate_latency(sampler)
     info = {"latency_s_intercept": latency[0], "latency_s_per_nfe": latency[1], "interrupted": False,
             "sampler_id": sampler.sampler_id, "control_hz": CONTROL_HZ}
-    shares = [episodes[i::workers] for i in range(workers)]
+    shares = wave_shares(episodes, batch_envs, workers)
     jobs = [EvalJob(task, str(sampler_dir), methods, share, max_steps, batch_envs, latent_seed, device, log_steps, latency,
                     sim=sim) for share in shares if share]
     results: dict[str, list[EpisodeResult]] = {m.name: [] for m in methods}
@@ -222,7 +230,15 @@ def evaluate(task: str, sampler_dir: str, methods: list[MethodSpec], episodes: l
         if on_done:
             on_done(name, r)
 
-    if len(jobs) == 1:
+    if engine == "ray":
+        from eqrl_offline.scale.ray_engine import eval_ray
+
+        kw = {"task": task, "sampler_dir": str(sampler_dir), "methods": methods, "max_steps": max_steps,
+              "latent_seed": latent_seed, "device": device, "log_steps": log_steps, "latency": latency, "sim": sim}
+        for name, res in eval_ray(kw, episodes, batch_envs, address=address, workers=workers).items():
+            for r in res:
+                collect(name, r)
+    elif len(jobs) == 1:
         try:
             run_job(jobs[0], collect)
         except KeyboardInterrupt:

@@ -145,6 +145,8 @@ def run_episodes(make_env: Callable, reset: Callable, sampler: FrozenSampler, sc
         wave = episodes[start:start + len(envs)]
         slots = [_EnvSlot(envs[i], ep, seed, reset) for i, (ep, seed) in enumerate(wave)]
         rng = np.random.default_rng([latent_seed, wave[0][1]])
+        if hasattr(scheduler, "reset"):
+            scheduler.reset()  # every wave starts from the same scheduler state: results depend on the wave alone
         while any(not s.done for s in slots):
             asking = [s for s in slots if s.needs_query]
             if asking:

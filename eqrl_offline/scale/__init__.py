@@ -1,0 +1,1 @@
+"""Scale-out engines (Ray) for score and eval."""

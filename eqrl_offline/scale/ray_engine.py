@@ -1,0 +1,168 @@
+"""Ray engines for ``eqrl score`` and ``eqrl eval --sim`` (``--engine ray``, ``--address`` for a cluster).
+
+Score: the query states are cut into shards of whole sampler blocks (the same blocks the local engine
+uses, so every sampler call sees the same batch and the numbers are identical). Shards feed Ray Data
+``map_batches`` with a stateful actor class, so the store and the sampler load once per worker. Each shard
+is written as ``<out>/part-XXXXX.parquet`` through a temporary sibling and a rename; a re-run skips the
+parts that exist, and a failed or killed worker's shard is retried by Ray (``max_restarts`` /
+``max_task_retries``) and rewritten whole, so the table ends complete and duplicate-free.
+
+Eval: whole waves of envs (the local engine's unit) fan out to Ray tasks; the summary equals the local one.
+"""
+
+from __future__ import annotations
+
+import os
+import time
+from dataclasses import asdict
+from pathlib import Path
+
+import numpy as np
+import pyarrow as pa
+import pyarrow.parquet as pq
+
+from eqrl_offline.errors import EqrlError
+from eqrl_offline.fsutil import write_json_atomic
+
+FAULT_ENV = "EQRL_FAULT_SHARD"  # tests: "SHARD:MARKER" makes a worker die once mid-shard
+
+
+def init_ray(address: str | None, num_cpus: int | None = None) -> None:
+    import ray
+
+    if ray.is_initialized():
+        return
+    kwargs = {"include_dashboard": False, "log_to_driver": False, "configure_logging": False}
+    if address:
+        ray.init(address=address, **kwargs)
+    else:
+        ray.init(num_cpus=num_cpus, **kwargs)
+
+
+def shard_rows(rows: np.ndarray, per_block: int, blocks_per_shard: int) -> list[list[int]]:
+    """Whole sampler blocks of ``per_block`` query rows, ``blocks_per_shard`` blocks to a shard."""
+    size = per_block * blocks_per_shard
+    return [rows[i:i + size].tolist() for i in range(0, len(rows), size)]
+
+
+class ScoreActor:
+    """Loads the store and sampler once; scores one shard per call and writes its part file atomically."""
+
+    def __init__(self, store: str, sampler: str, cfg: dict, out_dir: str, device: str = "cpu", threads: int = 1):
+        import torch
+
+        from eqrl_offline.data.store import Store
+        from eqrl_offline.proxy.score import LatentSource, ScoreConfig
+        from eqrl_offline.sampler import load_sampler
+
+        torch.set_num_threads(threads)
+        self.store = Store(store)
+        self.sampler = load_sampler(sampler, device=device)
+        self.cfg = ScoreConfig(**cfg)
+        self.out_dir = Path(out_dir)
+        self.latents = LatentSource(self.cfg.latent, self.sampler, self.cfg.seed, self.store.states())
+        discrete = set(self.cfg.discrete_dims)
+        self.discrete = np.asarray(sorted(discrete), dtype=np.int64)
+        self.continuous = np.asarray([d for d in range(self.store.action_dim) if d not in discrete], dtype=np.int64)
+
+    def __call__(self, batch: dict) -> dict:
+        from eqrl_offline.proxy.score import _to_table, score_block
+
+        shards, written = [], []
+        for shard, rows in zip(batch["shard"], batch["rows"], strict=True):
+            shard = int(shard)
+            part = self.out_dir / f"part-{shard:05d}.parquet"
+            if not part.exists():
+                rows = np.asarray(rows, dtype=np.int64)
+                per_block = max(1, self.cfg.batch // self.cfg.seeds)
+                tables = []
+                for start in range(0, len(rows), per_block):
+                    block = rows[start:start + per_block]
+                    cols = score_block(self.sampler, self.store, block, self.latents.draw(block, self.cfg.seeds),
+                                       self.cfg.ks, self.cfg.cs, self.continuous, self.discrete)
+                    tables.append(_to_table(cols, self.store))
+                    _maybe_die(shard)
+                tmp = part.with_name(f".{part.name}.tmp-{os.getpid()}")
+                pq.write_table(pa.concat_tables(tables), tmp)
+                tmp.replace(part)
+            shards.append(shard)
+            written.append(pq.read_metadata(part).num_rows)
+        return {"shard": np.asarray(shards), "rows": np.asarray(written)}
+
+
+def _maybe_die(shard: int) -> None:
+    spec = os.environ.get(FAULT_ENV)
+    if not spec:
+        return
+    target, marker = spec.split(":", 1)
+    if int(target) == shard and not Path(marker).exists():
+        Path(marker).write_text("died once")
+        os._exit(1)  # a killed worker, mid-shard
+
+
+def score_ray(store, sampler, out: Path, cfg, store_path: str, sampler_path: str, address: str | None = None,
+              workers: int = 2, num_cpus_per_actor: float = 1.0, num_gpus_per_actor: float = 0.0,
+              blocks_per_shard: int = 2, device: str = "cpu") -> dict:
+    """Score with Ray Data; ``out`` becomes a folder of part files (identical rows to the local engine)."""
+    import ray
+
+    from eqrl_offline.proxy.score import METRIC_DOC, meta_path, query_rows, validate_inputs
+
+    validate_inputs(store, sampler, cfg)
+    out = Path(out)
+    if out.exists() and not out.is_dir():
+        raise EqrlError(out, "exists as a file; the ray engine writes a folder of part files")
+    out.mkdir(parents=True, exist_ok=True)
+    rows = query_rows(store, cfg.stride)
+    per_block = max(1, cfg.batch // cfg.seeds)
+    shards = shard_rows(rows, per_block, blocks_per_shard)
+    todo = [{"shard": i, "rows": r} for i, r in enumerate(shards) if not (out / f"part-{i:05d}.parquet").exists()]
+    init_ray(address, num_cpus=workers)
+    t0 = time.perf_counter()
+    if todo:
+        env = {FAULT_ENV: os.environ[FAULT_ENV]} if FAULT_ENV in os.environ else {}
+        ds = ray.data.from_items(todo, override_num_blocks=len(todo))
+        res = ds.map_batches(
+            ScoreActor, batch_size=1, concurrency=workers, num_cpus=num_cpus_per_actor, num_gpus=num_gpus_per_actor,
+            fn_constructor_kwargs={"store": store_path, "sampler": sampler_path, "cfg": asdict(cfg), "out_dir": str(out),
+                                   "device": device},
+            max_restarts=3, max_task_retries=3, runtime_env={"env_vars": env} if env else None,
+        ).take_all()
+        done = {int(r["shard"]) for r in res}
+        missing = {t["shard"] for t in todo} - done
+        if missing:
+            raise EqrlError(out, f"shards {sorted(missing)[:5]} did not finish")
+    seconds = time.perf_counter() - t0
+    n_rows = sum(pq.read_metadata(p).num_rows for p in sorted(out.glob("part-*.parquet")))
+    meta = {"grid": {"K": cfg.ks, "C": cfg.cs}, "config": asdict(cfg), "metrics": METRIC_DOC, "sampler_id": sampler.sampler_id,
+            "horizon": sampler.horizon, "store": str(store.path), "store_fingerprint": store.fingerprint,
+            "query_states": int(len(rows)), "rows": n_rows, "nfe": int(len(rows) * cfg.seeds * sum(cfg.ks)), "seconds": seconds,
+            "chunks_per_s": len(rows) * cfg.seeds * len(cfg.ks) / max(seconds, 1e-9), "engine": "ray", "shards": len(shards),
+            "shards_run": len(todo), "continuous_dims": [d for d in range(store.action_dim) if d not in cfg.discrete_dims],
+            "discrete_dims": sorted(cfg.discrete_dims)}
+    write_json_atomic(meta_path(out), meta)
+    return meta
+
+
+def eval_ray(job_kwargs: dict, episodes: list[tuple[int, int]], batch_envs: int, address: str | None = None,
+             workers: int = 2) -> dict:
+    """Fan whole waves out to Ray tasks; returns {method: [EpisodeResult]} like the local engine."""
+    import ray
+
+    from eqrl_offline.sim.evaluate import EvalJob, run_job
+
+    init_ray(address, num_cpus=workers)
+
+    @ray.remote(num_cpus=1, max_retries=3)
+    def run_wave(kwargs, wave):
+        return run_job(EvalJob(**kwargs, episodes=wave, batch_envs=batch_envs))
+
+    waves = [episodes[i:i + batch_envs] for i in range(0, len(episodes), batch_envs)]
+    outs = ray.get([run_wave.remote(job_kwargs, w) for w in waves])
+    merged: dict = {}
+    for o in outs:
+        for name, res in o.items():
+            merged.setdefault(name, []).extend(res)
+    for name in merged:
+        merged[name].sort(key=lambda r: r.episode)
+    return merged
