@@ -1,11 +1,11 @@
 #!/usr/bin/env bash
-# make demo: the whole pipeline on the shipped dataset and base checkpoint (about 10 minutes on 2 cores).
+# make demo: the whole pipeline on the shipped dataset and base checkpoint (about 6 minutes on 2 cores after setup).
 set -euo pipefail
 cd "$(dirname "$0")/.."
 export HF_HUB_OFFLINE=1 MUJOCO_GL=${MUJOCO_GL:-egl} PYTHONUNBUFFERED=1
 E=.venv/bin/eqrl
 OUT=${DEMO_OUT:-demo-out}
-STEPS=${DEMO_STEPS:-1000}
+STEPS=${DEMO_STEPS:-2000}
 EPISODES=${DEMO_EPISODES:-50}
 TASK=metaworld:peg-insert-side
 BASE=models/peg-insert-side-v3-base

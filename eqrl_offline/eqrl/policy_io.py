@@ -17,6 +17,7 @@ import numpy as np
 import torch
 from safetensors.torch import load_file, save_file
 
+from eqrl_offline.checkpoint import match_state_dict
 from eqrl_offline.eqrl.agent import EQRLAgent
 from eqrl_offline.eqrl.config import config_dict, config_from_dict
 from eqrl_offline.errors import EqrlError
@@ -36,16 +37,7 @@ def agent_tensors(agent: EQRLAgent) -> dict[str, torch.Tensor]:
 
 def load_agent_tensors(agent: EQRLAgent, tensors: dict[str, torch.Tensor], where: Path) -> None:
     for name, m in agent.modules().items():
-        expected = m.state_dict()
-        state = {}
-        for k, v in expected.items():
-            key = f"{name}.{k}"
-            if key not in tensors:
-                raise EqrlError(where, f"tensor {key!r} missing; the weights do not match {CONFIG}")
-            if tuple(tensors[key].shape) != tuple(v.shape):
-                raise EqrlError(where, f"tensor {key!r} has shape {tuple(tensors[key].shape)}, {CONFIG} implies {tuple(v.shape)}")
-            state[k] = tensors[key]
-        m.load_state_dict(state)
+        m.load_state_dict(match_state_dict(m.state_dict(), tensors, where, CONFIG, prefix=f"{name}.", strict=False))
     with torch.no_grad():
         agent.log_alpha.copy_(tensors["log_alpha"].reshape(()))
     agent.obs_mean = tensors["obs_mean"].clone()

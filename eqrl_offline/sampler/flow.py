@@ -24,6 +24,7 @@ import torch
 from safetensors.torch import load_file, save_file
 from torch import nn
 
+from eqrl_offline.checkpoint import match_state_dict
 from eqrl_offline.errors import EqrlError
 from eqrl_offline.sampler.interface import FrozenSampler, tile_latent
 
@@ -200,16 +201,7 @@ def load_flow_sampler(path: Path, device: str = "cpu") -> FlowSampler:
         if not (path / name).is_file():
             raise EqrlError(path / name, "missing from the sampler checkpoint")
     net = VelocityNet(cfg)
-    state = load_file(path / WEIGHTS_NAME)
-    expected = net.state_dict()
-    for k, v in expected.items():
-        if k not in state:
-            raise EqrlError(path / WEIGHTS_NAME, f"tensor {k!r} missing; the weights do not match {CONFIG_NAME}")
-        if tuple(state[k].shape) != tuple(v.shape):
-            raise EqrlError(path / WEIGHTS_NAME, f"tensor {k!r} has shape {tuple(state[k].shape)}, {CONFIG_NAME} implies {tuple(v.shape)}")
-    extra = sorted(set(state) - set(expected))
-    if extra:
-        raise EqrlError(path / WEIGHTS_NAME, f"unexpected tensor {extra[0]!r}; the weights do not match {CONFIG_NAME}")
+    state = match_state_dict(net.state_dict(), load_file(path / WEIGHTS_NAME), path / WEIGHTS_NAME, CONFIG_NAME)
     net.load_state_dict(state)
     n = load_file(path / NORM_NAME)
     norm = Normalizer(n["obs_mean"], n["obs_std"], n["act_mean"], n["act_std"])
