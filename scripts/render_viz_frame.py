@@ -50,7 +50,7 @@ def main() -> None:
     fig, (ax0, ax1) = plt.subplots(1, 2, figsize=(11, 4), gridspec_kw={"width_ratios": [1, 1.6]})
     ax0.imshow(img)
     ax0.set_axis_off()
-    ax0.set_title(f"{summary['task']}, env seed {seed}, step {t_star} (hardest query)")
+    ax0.set_title(f"env seed {seed}, step {t_star} (hardest query)")
     t = q["t"].to_numpy()
     ax1.step(t, q["K"].to_numpy(), where="post", label="K (denoising steps)")
     ax1.step(t, q["C"].to_numpy(), where="post", label="C (executed actions)")

@@ -69,15 +69,23 @@ def train_cmd(store: str, sampler: str, method: str, seed: int, steps: int, out:
                     "--seed", str(seed), "--out", str(out), "--force", "--set", f"checkpoint_every={steps // 2}", *extra)
 
 
+def trained(adaptor: Path, steps: int) -> bool:
+    """An adaptor folder whose run reached ``steps`` (so --reuse can skip training it again)."""
+    cfg = adaptor / "config.json"
+    return cfg.is_file() and json.loads(cfg.read_text()).get("step") == steps
+
+
 def task_table(task: str, store: str, sampler: str, seeds: list[int], steps: int, episodes: int, ck_episodes: int,
-               work: Path) -> dict:
+               work: Path, reuse: bool = False) -> dict:
     per_seed: dict[str, list[dict]] = {m: [] for m in ("base", *METHODS)}
     for seed in seeds:
         sdir = work / task / f"seed{seed}"
-        run_parallel([train_cmd(store, sampler, m, seed, steps, sdir / m, []) for m in METHODS if m != "matched-nfe-dsrl"])
-        nfe = trained_nfe(sdir / "eqrl")
-        run(train_cmd(store, sampler, "matched-nfe-dsrl", seed, steps, sdir / "matched-nfe-dsrl",
-                      ["--set", f"matched_nfe={nfe:.4f}"]))
+        todo = [m for m in METHODS if m != "matched-nfe-dsrl" and not (reuse and trained(sdir / m, steps))]
+        run_parallel([train_cmd(store, sampler, m, seed, steps, sdir / m, []) for m in todo])
+        if not (reuse and trained(sdir / "matched-nfe-dsrl", steps)):
+            nfe = trained_nfe(sdir / "eqrl")
+            run(train_cmd(store, sampler, "matched-nfe-dsrl", seed, steps, sdir / "matched-nfe-dsrl",
+                          ["--set", f"matched_nfe={nfe:.4f}"]))
         ckpts = {}
         for m in METHODS:
             for ck in sorted((sdir / m / "checkpoints").glob("step-*"))[:-1]:
@@ -177,12 +185,13 @@ def main() -> None:
     ap.add_argument("--ckpt-episodes", type=int, default=20)
     ap.add_argument("--work", default="runs/paper")
     ap.add_argument("--out-dir", default="reports")
+    ap.add_argument("--reuse", action="store_true", help="keep adaptors already trained to --steps; evaluate again")
     a = ap.parse_args()
     seeds = [int(s) for s in a.seeds.split(",")]
     tasks = {}
     for spec in a.task:
         task, store, sampler = spec.split("=")
-        tasks[task] = task_table(task, store, sampler, seeds, a.steps, a.episodes, a.ckpt_episodes, Path(a.work))
+        tasks[task] = task_table(task, store, sampler, seeds, a.steps, a.episodes, a.ckpt_episodes, Path(a.work), a.reuse)
         note = (f"Training seeds {seeds}, {a.steps} gradient steps per adaptor, {a.episodes} held-out episodes per seed "
                 f"(eval seed index = training seed), checkpoints at {a.steps // 2} and {a.steps} steps "
                 f"({a.ckpt_episodes} episodes each for the AUC). Differences in parentheses are against DSRL.")
