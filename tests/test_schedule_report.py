@@ -84,7 +84,13 @@ def test_offline_schedule_against_proxy_hardness(store3, tmp_path):
     from eqrl_offline.eqrl.config import build_config
     from eqrl_offline.eqrl.trainer import OfflineTrainer
     from eqrl_offline.proxy.score import ScoreConfig, score
-    from eqrl_offline.sampler.flow import FlowConfig, Normalizer, VelocityNet, load_flow_sampler, save_checkpoint
+    from eqrl_offline.sampler.flow import (
+        FlowConfig,
+        Normalizer,
+        VelocityNet,
+        load_flow_sampler,
+        save_checkpoint,
+    )
 
     st = Store(store3)
     cfg = FlowConfig(obs_dim=39, action_dim=4, horizon=12, latent="full", hidden=16, layers=1)

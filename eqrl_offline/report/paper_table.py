@@ -69,6 +69,14 @@ def train_cmd(store: str, sampler: str, method: str, seed: int, steps: int, out:
                     "--seed", str(seed), "--out", str(out), "--force", "--set", f"checkpoint_every={steps // 2}", *extra)
 
 
+def training_nfe_curve(adaptor: Path) -> list[list[float]]:
+    """[step, episode NFE] pairs from an adaptor's training log."""
+    import polars as pl
+
+    m = pl.read_parquet(adaptor / "metrics.parquet").select("step", "episode_nfe").drop_nans()
+    return m.rows()
+
+
 def trained(adaptor: Path, steps: int) -> bool:
     """An adaptor folder whose run reached ``steps`` (so --reuse can skip training it again)."""
     cfg = adaptor / "config.json"
@@ -96,7 +104,8 @@ def task_table(task: str, store: str, sampler: str, seeds: list[int], steps: int
             f = final[m]
             curve = [ck_res[k]["success"] for k in sorted(ck_res) if k.startswith(f"{m}@")] + [f["success"]]
             per_seed[m].append({"success": f["success"], "n": f["episodes"], "rel_nfe": f["rel_nfe"], "time_s": f["time_s"],
-                                "auc": float(np.mean(curve)), "curve": curve, "mean_K": f["mean_K"], "mean_C": f["mean_C"]})
+                                "auc": float(np.mean(curve)), "curve": curve, "mean_K": f["mean_K"], "mean_C": f["mean_C"],
+                                "nfe_curve": training_nfe_curve(sdir / m) if m != "base" else []})
     out = {}
     for m, rows in per_seed.items():
         succ = int(round(sum(r["success"] * r["n"] for r in rows)))
@@ -128,10 +137,16 @@ def learning_curves(path: Path, tasks: dict) -> None:
         row[0].set_xlabel("gradient steps")
         row[0].set_ylim(0, 1.02)
         row[0].legend(fontsize=6)
-        names = [m for m in t["methods"] if m != "base"]
-        row[1].bar(names, [t["methods"][m]["rel_nfe"] for m in names])
-        row[1].set_title(f"{task}: Rel. NFE of the final adaptors")
-        row[1].tick_params(axis="x", rotation=30, labelsize=7)
+        for m, r in t["methods"].items():
+            if m == "base" or not r["per_seed"][0]["nfe_curve"]:
+                continue
+            n = min(len(s["nfe_curve"]) for s in r["per_seed"])
+            arr = np.array([s["nfe_curve"][:n] for s in r["per_seed"]])
+            row[1].plot(arr[0, :, 0], arr[:, :, 1].mean(0), label=f"{m} (closed loop {r['rel_nfe']:.3f})")
+        row[1].set_title(f"{task}: episode NFE along training (offline MDP)")
+        row[1].set_xlabel("gradient steps")
+        row[1].set_ylabel("ΣK/ΣC")
+        row[1].legend(fontsize=6)
     fig.tight_layout()
     fig.savefig(path, dpi=110)
     plt.close(fig)
