@@ -13,7 +13,7 @@ import multiprocessing as mp
 import queue as queue_mod
 import time
 from collections.abc import Callable
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
@@ -134,7 +134,6 @@ class EvalJob:
     latency: tuple[float, float] = (0.0, 0.0)
     torch_threads: int = 1
     sim: str = "metaworld"
-    results: dict = field(default_factory=dict)
 
 
 def build_scheduler(spec: MethodSpec, sampler):
