@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import json
 from pathlib import Path
 
 import torch
@@ -26,3 +27,18 @@ def match_state_dict(expected: dict[str, torch.Tensor], tensors: dict[str, torch
         if extra:
             raise EqrlError(where, f"unexpected tensor {extra[0]!r}; the weights do not match {config_name}")
     return out
+
+
+def read_config(folder: Path, name: str, what: str, maker: str) -> dict:
+    """``folder/name`` parsed as a JSON object; a missing or unparseable file is refused in one line."""
+    folder = Path(folder)
+    path = folder / name
+    if not path.is_file():
+        raise EqrlError(folder, f"not {what}: {name} is missing (make one with '{maker}')")
+    try:
+        raw = json.loads(path.read_text())
+    except (json.JSONDecodeError, UnicodeDecodeError) as e:
+        raise EqrlError(path, f"not valid JSON ({e})") from None
+    if not isinstance(raw, dict):
+        raise EqrlError(path, f"expected a JSON object, got {type(raw).__name__}")
+    return raw

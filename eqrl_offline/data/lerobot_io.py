@@ -99,8 +99,8 @@ def _read_schema(path: Path) -> pa.Schema:
         raise EqrlError(path, f"corrupt or truncated parquet file ({_short(e)})") from None
 
 
-def _read_parquet(path: Path, columns: list[str]) -> pa.Table:
-    schema = _read_schema(path)
+def _read_parquet(path: Path, columns: list[str], schema: pa.Schema | None = None) -> pa.Table:
+    schema = schema if schema is not None else _read_schema(path)
     missing = [c for c in columns if c not in schema.names]
     if missing:
         raise EqrlError(path, f"column(s) {', '.join(missing)} missing; columns are: {', '.join(schema.names)}")
@@ -149,9 +149,10 @@ def read_frames(root: Path, info: dict, state_key: str, action_key: str) -> tupl
     files = list_data_files(root, version)
     parts = []
     for f in files:
-        present = set(_read_schema(f).names)
+        schema = _read_schema(f)
+        present = set(schema.names)
         cols = [*INDEX_COLUMNS, state_key, action_key] + [e for e in extras if e in present]
-        t = _read_parquet(f, cols)
+        t = _read_parquet(f, cols, schema)
         state = _as_matrix(t, state_key, s_dim, f)
         action = _as_matrix(t, action_key, a_dim, f)
         for name, arr in (("state", state), ("action", action)):

@@ -17,7 +17,7 @@ import numpy as np
 import torch
 from safetensors.torch import load_file, save_file
 
-from eqrl_offline.checkpoint import match_state_dict
+from eqrl_offline.checkpoint import match_state_dict, read_config
 from eqrl_offline.eqrl.agent import EQRLAgent
 from eqrl_offline.eqrl.config import config_dict, config_from_dict
 from eqrl_offline.errors import EqrlError
@@ -52,15 +52,9 @@ def save_adaptor(out: Path, agent: EQRLAgent, meta: dict) -> None:
 
 def read_adaptor_config(path: Path) -> tuple[dict, dict]:
     path = Path(path)
-    cp = path / CONFIG
-    if not cp.is_file():
-        raise EqrlError(path, f"not an adaptor: {CONFIG} is missing (make one with 'eqrl train-offline')")
-    try:
-        raw = json.loads(cp.read_text())
-    except json.JSONDecodeError as e:
-        raise EqrlError(cp, f"not valid JSON ({e})") from None
+    raw = read_config(path, CONFIG, "an adaptor", "eqrl train-offline")
     if "eqrl" not in raw:
-        raise EqrlError(cp, "not an adaptor config (no 'eqrl' section)")
+        raise EqrlError(path / CONFIG, "not an adaptor config (no 'eqrl' section)")
     return raw["eqrl"], raw
 
 

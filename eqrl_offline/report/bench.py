@@ -131,7 +131,6 @@ def bench_train(quick: bool) -> None:
     torch.set_num_threads(int(os.environ.get("EQRL_THREADS", "2")))
     cfg = build_config("metaworld", overrides=["num_qs=10", "batch=256"])
     obs_dim, w_dim = 39, 200
-    rng = np.random.default_rng(0)
 
     def batch():
         return {"obs": torch.randn(256, obs_dim), "u": torch.rand(256, w_dim + 2) * 2 - 1, "reward": torch.randn(256),
@@ -154,7 +153,6 @@ def bench_train(quick: bool) -> None:
     loop.critic_targ = copy.deepcopy(loop.critic).requires_grad_(False)
     loop.opt_critic = torch.optim.Adam(loop.critic.parameters(), lr=cfg.lr_critic)
     v, lp = rate(vec, steps), rate(loop, steps)
-    _ = rng
     doc = {"steps_per_s": v, "loop_steps_per_s": lp, "ratio": v / lp, "projected_hours_500k": 500_000 / v / 3600,
            "batch": 256, "num_qs": 10, "threads": torch.get_num_threads(), "w_dim": w_dim}
     _write("train-bench", doc, ["# Train-offline update throughput", "",

@@ -24,7 +24,7 @@ import torch
 from safetensors.torch import load_file, save_file
 from torch import nn
 
-from eqrl_offline.checkpoint import match_state_dict
+from eqrl_offline.checkpoint import match_state_dict, read_config
 from eqrl_offline.errors import EqrlError
 from eqrl_offline.sampler.interface import FrozenSampler, tile_latent
 
@@ -189,14 +189,11 @@ def checkpoint_id(path: Path) -> str:
 def load_flow_sampler(path: Path, device: str = "cpu") -> FlowSampler:
     """Load a ``train-base`` checkpoint; a config that does not match the weights is refused by name."""
     path = Path(path)
-    cfg_path = path / CONFIG_NAME
-    if not cfg_path.is_file():
-        raise EqrlError(path, f"not a sampler checkpoint: {CONFIG_NAME} is missing (make one with 'eqrl train-base')")
+    raw = read_config(path, CONFIG_NAME, "a sampler checkpoint", "eqrl train-base")
     try:
-        raw = json.loads(cfg_path.read_text())
         cfg = FlowConfig(**raw)
-    except (json.JSONDecodeError, TypeError) as e:
-        raise EqrlError(cfg_path, f"not a valid sampler config ({e})") from None
+    except TypeError as e:
+        raise EqrlError(path / CONFIG_NAME, f"not a valid sampler config ({e})") from None
     for name in (WEIGHTS_NAME, NORM_NAME):
         if not (path / name).is_file():
             raise EqrlError(path / name, "missing from the sampler checkpoint")
