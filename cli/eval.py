@@ -18,6 +18,8 @@ def eval_cmd(
     out_dir: Path = typer.Option(..., "--out", help="eval output folder (summary.json, queries/steps parquet)"),
     method: list[str] = typer.Option([], "--method", help="base | base-zero | fixed:K,C | NAME=ADAPTOR_DIR (repeatable)"),
     fixed_grid: bool = typer.Option(False, "--fixed-grid", help="evaluate the whole fixed-schedule table"),
+    grid_k: str = typer.Option("1,2,3,5,10,15", "--grid-k", help="--fixed-grid: the K values of the table (list or a:b range)"),
+    grid_c: str = typer.Option("5,10,20,40", "--grid-c", help="--fixed-grid: the C values of the table"),
     episodes: int = typer.Option(50, "--episodes", help="held-out episodes per method and eval seed"),
     seeds: str = typer.Option("0", "--seeds", help="eval seed indices, e.g. 0 or 0,1,2 (held out from training)"),
     workers: int = typer.Option(1, "--workers", help="worker processes"),
@@ -44,7 +46,10 @@ def eval_cmd(
         check_aloha()
         control_hz = ALOHA_HZ
         max_steps = min(max_steps, ALOHA_MAX_STEPS)
-    specs = [parse_method(m) for m in method] + (fixed_grid_methods() if fixed_grid else [])
+    from eqrl_offline.proxy.score import parse_grid
+
+    grid = fixed_grid_methods(parse_grid(grid_k, "--grid-k"), parse_grid(grid_c, "--grid-c")) if fixed_grid else []
+    specs = [parse_method(m) for m in method] + grid
     if not specs:
         raise EqrlError("--method", "no method given; pass --method base (repeatable) or --fixed-grid")
     seed_list = [int(s) for s in seeds.split(",") if s != ""]
@@ -75,7 +80,7 @@ def eval_cmd(
            "env_seeds": [s for _, s in eps], "info": info, "methods": summary, "reference": ref}
     write_eval_log(out_dir, results, doc, force=True)
     if report_dir is not None:
-        from eqrl_offline.report.eval_report import base_schedule_report, eval_report
+        from eqrl_offline.report.eval_report import base_schedule_name, base_schedule_report, eval_report
         from eqrl_offline.sim.eval_io import queries_frame
 
         report_dir.mkdir(parents=True, exist_ok=True)
@@ -83,10 +88,10 @@ def eval_cmd(
         cells = None
         if fixed_grid:
             cells = base_schedule_report(report_dir, task, fixed, info, seeds_note)["cells"]
-        elif (report_dir / "base-schedule.json").is_file():  # the frontier plot shows the fixed cells measured earlier
+        elif (report_dir / f"{base_schedule_name(task)}.json").is_file():  # the frontier plot shows earlier fixed cells
             import json
 
-            prior = json.loads((report_dir / "base-schedule.json").read_text())
+            prior = json.loads((report_dir / f"{base_schedule_name(task)}.json").read_text())
             cells = prior["cells"] if prior.get("task") == task else None
         others = {n: m for n, m in summary.items() if not n.startswith("fixed:") or not fixed_grid}
         if others:

@@ -45,7 +45,7 @@ def scores_cmd(
     scores: Path = typer.Argument(..., help="scores.parquet written by 'eqrl score'"),
     store: Path = typer.Option(..., "--store", help="the store that was scored"),
     out_dir: Path = typer.Option(Path("reports"), "--out-dir"),
-    fidelity: Path = typer.Option(None, "--fidelity", help="base-schedule.json: also write proxy-fidelity.md/.json"),
+    fidelity: Path = typer.Option(None, "--fidelity", help="base-schedule-<task>.json: also write proxy-fidelity-<task>.md/.json"),
 ) -> None:
     """The analysis report of a scores table (and the proxy-fidelity report)."""
     from eqrl_offline.data import Store

@@ -30,7 +30,7 @@ def score_cmd(
     device: str = typer.Option("cpu", "--device"),
     report: bool = typer.Option(False, "--report", help="also write reports/scores-<dataset>.md"),
     report_dir: Path = typer.Option(Path("reports"), "--report-dir"),
-    fidelity: Path = typer.Option(None, "--fidelity", help="base-schedule.json: also write proxy-fidelity.md/.json"),
+    fidelity: Path = typer.Option(None, "--fidelity", help="base-schedule-<task>.json: also write proxy-fidelity-<task>.md/.json"),
 ) -> None:
     """Generate chunks at every (K, C) and score them against the expert's actions."""
     from eqrl_offline.data import Store

@@ -1,35 +1,50 @@
 #!/usr/bin/env bash
-# make bench (full) / make bench-quick: regenerate every report in reports/ from scratch, measured here.
+# make bench (full) regenerates every report in reports/ from scratch, measured here (about 3 h on 2 cores);
+# make bench-quick runs the same steps smaller and writes to runs/bench-quick/reports, so the committed figures stay.
 set -euo pipefail
 cd "$(dirname "$0")/.."
 export HF_HUB_OFFLINE=1 MUJOCO_GL=${MUJOCO_GL:-egl} PYTHONUNBUFFERED=1
 MODE=${1:-full}
 E=.venv/bin/eqrl
 PY=.venv/bin/python
-BASE=models/peg-insert-side-v3-base
-W=runs/bench
-mkdir -p $W reports
-if [ "$MODE" = quick ]; then EP=20; SEEDS=4; STEPS=600; PSEEDS=0; PEP=20; Q=--quick; else EP=50; SEEDS=8; STEPS=3000; PSEEDS=0,1,2; PEP=50; Q=; fi
-echo "== throughput benchmarks"
-$PY -m eqrl_offline.report.bench ingest sampler score train eval $Q
-echo "== store, fixed-schedule table (base-schedule.md)"
-$E ingest datasets/peg-insert-side-v3 --out $W/store-peg --force >/dev/null
-$E eval --sim metaworld:peg-insert-side --sampler $BASE --fixed-grid --episodes $EP --workers 2 --out $W/eval-grid \
-  --report-dir reports --no-steps
-echo "== scores, analysis and proxy fidelity"
-$E score $W/store-peg --sampler $BASE --out $W/scores.parquet --k 1,2,3,5,10,15 --c 5,10,20,40 --seeds $SEEDS --stride 10 \
-  --report --report-dir reports --fidelity reports/base-schedule.json
-echo "== EQRL, DSRL and ablations: eval and schedule diagnostics"
-for p in metaworld dsrl steps-only chunks-only budget-only; do
-  $E train-offline $W/store-peg --sampler $BASE --preset $p --steps $STEPS --out $W/ad-$p --force >/dev/null
+TASKS="peg-insert-side assembly pick-out-of-hole"   # the paper table's tasks (shipped datasets and base samplers)
+if [ "$MODE" = quick ]; then
+  W=runs/bench-quick; R=$W/reports; EP=10; SEEDS=2; STRIDE=40; STEPS=300; PSEEDS=0; PEP=10; CKEP=5; Q=--quick; GRID="--grid-k 1,10 --grid-c 5,40"
+else
+  W=runs/bench; R=reports; EP=50; SEEDS=8; STRIDE=10; STEPS=3000; PSEEDS=0,1,2; PEP=50; CKEP=20; Q=; GRID=
+fi
+mkdir -p $W $R
+echo "== throughput benchmarks -> $R"
+$PY -m eqrl_offline.report.bench ingest sampler score train eval scale $Q --out-dir $R
+PAPER_TASKS=()
+for t in $TASKS; do
+  store=$W/store-$t; base=models/$t-v3-base
+  echo "== $t: store, fixed-schedule table (base-schedule-$t.md), scores and proxy fidelity"
+  $E ingest datasets/$t-v3 --out $store --force >/dev/null
+  # shellcheck disable=SC2086
+  $E eval --sim metaworld:$t --sampler $base --fixed-grid $GRID --episodes $EP --workers 2 --out $W/eval-grid-$t --report-dir $R --no-steps
+  $E score $store --sampler $base --out $W/scores-$t.parquet --k 1,2,3,5,10,15 --c 5,10,20,40 --seeds $SEEDS --stride $STRIDE \
+    --report --report-dir $R --fidelity $R/base-schedule-$t.json
+  PAPER_TASKS+=(--task "$t-v3=$store=$base")
 done
-$E eval --sim metaworld:peg-insert-side --sampler $BASE --method base --method dsrl=$W/ad-dsrl --method eqrl=$W/ad-metaworld \
-  --method steps-only=$W/ad-steps-only --method chunks-only=$W/ad-chunks-only --method budget-only=$W/ad-budget-only \
-  --episodes $EP --workers 2 --out $W/eval-methods --report-dir reports --reference dsrl
-$E report schedule $W/eval-methods --out-dir reports
-$E viz trajectory $W/eval-methods --episode 0 --method dsrl --method eqrl --out reports/peg-insert-side.rrd
-$PY scripts/render_viz_frame.py $W/eval-methods --method eqrl --episode 0 --out docs/viz-frame.png
-echo "== the paper's comparison"
-$PY -m eqrl_offline.report.paper_table --task peg-insert-side-v3=$W/store-peg=$BASE --seeds $PSEEDS --steps $((STEPS * 2 / 3)) \
-  --episodes $PEP --work $W/paper
-echo "reports regenerated in reports/"
+echo "== peg-insert-side: EQRL, DSRL and ablations, eval, schedule diagnostics and the recording"
+store=$W/store-peg-insert-side; base=models/peg-insert-side-v3-base
+A=$W/adaptors
+for m in eqrl dsrl steps-only chunks-only budget-only; do
+  p=$m; [ $m = eqrl ] && p=metaworld
+  $E train-offline $store --sampler $base --preset $p --steps $STEPS --out $A/$m --force >/dev/null
+done
+$E eval --sim metaworld:peg-insert-side --sampler $base --method base --method dsrl=$A/dsrl --method eqrl=$A/eqrl \
+  --method steps-only=$A/steps-only --method chunks-only=$A/chunks-only --method budget-only=$A/budget-only \
+  --episodes $EP --workers 2 --out $W/eval-methods --report-dir $R --reference dsrl
+$E report schedule $W/eval-methods --out-dir $R
+$E report schedule $store --adaptor $A/eqrl --sampler $base --scores $W/scores-peg-insert-side.parquet --out-dir $R
+$E viz trajectory $W/eval-methods --episode 0 --method dsrl --method eqrl --out $R/peg-insert-side.rrd
+[ "$MODE" = quick ] || $PY scripts/render_viz_frame.py $W/eval-methods --method eqrl --episode 0 --out docs/viz-frame.png
+echo "== the paper's comparison on ${TASKS// /, }"
+$PY -m eqrl_offline.report.paper_table "${PAPER_TASKS[@]}" --seeds $PSEEDS --steps $((STEPS * 2 / 3)) \
+  --episodes $PEP --ckpt-episodes $CKEP --work $W/paper --out-dir $R
+echo "== make demo (reports/demo.md)"
+DEMO_OUT=$W/demo DEMO_STEPS=$((STEPS * 2 / 3)) DEMO_EPISODES=$EP bash scripts/demo.sh
+cp $W/demo/demo.md $R/demo.md
+echo "reports regenerated in $R/"

@@ -220,3 +220,24 @@ def test_aloha_transfer_cube_state_only_rollout(tmp_path):
     assert r.exit_code == 0, r.output
     m = json.loads((tmp_path / "ev" / "summary.json").read_text())["methods"]["fixed:2,4"]
     assert m["episodes"] == 2 and m["mean_length"] == 30 and m["rel_nfe"] == 0.5 and m["time_s"] > 30 / 50
+
+
+def test_fixed_schedule_tables_of_two_tasks_live_side_by_side(tmp_path):
+    from eqrl_offline.report.eval_report import base_schedule_report
+
+    info = {"latency_s_per_nfe": 2e-4, "latency_s_intercept": 1e-4, "sampler_id": "x"}
+
+    def cell(s):
+        return {"success": s, "ci": [s / 2, (1 + s) / 2], "episodes": 10, "mean_length": 100.0, "time_s": 1.0}
+
+    for task, s in (("peg-insert-side-v3", 0.9), ("assembly-v3", 0.2)):
+        summary = {f"fixed:{k},{c}": cell(s if k > 1 else 0.0) for k in (1, 10) for c in (5, 20)}
+        base_schedule_report(tmp_path, task, summary, info, "eval seeds [0]")
+    peg = json.loads((tmp_path / "base-schedule-peg-insert-side.json").read_text())
+    asm = json.loads((tmp_path / "base-schedule-assembly.json").read_text())
+    assert (peg["task"], asm["task"]) == ("peg-insert-side-v3", "assembly-v3")
+    assert {(c["K"], c["C"]): c["success"] for c in asm["cells"]} == {(1, 5): 0.0, (1, 20): 0.0, (10, 5): 0.2, (10, 20): 0.2}
+    assert [c["rel_nfe"] for c in peg["cells"]] == [0.2, 0.05, 2.0, 0.5]
+    md = (tmp_path / "base-schedule-assembly.md").read_text()
+    assert "| **10** | 20% [10%, 60%] | 20% [10%, 60%] |" in md and "(base-schedule-assembly.png)" in md
+    assert (tmp_path / "base-schedule-assembly.png").stat().st_size > 0

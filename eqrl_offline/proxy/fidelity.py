@@ -1,7 +1,7 @@
 """Proxy fidelity: how well per-cell proxy scores rank the fixed (K, C) cells by closed-loop success.
 
 Each variant reduces a scores table to one number per (K, C) cell (lower = better chunks); its fidelity
-is the Spearman rank correlation between −score and the cell's success in ``base-schedule.json``.
+is the Spearman rank correlation between −score and the cell's success in ``base-schedule-<task>.json``.
 
     mean_draws_full    mean over states and draws of the whole-chunk mse (C = max of the grid): K only
     mean_draws         mean over states and draws of the executed-prefix mse at C
@@ -63,9 +63,10 @@ def write_fidelity_report(scores_path: Path, base_schedule_path: Path, out_dir: 
     base = json.loads(bp.read_text())
     doc = fidelity(read_scores(scores_path), base)
     doc["task"] = base.get("task")
+    name = f"proxy-fidelity-{str(doc['task']).removesuffix('-v3')}"
     lines = [f"# Proxy fidelity: {doc['task']}", "",
              "Spearman rank correlation between each fixed (K, C) cell's proxy score (lower error = better) and that "
-             "cell's closed-loop success in `base-schedule.json`.", "", "| variant | Spearman |", "|---|---|"]
+             f"cell's closed-loop success in `{bp.name}`.", "", "| variant | Spearman |", "|---|---|"]
     for v, r in sorted(doc["variants"].items(), key=lambda kv: -kv[1]):
         lines.append(f"| {v}{' (default)' if v == doc['default'] else ''} | {r:+.3f} |")
     lines += ["", "Variants (see `eqrl_offline/proxy/fidelity.py`): whole-chunk mse (K only), executed-prefix mse "
@@ -76,6 +77,6 @@ def write_fidelity_report(scores_path: Path, base_schedule_path: Path, out_dir: 
               "| K | C | " + " | ".join(VARIANTS) + " | success |", "|---" * (len(VARIANTS) + 3) + "|"]
     for c in doc["cells"]:
         lines.append(f"| {c['K']} | {c['C']} | " + " | ".join(f"{c[v]:.3f}" for v in VARIANTS) + f" | {c['success']:.2f} |")
-    write_text_atomic(Path(out_dir) / "proxy-fidelity.md", "\n".join(lines) + "\n")
-    write_json_atomic(Path(out_dir) / "proxy-fidelity.json", {k: doc[k] for k in ("task", "variants", "default", "drift_weight")})
+    write_text_atomic(Path(out_dir) / f"{name}.md", "\n".join(lines) + "\n")
+    write_json_atomic(Path(out_dir) / f"{name}.json", {k: doc[k] for k in ("task", "variants", "default", "drift_weight")})
     return doc

@@ -22,10 +22,10 @@ BASE = Path("models/peg-insert-side-v3-base")
 
 
 def _write(name: str, doc: dict, lines: list[str]) -> None:
-    REPORTS.mkdir(exist_ok=True)
+    REPORTS.mkdir(parents=True, exist_ok=True)
     write_json_atomic(REPORTS / f"{name}.json", doc)
     write_text_atomic(REPORTS / f"{name}.md", "\n".join(lines) + "\n")
-    print(f"reports/{name}.md: " + ", ".join(f"{k}={v:.4g}" if isinstance(v, float) else f"{k}={v}" for k, v in doc.items()
+    print(f"{REPORTS / name}.md: " + ", ".join(f"{k}={v:.4g}" if isinstance(v, float) else f"{k}={v}" for k, v in doc.items()
                                              if not isinstance(v, dict | list)))
 
 
@@ -236,7 +236,10 @@ def main() -> None:
     ap = argparse.ArgumentParser()
     ap.add_argument("which", nargs="+", choices=[*BENCHES, "all"])
     ap.add_argument("--quick", action="store_true")
+    ap.add_argument("--out-dir", default="reports", help="where the <bench>.md + .json reports go")
     a = ap.parse_args()
+    global REPORTS
+    REPORTS = Path(a.out_dir)
     from eqrl_cli.common import quiet_libraries
 
     quiet_libraries()

@@ -17,11 +17,17 @@ def _pct(x: float) -> str:
     return f"{100 * x:.0f}%"
 
 
+def base_schedule_name(task: str) -> str:
+    """``base-schedule-<task>`` (without the ``-v3`` suffix): one fixed-schedule table per task in reports/."""
+    return f"base-schedule-{task.removesuffix('-v3')}"
+
+
 def base_schedule_report(out_dir: Path, task: str, summary: dict, info: dict, seeds_note: str) -> dict:
-    """``base-schedule.md`` + ``.json``: success of the base sampler at every fixed (K, C), Gaussian w."""
+    """``base-schedule-<task>.md`` + ``.json``: success of the base sampler at every fixed (K, C), Gaussian w."""
+    name = base_schedule_name(task)
     cells = []
-    for name, m in summary.items():
-        k, c = (int(v) for v in name.split(":")[1].split(","))
+    for method, m in summary.items():
+        k, c = (int(v) for v in method.split(":")[1].split(","))
         cells.append({"K": k, "C": c, "success": m["success"], "ci": m["ci"], "episodes": m["episodes"],
                       "rel_nfe": k / c, "mean_length": m["mean_length"], "time_s": m["time_s"]})
     doc = {"task": task, "cells": cells, "latency_ms_per_nfe": 1000 * info["latency_s_per_nfe"],
@@ -39,10 +45,10 @@ def base_schedule_report(out_dir: Path, task: str, summary: dict, info: dict, se
         lines.append(f"| **{k}** | " + " | ".join(row) + " |")
     lines += ["", "Amortized NFE of a cell is K / C.", "",
               f"Inference latency at batch 1 on this CPU: {doc['latency_ms_intercept']:.3f} ms + "
-              f"{doc['latency_ms_per_nfe']:.3f} ms per NFE.", "", "![success heatmap](base-schedule.png)", ""]
-    _heatmap(out_dir / "base-schedule.png", ks, cs, by, task)
-    write_text_atomic(out_dir / "base-schedule.md", "\n".join(lines))
-    write_json_atomic(out_dir / "base-schedule.json", doc)
+              f"{doc['latency_ms_per_nfe']:.3f} ms per NFE.", "", f"![success heatmap]({name}.png)", ""]
+    _heatmap(out_dir / f"{name}.png", ks, cs, by, task)
+    write_text_atomic(out_dir / f"{name}.md", "\n".join(lines))
+    write_json_atomic(out_dir / f"{name}.json", doc)
     return doc
 
 

@@ -55,7 +55,24 @@ def trained_nfe(adaptor: Path) -> float:
     return float(pl.read_parquet(adaptor / "metrics.parquet")["episode_nfe"].drop_nans().tail(5).mean())
 
 
-def evaluate(task: str, sampler: str, methods: dict[str, str | None], episodes: int, seed: int, out: Path) -> dict:
+def evaluated(out: Path, methods: dict[str, str | None], episodes: int, seed: int) -> dict | None:
+    """The methods of an eval log in ``out`` that ran exactly these methods, episodes and seed after every adaptor in it
+    was written (for --reuse), else None."""
+    path = out / "summary.json"
+    written = [(Path(a) / "config.json").stat().st_mtime for a in methods.values() if a and (Path(a) / "config.json").is_file()]
+    if not path.is_file() or path.stat().st_mtime < max(written, default=0.0):
+        return None
+    doc = json.loads(path.read_text())
+    same = (set(doc["methods"]) == set(methods) and doc["eval_seeds"] == [seed]
+            and all(m["episodes"] == episodes for m in doc["methods"].values()))
+    return doc["methods"] if same else None
+
+
+def evaluate(task: str, sampler: str, methods: dict[str, str | None], episodes: int, seed: int, out: Path,
+             reuse: bool = False) -> dict:
+    if reuse and (done := evaluated(out, methods, episodes, seed)) is not None:
+        print(f"= reusing {out / 'summary.json'}", flush=True)
+        return done
     args = ["eval", "--sim", f"metaworld:{task}", "--sampler", sampler, "--episodes", str(episodes), "--seeds", str(seed),
             "--workers", "2", "--out", str(out), "--no-steps", "--reference", "none"]
     for name, path in methods.items():
@@ -98,8 +115,9 @@ def task_table(task: str, store: str, sampler: str, seeds: list[int], steps: int
         for m in METHODS:
             for ck in sorted((sdir / m / "checkpoints").glob("step-*"))[:-1]:
                 ckpts[f"{m}@{ck.name}"] = str(ck)
-        ck_res = evaluate(task, sampler, ckpts, ck_episodes, seed, sdir / "eval-ckpt") if ckpts else {}
-        final = evaluate(task, sampler, {"base": None, **{m: str(sdir / m) for m in METHODS}}, episodes, seed, sdir / "eval")
+        ck_res = evaluate(task, sampler, ckpts, ck_episodes, seed, sdir / "eval-ckpt", reuse) if ckpts else {}
+        final = evaluate(task, sampler, {"base": None, **{m: str(sdir / m) for m in METHODS}}, episodes, seed, sdir / "eval",
+                         reuse)
         for m in ("base", *METHODS):
             f = final[m]
             curve = [ck_res[k]["success"] for k in sorted(ck_res) if k.startswith(f"{m}@")] + [f["success"]]
@@ -152,28 +170,63 @@ def learning_curves(path: Path, tasks: dict) -> None:
     plt.close(fig)
 
 
+ABLATIONS = ("steps-only", "chunks-only", "budget-only", "matched-nfe-dsrl")
+
+
+def verdict(ms: dict) -> dict:
+    """The issue's target on one task: EQRL success >= DSRL's at >= 30 % lower Rel. NFE; every ablation below EQRL."""
+    e, d = ms["eqrl"], ms["dsrl"]
+    return {"target": bool(e["success"] >= d["success"] and e["rel_nfe"] <= 0.7 * d["rel_nfe"]),
+            "ablations_below": bool(all(ms[a]["success"] < e["success"] for a in ABLATIONS if a in ms))}
+
+
+def mean_over_tasks(tasks: dict) -> dict:
+    """Per method: success, AUC and Rel. NFE averaged over tasks (each task weighs the same, as LIBERO-4Tasks does)."""
+    names = next(iter(tasks.values()))["methods"]
+    return {m: {k: float(np.mean([t["methods"][m][k] for t in tasks.values()])) for k in ("success", "auc", "rel_nfe", "time_s")}
+            for m in names}
+
+
+def method_rows(ms: dict) -> list[str]:
+    ref = ms["dsrl"]
+    lines = ["| method | final success [95% CI] | success AUC | Rel. NFE | modeled time (s) | mean K / C |",
+             "|---|---|---|---|---|---|"]
+    for m, r in ms.items():
+        ds = f" ({r['success'] - ref['success']:+.2f})" if m != "dsrl" else ""
+        dn = f" ({100 * (r['rel_nfe'] - ref['rel_nfe']) / ref['rel_nfe']:+.1f}%)" if m != "dsrl" else ""
+        dt = f" ({100 * (r['time_s'] - ref['time_s']) / ref['time_s']:+.1f}%)" if m != "dsrl" else ""
+        lines.append(f"| {m} | {r['success']:.2f} [{r['ci'][0]:.2f}, {r['ci'][1]:.2f}]{ds} | {r['auc']:.2f} | "
+                     f"{r['rel_nfe']:.3f}{dn} | {r['time_s']:.2f}{dt} | {r['mean_K']:.1f} / {r['mean_C']:.1f} |")
+    return lines
+
+
 def write_report(tasks: dict, out_dir: Path, note: str) -> None:
+    verdicts = {t: verdict(d["methods"]) for t, d in tasks.items()}
+    means = mean_over_tasks(tasks)
     doc = {"tasks": {t: {"methods": {m: {k: v[k] for k in ("success", "ci", "auc", "rel_nfe", "time_s", "seeds", "episodes",
                                                              "mean_K", "mean_C")} for m, v in d["methods"].items()},
-                         "train_steps": d["train_steps"]} for t, d in tasks.items()}, "paper": PAPER}
+                         "train_steps": d["train_steps"], **verdicts[t]} for t, d in tasks.items()},
+           "mean_over_tasks": means, "paper": PAPER}
     lines = ["# The paper's comparison on Meta-World", "", note, ""]
+    if len(tasks) > 1:
+        ref = means["dsrl"]
+        lines += [f"## Mean over the {len(tasks)} tasks", "", "| method | final success | success AUC | Rel. NFE | modeled time (s) |",
+                  "|---|---|---|---|---|"]
+        for m, r in means.items():
+            lines.append(f"| {m} | {r['success']:.2f} ({r['success'] - ref['success']:+.2f}) | {r['auc']:.2f} | {r['rel_nfe']:.3f} "
+                         f"({100 * (r['rel_nfe'] - ref['rel_nfe']) / ref['rel_nfe']:+.1f}%) | {r['time_s']:.2f} "
+                         f"({100 * (r['time_s'] - ref['time_s']) / ref['time_s']:+.1f}%) |")
+        lines += ["", "| task | target reached | ablations all below EQRL |", "|---|---|---|"]
+        lines += [f"| {t} | {'yes' if v['target'] else '**no**'} | {'yes' if v['ablations_below'] else '**no**'} |"
+                  for t, v in verdicts.items()]
+        lines.append("")
     for task, d in tasks.items():
-        ms = d["methods"]
-        ref = ms["dsrl"]
-        lines += [f"## {task}", "", "| method | final success [95% CI] | success AUC | Rel. NFE | modeled time (s) | mean K / C |",
-                  "|---|---|---|---|---|---|"]
-        for m, r in ms.items():
-            ds = f" ({r['success'] - ref['success']:+.2f})" if m != "dsrl" else ""
-            dn = f" ({100 * (r['rel_nfe'] - ref['rel_nfe']) / ref['rel_nfe']:+.1f}%)" if m != "dsrl" else ""
-            dt = f" ({100 * (r['time_s'] - ref['time_s']) / ref['time_s']:+.1f}%)" if m != "dsrl" else ""
-            lines.append(f"| {m} | {r['success']:.2f} [{r['ci'][0]:.2f}, {r['ci'][1]:.2f}]{ds} | {r['auc']:.2f} | "
-                         f"{r['rel_nfe']:.3f}{dn} | {r['time_s']:.2f}{dt} | {r['mean_K']:.1f} / {r['mean_C']:.1f} |")
-        e = ms["eqrl"]
-        hit = e["success"] >= ref["success"] and e["rel_nfe"] <= 0.7 * ref["rel_nfe"]
-        abl = all(ms[a]["success"] < e["success"] for a in ("steps-only", "chunks-only", "budget-only", "matched-nfe-dsrl"))
-        lines += ["", f"Target (EQRL success ≥ DSRL's at ≥ 30 % lower Rel. NFE): **{'reached' if hit else 'not reached'}** "
+        ms, v = d["methods"], verdicts[task]
+        e, ref = ms["eqrl"], ms["dsrl"]
+        lines += [f"## {task}", "", *method_rows(ms)]
+        lines += ["", f"Target (EQRL success ≥ DSRL's at ≥ 30 % lower Rel. NFE): **{'reached' if v['target'] else 'not reached'}** "
                   f"(success {e['success']:.2f} vs {ref['success']:.2f}, Rel. NFE {e['rel_nfe']:.3f} vs {ref['rel_nfe']:.3f}). "
-                  f"Ablations all below EQRL: **{'yes' if abl else 'no'}**.", ""]
+                  f"Ablations all below EQRL: **{'yes' if v['ablations_below'] else 'no'}**.", ""]
     lines += ["## The paper's numbers (π0, Table 1 and Table 2a)", "", "| setting | method | final success | success AUC | Rel. NFE |",
               "|---|---|---|---|---|"]
     for s, ms in PAPER.items():
@@ -200,7 +253,7 @@ def main() -> None:
     ap.add_argument("--ckpt-episodes", type=int, default=20)
     ap.add_argument("--work", default="runs/paper")
     ap.add_argument("--out-dir", default="reports")
-    ap.add_argument("--reuse", action="store_true", help="keep adaptors already trained to --steps; evaluate again")
+    ap.add_argument("--reuse", action="store_true", help="keep adaptors already trained to --steps and eval logs of the same methods, episodes and seed")
     a = ap.parse_args()
     seeds = [int(s) for s in a.seeds.split(",")]
     tasks = {}

@@ -96,7 +96,7 @@ def scores_report(scores_path: Path, store: Store, out_dir: Path, sampler=None) 
     for r in pivot.to_dicts():
         lines.append(f"| {r['K']} | " + " | ".join(f"{r[c]:.3f}" for c in pivot.columns if c != "K") + " |")
     lines += ["", f"Lowest error at K={best['K']}, C={best['C']} ({best['mse']:.3f}). With noisy demonstrations the "
-              "lowest error against the one expert sample sits at small K (mode averaging): see proxy-fidelity.md for "
+              "lowest error against the one expert sample sits at small K (mode averaging): see proxy-fidelity-<task>.md for "
               "how well each variant predicts closed-loop success.", "",
               f"![heatmap](scores-{name}-heatmap.png)", "", f"![position](scores-{name}-position.png)", "",
               f"![episode](scores-{name}-episode.png)", ""]

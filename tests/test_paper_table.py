@@ -1,0 +1,44 @@
+"""The paper-table report: per-task verdicts, the mean over tasks and the JSON layout the issue specifies."""
+
+import json
+
+import pytest
+
+from eqrl_offline.report.paper_table import mean_over_tasks, verdict, write_report
+
+
+def _method(success, rel_nfe, time_s=2.0):
+    row = {"success": success, "ci": [success - 0.05, success + 0.05], "auc": success - 0.02, "rel_nfe": rel_nfe,
+           "time_s": time_s, "seeds": 3, "episodes": 150, "mean_K": 20 * rel_nfe, "mean_C": 20.0}
+    row["per_seed"] = [{"curve": [success - 0.1, success], "nfe_curve": [[0, 0.5], [100, rel_nfe]]}] * 3
+    return row
+
+
+def _task(eqrl, dsrl, ablation):
+    ms = {"base": _method(0.7, 0.5, 3.0), "dsrl": _method(*dsrl), "eqrl": _method(*eqrl)}
+    ms |= {a: _method(*ablation) for a in ("steps-only", "chunks-only", "budget-only", "matched-nfe-dsrl")}
+    return {"methods": ms, "train_steps": 100}
+
+
+def test_verdict_needs_success_and_thirty_percent_fewer_nfe():
+    assert verdict(_task((0.9, 0.30), (0.9, 0.5), (0.8, 0.3))["methods"]) == {"target": True, "ablations_below": True}
+    assert verdict(_task((0.9, 0.36), (0.9, 0.5), (0.8, 0.3))["methods"])["target"] is False  # only 28 % fewer NFE
+    assert verdict(_task((0.85, 0.2), (0.9, 0.5), (0.9, 0.3))["methods"]) == {"target": False, "ablations_below": False}
+
+
+def test_report_of_three_tasks(tmp_path):
+    tasks = {"a-v3": _task((0.9, 0.25), (0.8, 0.5), (0.85, 0.3)), "b-v3": _task((0.6, 0.4), (0.7, 0.5), (0.5, 0.3)),
+             "c-v3": _task((0.6, 0.2), (0.6, 0.5), (0.6, 0.3))}
+    means = mean_over_tasks(tasks)
+    assert means["eqrl"]["success"] == pytest.approx(0.7) and means["dsrl"]["rel_nfe"] == pytest.approx(0.5)
+    write_report(tasks, tmp_path, "note")
+    doc = json.loads((tmp_path / "paper-table.json").read_text())
+    assert set(doc["tasks"]) == {"a-v3", "b-v3", "c-v3"}
+    eq = doc["tasks"]["a-v3"]["methods"]["eqrl"]
+    assert {"success", "ci", "auc", "rel_nfe", "time_s", "seeds", "episodes"} <= set(eq) and eq["ci"] == pytest.approx([0.85, 0.95])
+    assert [doc["tasks"][t]["target"] for t in ("a-v3", "b-v3", "c-v3")] == [True, False, True]
+    assert [doc["tasks"][t]["ablations_below"] for t in ("a-v3", "b-v3", "c-v3")] == [True, True, False]
+    md = (tmp_path / "paper-table.md").read_text()
+    assert "## Mean over the 3 tasks" in md and "| eqrl | 0.70 (+0.00) | 0.68 | 0.283 (-43.3%)" in md
+    assert "| b-v3 | **no** | yes |" in md and md.count("Target (EQRL success") == 3
+    assert (tmp_path / "paper-learning-curves.png").stat().st_size > 0
