@@ -241,3 +241,18 @@ def test_fixed_schedule_tables_of_two_tasks_live_side_by_side(tmp_path):
     md = (tmp_path / "base-schedule-assembly.md").read_text()
     assert "| **10** | 20% [10%, 60%] | 20% [10%, 60%] |" in md and "(base-schedule-assembly.png)" in md
     assert (tmp_path / "base-schedule-assembly.png").stat().st_size > 0
+
+
+def test_fixed_grid_cells_are_chosen_on_the_command_line(mw_sampler, tmp_path):
+    from typer.testing import CliRunner
+
+    from eqrl_cli.main import app
+
+    args = ["eval", "--sim", "metaworld:peg-insert-side", "--sampler", str(mw_sampler), "--fixed-grid", "--episodes", "1",
+            "--max-steps", "10", "--report-dir", str(tmp_path / "rep")]
+    bad = CliRunner().invoke(app, [*args, "--out", str(tmp_path / "bad"), "--grid-k", "1,x"])
+    assert bad.exit_code == 2 and "--grid-k: '1,x' is not a range" in bad.output and not (tmp_path / "bad").exists()
+    r = CliRunner().invoke(app, [*args, "--out", str(tmp_path / "ev"), "--grid-k", "1,3", "--grid-c", "4"])
+    assert r.exit_code == 0, r.output
+    doc = json.loads((tmp_path / "rep" / "base-schedule-peg-insert-side.json").read_text())
+    assert [(c["K"], c["C"]) for c in doc["cells"]] == [(1, 4), (3, 4)]
