@@ -25,7 +25,7 @@ for t in $TASKS; do
   $E eval --sim metaworld:$t --sampler $base --fixed-grid $GRID --episodes $EP --workers 2 --out $W/eval-grid-$t --report-dir $R --no-steps
   $E score $store --sampler $base --out $W/scores-$t.parquet --k 1,2,3,5,10,15 --c 5,10,20,40 --seeds $SEEDS --stride $STRIDE \
     --report --report-dir $R --fidelity $R/base-schedule-$t.json
-  PAPER_TASKS+=(--task "$t-v3=$store=$base")
+  PAPER_TASKS+=(--task "$t-v3=$store=$base=$W/scores-$t.parquet")
 done
 echo "== peg-insert-side: EQRL, DSRL and ablations, eval, schedule diagnostics and the recording"
 store=$W/store-peg-insert-side; base=models/peg-insert-side-v3-base
@@ -38,12 +38,16 @@ $E eval --sim metaworld:peg-insert-side --sampler $base --method base --method d
   --method steps-only=$A/steps-only --method chunks-only=$A/chunks-only --method budget-only=$A/budget-only \
   --episodes $EP --workers 2 --out $W/eval-methods --report-dir $R --reference dsrl
 $E report schedule $W/eval-methods --out-dir $R
-$E report schedule $store --adaptor $A/eqrl --sampler $base --scores $W/scores-peg-insert-side.parquet --out-dir $R
 $E viz trajectory $W/eval-methods --episode 0 --method dsrl --method eqrl --out $R/peg-insert-side.rrd
 [ "$MODE" = quick ] || $PY scripts/render_viz_frame.py $W/eval-methods --method eqrl --episode 0 --out docs/viz-frame.png
 echo "== the paper's comparison on ${TASKS// /, }"
 $PY -m eqrl_offline.report.paper_table "${PAPER_TASKS[@]}" --seeds $PSEEDS --steps $((STEPS * 2 / 3)) \
   --episodes $PEP --ckpt-episodes $CKEP --work $W/paper --out-dir $R
+for t in $TASKS; do  # offline schedule diagnostics of every task's seed-0 EQRL adaptor; closed loop for the other two
+  P=$W/paper/$t-v3/seed${PSEEDS%%,*}
+  $E report schedule $W/store-$t --adaptor $P/eqrl --sampler models/$t-v3-base --scores $W/scores-$t.parquet --out-dir $R
+  [ $t = peg-insert-side ] || $E report schedule $P/eval --out-dir $R
+done
 echo "== make demo (reports/demo.md)"
 DEMO_OUT=$W/demo DEMO_STEPS=$((STEPS * 2 / 3)) DEMO_EPISODES=$EP bash scripts/demo.sh
 cp $W/demo/demo.md $R/demo.md

@@ -29,6 +29,9 @@ def test_verdict_needs_success_and_thirty_percent_fewer_nfe():
 def test_report_of_three_tasks(tmp_path):
     tasks = {"a-v3": _task((0.9, 0.25), (0.8, 0.5), (0.85, 0.3)), "b-v3": _task((0.6, 0.4), (0.7, 0.5), (0.5, 0.3)),
              "c-v3": _task((0.6, 0.2), (0.6, 0.5), (0.6, 0.3))}
+    cells = [{"K": 2, "C": 10, "success": 0.94, "rel_nfe": 0.2}, {"K": 10, "C": 20, "success": 0.96, "rel_nfe": 0.5},
+             {"K": 1, "C": 5, "success": 0.94, "rel_nfe": 0.2}, {"K": 1, "C": 40, "success": 0.1, "rel_nfe": 0.025}]
+    (tmp_path / "base-schedule-a.json").write_text(json.dumps({"task": "a-v3", "cells": cells}))
     means = mean_over_tasks(tasks)
     assert means["eqrl"]["success"] == pytest.approx(0.7) and means["dsrl"]["rel_nfe"] == pytest.approx(0.5)
     write_report(tasks, tmp_path, "note")
@@ -42,3 +45,7 @@ def test_report_of_three_tasks(tmp_path):
     assert "## Mean over the 3 tasks" in md and "| eqrl | 0.70 (+0.00) | 0.68 | 0.283 (-43.3%)" in md
     assert "| b-v3 | **no** | yes |" in md and md.count("Target (EQRL success") == 3
     assert (tmp_path / "paper-learning-curves.png").stat().st_size > 0
+    # the best fixed cell at EQRL's NFE (0.25 on a-v3): (10, 20) costs too much; of the two at 0.94 the first wins
+    assert doc["tasks"]["a-v3"]["best_fixed_cell_at_eqrl_nfe"]["K"] == 2 and "best_fixed_cell_at_eqrl_nfe" not in doc["tasks"]["b-v3"]
+    assert "the best in hindsight is (K, C) = (2, 10) at 0.94." in md
+    assert "At or above EQRL's success: steps-only (0.60), chunks-only (0.60)" in md

@@ -18,6 +18,7 @@ from pathlib import Path
 import numpy as np
 
 from eqrl_offline.fsutil import write_json_atomic, write_text_atomic
+from eqrl_offline.report.eval_report import base_schedule_name
 from eqrl_offline.sim.evaluate import wilson_interval
 
 METHODS = ("dsrl", "eqrl", "steps-only", "chunks-only", "budget-only", "matched-nfe-dsrl")
@@ -180,6 +181,35 @@ def verdict(ms: dict) -> dict:
             "ablations_below": bool(all(ms[a]["success"] < e["success"] for a in ABLATIONS if a in ms))}
 
 
+def fixed_cell_context(out_dir: Path, task: str, max_nfe: float, scores: str | None) -> tuple[dict, list[str]]:
+    """Fixed (K, C) cells of the task's fixed-schedule table at K/C ≤ ``max_nfe`` (EQRL's Rel. NFE): the one with the
+    best closed-loop success (chosen in hindsight, from simulation) and, given the task's scores table, the one the
+    offline proxy ranks first (its default fidelity variant: no simulation needed to choose it)."""
+    path = out_dir / f"{base_schedule_name(task)}.json"
+    if not path.is_file():
+        return {}, []
+    base = json.loads(path.read_text())
+    cells = [c for c in base["cells"] if c["rel_nfe"] <= max_nfe]
+    if not cells:
+        return {}, []
+    best = max(cells, key=lambda c: (c["success"], -c["rel_nfe"]))
+    doc, table = {"best_fixed_cell_at_eqrl_nfe": best}, f"[fixed-schedule table]({base_schedule_name(task)}.md)"
+    lines = [f"Fixed cells at Rel. NFE ≤ EQRL's ({table}, Gaussian w, eval seed 0 only): the best in hindsight is "
+             f"(K, C) = ({best['K']}, {best['C']}) at {best['success']:.2f}"]
+    if scores:
+        from eqrl_offline.proxy.fidelity import fidelity
+        from eqrl_offline.proxy.score import read_scores
+
+        fid = fidelity(read_scores(scores), base)
+        ranked = [c for c in fid["cells"] if c["K"] / c["C"] <= max_nfe]
+        pick = min(ranked, key=lambda c: c[fid["default"]])
+        doc["proxy_fixed_cell_at_eqrl_nfe"] = {"K": pick["K"], "C": pick["C"], "success": pick["success"],
+                                               "rel_nfe": pick["K"] / pick["C"], "variant": fid["default"]}
+        lines[0] += f"; the offline proxy's pick is ({pick['K']}, {pick['C']}) at {pick['success']:.2f}"
+    lines[0] += "."
+    return doc, lines
+
+
 def mean_over_tasks(tasks: dict) -> dict:
     """Per method: success, AUC and Rel. NFE averaged over tasks (each task weighs the same, as LIBERO-4Tasks does)."""
     names = next(iter(tasks.values()))["methods"]
@@ -226,7 +256,13 @@ def write_report(tasks: dict, out_dir: Path, note: str) -> None:
         lines += [f"## {task}", "", *method_rows(ms)]
         lines += ["", f"Target (EQRL success ≥ DSRL's at ≥ 30 % lower Rel. NFE): **{'reached' if v['target'] else 'not reached'}** "
                   f"(success {e['success']:.2f} vs {ref['success']:.2f}, Rel. NFE {e['rel_nfe']:.3f} vs {ref['rel_nfe']:.3f}). "
-                  f"Ablations all below EQRL: **{'yes' if v['ablations_below'] else 'no'}**.", ""]
+                  f"Ablations all below EQRL: **{'yes' if v['ablations_below'] else 'no'}**."]
+        above = [f"{a} ({ms[a]['success']:.2f})" for a in ABLATIONS if a in ms and ms[a]["success"] >= e["success"]]
+        if above:
+            lines.append(f"At or above EQRL's success: {', '.join(above)}.")
+        ctx, ctx_lines = fixed_cell_context(out_dir, task, e["rel_nfe"], d.get("scores"))
+        doc["tasks"][task] |= ctx
+        lines += [*ctx_lines, ""]
     lines += ["## The paper's numbers (π0, Table 1 and Table 2a)", "", "| setting | method | final success | success AUC | Rel. NFE |",
               "|---|---|---|---|---|"]
     for s, ms in PAPER.items():
@@ -246,7 +282,8 @@ def write_report(tasks: dict, out_dir: Path, note: str) -> None:
 
 def main() -> None:
     ap = argparse.ArgumentParser()
-    ap.add_argument("--task", action="append", required=True, help="TASK=STORE=SAMPLER (repeatable)")
+    ap.add_argument("--task", action="append", required=True,
+                    help="TASK=STORE=SAMPLER[=SCORES] (repeatable); SCORES: the store's scores table, for the proxy's fixed pick")
     ap.add_argument("--seeds", default="0,1,2")
     ap.add_argument("--steps", type=int, default=2000)
     ap.add_argument("--episodes", type=int, default=50)
@@ -258,8 +295,9 @@ def main() -> None:
     seeds = [int(s) for s in a.seeds.split(",")]
     tasks = {}
     for spec in a.task:
-        task, store, sampler = spec.split("=")
+        task, store, sampler, *scores = spec.split("=")
         tasks[task] = task_table(task, store, sampler, seeds, a.steps, a.episodes, a.ckpt_episodes, Path(a.work), a.reuse)
+        tasks[task]["scores"] = scores[0] if scores else None
         note = (f"Training seeds {seeds}, {a.steps} gradient steps per adaptor, {a.episodes} held-out episodes per seed "
                 f"(eval seed index = training seed), checkpoints at {a.steps // 2} and {a.steps} steps "
                 f"({a.ckpt_episodes} episodes each for the AUC). Differences in parentheses are against DSRL.")
