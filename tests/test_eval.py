@@ -110,6 +110,12 @@ def test_failing_env_is_a_failed_episode_with_the_reason(env, reason):
     assert s["success"] == 0.5 and s["failures"] == {0: reason}
 
 
+def test_wilson_interval_holds_the_rate_at_zero_and_one():
+    for n in range(1, 120):
+        assert wilson_interval(n, n)[1] == 1.0 and wilson_interval(0, n)[0] == 0.0
+        assert all(lo <= s / n <= hi for s in range(n + 1) for lo, hi in [wilson_interval(s, n)])
+
+
 def test_fixed_schedule_rel_nfe_and_wilson():
     class Z:
         latent_shape = (2,)

@@ -64,14 +64,14 @@ def fixed_grid_methods(ks=FIXED_GRID_K, cs=FIXED_GRID_C) -> list[MethodSpec]:
 
 
 def wilson_interval(successes: int, n: int, z: float = 1.959964) -> tuple[float, float]:
-    """95 % Wilson score interval for a binomial proportion."""
+    """95 % Wilson score interval for a binomial proportion; it always holds successes / n (no rounding past it)."""
     if n == 0:
         return (0.0, 1.0)
     p = successes / n
     denom = 1 + z * z / n
     centre = (p + z * z / (2 * n)) / denom
     half = z * math.sqrt(p * (1 - p) / n + z * z / (4 * n * n)) / denom
-    return (max(0.0, centre - half), min(1.0, centre + half))
+    return (max(0.0, min(p, centre - half)), min(1.0, max(p, centre + half)))
 
 
 def calibrate_latency(sampler, ks=(1, 15), repeats: int = 20) -> tuple[float, float]:
