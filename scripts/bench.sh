@@ -1,5 +1,5 @@
 #!/usr/bin/env bash
-# make bench (full) regenerates every report in reports/ from scratch, measured here (about 3 h on 2 cores);
+# make bench (full) regenerates every report in reports/ from scratch, measured here (about 2 h on 2 cores);
 # make bench-quick runs the same steps smaller and writes to runs/bench-quick/reports, so the committed figures stay.
 set -euo pipefail
 cd "$(dirname "$0")/.."
