@@ -273,7 +273,11 @@ def write_report(tasks: dict, out_dir: Path, note: str) -> None:
               "- demonstrations come from Meta-World's scripted experts made noisy and multimodal, not humans;",
               "- training is offline on a dataset-replay MDP with the chunk-error proxy as reward (no environment feedback),",
               "  a few thousand gradient steps instead of 500k; evaluation is in simulation only;",
-              "- modeled time = steps / 80 Hz + Σ batch-1 query latency of our CPU sampler (ms per NFE), not robot wall-clock.",
+              "- modeled time = steps / 80 Hz + Σ batch-1 query latency of our CPU sampler (ms per NFE), not robot wall-clock;",
+              "- one preset (`metaworld`: (k0, c0) = (10, 20), K in [2, 15], C in [5, 40], NFE band [0.25, 0.35 → 0.30],",
+              "  λ_cost = 25) tuned on peg-insert-side, used unchanged on the other two tasks;",
+              "- fixed-cell successes quoted beside each table come from the fixed-schedule table (eval seed 0, 50 episodes),",
+              "  not from the three seeds of the table.",
               "", "![learning curves](paper-learning-curves.png)", ""]
     learning_curves(out_dir / "paper-learning-curves.png", tasks)
     write_text_atomic(out_dir / "paper-table.md", "\n".join(lines))
