@@ -8,7 +8,7 @@ import pytest
 
 from eqrl_offline.errors import EqrlError
 from eqrl_offline.proxy.fidelity import cell_scores, fidelity, write_fidelity_report
-from eqrl_offline.report.paper_table import fixed_cell_context
+from eqrl_offline.report.paper_table import best_fixed_cell, proxy_fixed_cell
 
 # Two draws per state. K = 1 is the mode average (both draws mediocre); K = 5 has one draw close to the expert and
 # one far off, so its mean is worse but its best draw is better. Closed loop favours K = 5, as on Meta-World.
@@ -49,9 +49,9 @@ def test_fidelity_report_and_the_proxy_pick(tmp_path):
     rep = json.loads((tmp_path / "proxy-fidelity-demo.json").read_text())
     assert rep["task"] == "demo-v3" and rep["variants"]["best_of_draws"] == pytest.approx(1.0)
     assert "`base-schedule-demo.json`" in (tmp_path / "proxy-fidelity-demo.md").read_text()
-    # at most EQRL's NFE 0.5: (1, 5), (1, 10) and (5, 10) qualify; (5, 10) is the best closed loop and the proxy's pick
-    ctx, lines = fixed_cell_context(tmp_path, "demo-v3", 0.5, str(tmp_path / "scores.parquet"))
-    assert (ctx["best_fixed_cell_at_eqrl_nfe"]["K"], ctx["best_fixed_cell_at_eqrl_nfe"]["C"]) == (5, 10)
-    assert (ctx["proxy_fixed_cell_at_eqrl_nfe"]["K"], ctx["proxy_fixed_cell_at_eqrl_nfe"]["C"]) == (5, 10)
-    assert "the offline proxy's pick is (5, 10) at 0.80" in lines[0]
-    assert fixed_cell_context(tmp_path, "other-v3", 0.5, None) == ({}, [])
+    # at most NFE 0.5: (1, 5), (1, 10) and (5, 10) qualify; (5, 10) is the best closed loop and the proxy's pick
+    best = best_fixed_cell(tmp_path, "demo-v3", 0.5)
+    assert (best["K"], best["C"], best["success"]) == (5, 10, 0.8) and best_fixed_cell(tmp_path, "other-v3", 0.5) is None
+    assert proxy_fixed_cell(str(tmp_path / "scores.parquet"), 0.5) == (5, 10)
+    assert proxy_fixed_cell(str(tmp_path / "scores.parquet"), 0.2) == (1, 5)  # only K = 1 cells are cheap enough
+    assert proxy_fixed_cell(str(tmp_path / "scores.parquet"), 0.01) is None

@@ -32,7 +32,10 @@ def test_report_of_three_tasks(tmp_path):
     cells = [{"K": 2, "C": 10, "success": 0.94, "rel_nfe": 0.2}, {"K": 10, "C": 20, "success": 0.96, "rel_nfe": 0.5},
              {"K": 1, "C": 5, "success": 0.94, "rel_nfe": 0.2}, {"K": 1, "C": 40, "success": 0.1, "rel_nfe": 0.025}]
     (tmp_path / "base-schedule-a.json").write_text(json.dumps({"task": "a-v3", "cells": cells}))
+    tasks["a-v3"]["methods"]["proxy-fixed"] = _method(0.88, 0.2)
+    tasks["a-v3"]["proxy_fixed_cell"] = [2, 10]
     means = mean_over_tasks(tasks)
+    assert "proxy-fixed" not in means  # only methods every task has are averaged
     assert means["eqrl"]["success"] == pytest.approx(0.7) and means["dsrl"]["rel_nfe"] == pytest.approx(0.5)
     write_report(tasks, tmp_path, "note")
     doc = json.loads((tmp_path / "paper-table.json").read_text())
@@ -43,9 +46,11 @@ def test_report_of_three_tasks(tmp_path):
     assert [doc["tasks"][t]["ablations_below"] for t in ("a-v3", "b-v3", "c-v3")] == [True, True, False]
     md = (tmp_path / "paper-table.md").read_text()
     assert "## Mean over the 3 tasks" in md and "| eqrl | 0.70 (+0.00) | 0.68 | 0.283 (-43.3%)" in md
+    assert "proxy-fixed is the fixed (K, C) = (2, 10)" in md and "| proxy-fixed | 0.88 [0.83, 0.93] (+0.08)" in md
+    assert doc["tasks"]["a-v3"]["proxy_fixed_cell"] == [2, 10] and doc["tasks"]["b-v3"]["proxy_fixed_cell"] is None
     assert "| b-v3 | **no** | yes |" in md and md.count("Target (EQRL success") == 3
     assert (tmp_path / "paper-learning-curves.png").stat().st_size > 0
     # the best fixed cell at EQRL's NFE (0.25 on a-v3): (10, 20) costs too much; of the two at 0.94 the first wins
     assert doc["tasks"]["a-v3"]["best_fixed_cell_at_eqrl_nfe"]["K"] == 2 and "best_fixed_cell_at_eqrl_nfe" not in doc["tasks"]["b-v3"]
-    assert "the best in hindsight is (K, C) = (2, 10) at 0.94." in md
+    assert "(eval seed 0 only) is (K, C) = (2, 10) at 0.94." in md
     assert "At or above EQRL's success: steps-only (0.60), chunks-only (0.60)" in md

@@ -22,6 +22,7 @@ from eqrl_offline.report.eval_report import base_schedule_name
 from eqrl_offline.sim.evaluate import wilson_interval
 
 METHODS = ("dsrl", "eqrl", "steps-only", "chunks-only", "budget-only", "matched-nfe-dsrl")
+UNTRAINED = ("base", "proxy-fixed")  # fixed schedules, no adaptor: no learning curve
 PRESET = {"eqrl": "metaworld"}
 PAPER = {"LIBERO-4Tasks": {"DSRL": (0.95, 0.86, 0.500), "EQRL": (0.96, 0.90, 0.303)},
          "ALOHA-Cube": {"DSRL": (0.94, 0.81, 0.200), "EQRL": (1.00, 0.82, 0.160)},
@@ -101,8 +102,28 @@ def trained(adaptor: Path, steps: int) -> bool:
     return cfg.is_file() and json.loads(cfg.read_text()).get("step") == steps
 
 
+def seed_row(f: dict, curve: list[float], nfe_curve: list) -> dict:
+    return {"success": f["success"], "n": f["episodes"], "rel_nfe": f["rel_nfe"], "time_s": f["time_s"],
+            "auc": float(np.mean(curve)), "curve": curve, "mean_K": f["mean_K"], "mean_C": f["mean_C"], "nfe_curve": nfe_curve}
+
+
+def proxy_fixed_cell(scores: str, max_nfe: float, variant: str = "best_of_draws_drift") -> tuple[int, int] | None:
+    """The fixed (K, C) with K/C ≤ ``max_nfe`` that the offline proxy ranks best (lowest per-cell score of ``variant``,
+    the training reward's variant): a schedule chosen from the expert data alone, without simulation."""
+    import polars as pl
+
+    from eqrl_offline.proxy.fidelity import cell_scores
+    from eqrl_offline.proxy.score import read_scores
+
+    cells = cell_scores(read_scores(scores)).filter(pl.col("K") / pl.col("C") <= max_nfe)
+    if cells.height == 0:
+        return None
+    best = cells.sort(variant, "K", "C").row(0, named=True)
+    return int(best["K"]), int(best["C"])
+
+
 def task_table(task: str, store: str, sampler: str, seeds: list[int], steps: int, episodes: int, ck_episodes: int,
-               work: Path, reuse: bool = False) -> dict:
+               work: Path, reuse: bool = False, scores: str | None = None) -> dict:
     per_seed: dict[str, list[dict]] = {m: [] for m in ("base", *METHODS)}
     for seed in seeds:
         sdir = work / task / f"seed{seed}"
@@ -122,9 +143,14 @@ def task_table(task: str, store: str, sampler: str, seeds: list[int], steps: int
         for m in ("base", *METHODS):
             f = final[m]
             curve = [ck_res[k]["success"] for k in sorted(ck_res) if k.startswith(f"{m}@")] + [f["success"]]
-            per_seed[m].append({"success": f["success"], "n": f["episodes"], "rel_nfe": f["rel_nfe"], "time_s": f["time_s"],
-                                "auc": float(np.mean(curve)), "curve": curve, "mean_K": f["mean_K"], "mean_C": f["mean_C"],
-                                "nfe_curve": training_nfe_curve(sdir / m) if m != "base" else []})
+            per_seed[m].append(seed_row(f, curve, training_nfe_curve(sdir / m) if m != "base" else []))
+    cell = proxy_fixed_cell(scores, float(np.mean([r["rel_nfe"] for r in per_seed["eqrl"]]))) if scores else None
+    if cell is not None:  # the offline proxy's fixed pick at EQRL's closed-loop NFE, on the same held-out episodes
+        name = f"fixed:{cell[0]},{cell[1]}"
+        per_seed["proxy-fixed"] = []
+        for seed in seeds:
+            f = evaluate(task, sampler, {name: None}, episodes, seed, work / task / f"seed{seed}" / "eval-proxy-fixed", reuse)[name]
+            per_seed["proxy-fixed"].append(seed_row(f, [f["success"]], []))
     out = {}
     for m, rows in per_seed.items():
         succ = int(round(sum(r["success"] * r["n"] for r in rows)))
@@ -133,7 +159,7 @@ def task_table(task: str, store: str, sampler: str, seeds: list[int], steps: int
                   "rel_nfe": float(np.mean([r["rel_nfe"] for r in rows])), "time_s": float(np.mean([r["time_s"] for r in rows])),
                   "seeds": len(rows), "episodes": n, "per_seed": rows,
                   "mean_K": float(np.mean([r["mean_K"] for r in rows])), "mean_C": float(np.mean([r["mean_C"] for r in rows]))}
-    return {"methods": out, "train_steps": steps}
+    return {"methods": out, "train_steps": steps, "proxy_fixed_cell": list(cell) if cell else None}
 
 
 def learning_curves(path: Path, tasks: dict) -> None:
@@ -146,12 +172,15 @@ def learning_curves(path: Path, tasks: dict) -> None:
     for row, (task, t) in zip(axes, tasks.items(), strict=True):
         steps = t["train_steps"]
         for m, r in t["methods"].items():
-            if m == "base":
+            if m in UNTRAINED:
                 continue
             curves = np.array([s["curve"] for s in r["per_seed"]])
             xs = np.linspace(steps / curves.shape[1], steps, curves.shape[1])
             row[0].plot(xs, curves.mean(0), "o-", label=m)
         row[0].axhline(t["methods"]["base"]["success"], color="gray", ls=":", label="base (10, 20)")
+        if "proxy-fixed" in t["methods"]:
+            k, c = t["proxy_fixed_cell"]
+            row[0].axhline(t["methods"]["proxy-fixed"]["success"], color="black", ls="--", label=f"proxy-fixed ({k}, {c})")
         row[0].set_title(f"{task}: success vs training steps", fontsize=10)
         row[0].set_xlabel("gradient steps")
         row[0].set_ylim(0, 1.02)
@@ -181,38 +210,17 @@ def verdict(ms: dict) -> dict:
             "ablations_below": bool(all(ms[a]["success"] < e["success"] for a in ABLATIONS if a in ms))}
 
 
-def fixed_cell_context(out_dir: Path, task: str, max_nfe: float, scores: str | None) -> tuple[dict, list[str]]:
-    """Fixed (K, C) cells of the task's fixed-schedule table at K/C ≤ ``max_nfe`` (EQRL's Rel. NFE): the one with the
-    best closed-loop success (chosen in hindsight, from simulation) and, given the task's scores table, the one the
-    offline proxy ranks first (its default fidelity variant: no simulation needed to choose it)."""
+def best_fixed_cell(out_dir: Path, task: str, max_nfe: float) -> dict | None:
+    """The fixed (K, C) with K/C ≤ ``max_nfe`` of best closed-loop success in the task's fixed-schedule table: a cell
+    chosen in hindsight, from simulation (contrast: ``proxy_fixed_cell``, chosen offline)."""
     path = out_dir / f"{base_schedule_name(task)}.json"
-    if not path.is_file():
-        return {}, []
-    base = json.loads(path.read_text())
-    cells = [c for c in base["cells"] if c["rel_nfe"] <= max_nfe]
-    if not cells:
-        return {}, []
-    best = max(cells, key=lambda c: (c["success"], -c["rel_nfe"]))
-    doc, table = {"best_fixed_cell_at_eqrl_nfe": best}, f"[fixed-schedule table]({base_schedule_name(task)}.md)"
-    lines = [f"Fixed cells at Rel. NFE ≤ EQRL's ({table}, Gaussian w, eval seed 0 only): the best in hindsight is "
-             f"(K, C) = ({best['K']}, {best['C']}) at {best['success']:.2f}"]
-    if scores:
-        from eqrl_offline.proxy.fidelity import fidelity
-        from eqrl_offline.proxy.score import read_scores
-
-        fid = fidelity(read_scores(scores), base)
-        ranked = [c for c in fid["cells"] if c["K"] / c["C"] <= max_nfe]
-        pick = min(ranked, key=lambda c: c[fid["default"]])
-        doc["proxy_fixed_cell_at_eqrl_nfe"] = {"K": pick["K"], "C": pick["C"], "success": pick["success"],
-                                               "rel_nfe": pick["K"] / pick["C"], "variant": fid["default"]}
-        lines[0] += f"; the offline proxy's pick is ({pick['K']}, {pick['C']}) at {pick['success']:.2f}"
-    lines[0] += "."
-    return doc, lines
+    cells = [c for c in json.loads(path.read_text())["cells"] if c["rel_nfe"] <= max_nfe] if path.is_file() else []
+    return max(cells, key=lambda c: (c["success"], -c["rel_nfe"])) if cells else None
 
 
 def mean_over_tasks(tasks: dict) -> dict:
     """Per method: success, AUC and Rel. NFE averaged over tasks (each task weighs the same, as LIBERO-4Tasks does)."""
-    names = next(iter(tasks.values()))["methods"]
+    names = [m for m in next(iter(tasks.values()))["methods"] if all(m in t["methods"] for t in tasks.values())]
     return {m: {k: float(np.mean([t["methods"][m][k] for t in tasks.values()])) for k in ("success", "auc", "rel_nfe", "time_s")}
             for m in names}
 
@@ -235,7 +243,8 @@ def write_report(tasks: dict, out_dir: Path, note: str) -> None:
     means = mean_over_tasks(tasks)
     doc = {"tasks": {t: {"methods": {m: {k: v[k] for k in ("success", "ci", "auc", "rel_nfe", "time_s", "seeds", "episodes",
                                                              "mean_K", "mean_C")} for m, v in d["methods"].items()},
-                         "train_steps": d["train_steps"], **verdicts[t]} for t, d in tasks.items()},
+                         "train_steps": d["train_steps"], "proxy_fixed_cell": d.get("proxy_fixed_cell"), **verdicts[t]}
+                     for t, d in tasks.items()},
            "mean_over_tasks": means, "paper": PAPER}
     lines = ["# The paper's comparison on Meta-World", "", note, ""]
     if len(tasks) > 1:
@@ -260,9 +269,17 @@ def write_report(tasks: dict, out_dir: Path, note: str) -> None:
         above = [f"{a} ({ms[a]['success']:.2f})" for a in ABLATIONS if a in ms and ms[a]["success"] >= e["success"]]
         if above:
             lines.append(f"At or above EQRL's success: {', '.join(above)}.")
-        ctx, ctx_lines = fixed_cell_context(out_dir, task, e["rel_nfe"], d.get("scores"))
-        doc["tasks"][task] |= ctx
-        lines += [*ctx_lines, ""]
+        if "proxy-fixed" in ms:
+            k, c = d["proxy_fixed_cell"]
+            lines.append(f"proxy-fixed is the fixed (K, C) = ({k}, {c}) that the offline proxy ranks best at Rel. NFE ≤ EQRL's, "
+                         "chosen from the expert data alone, evaluated on the same held-out episodes.")
+        best = best_fixed_cell(out_dir, task, e["rel_nfe"])
+        if best is not None:
+            doc["tasks"][task]["best_fixed_cell_at_eqrl_nfe"] = best
+            lines.append(f"In hindsight, the best fixed cell at Rel. NFE ≤ EQRL's in the "
+                         f"[fixed-schedule table]({base_schedule_name(task)}.md) (eval seed 0 only) is "
+                         f"(K, C) = ({best['K']}, {best['C']}) at {best['success']:.2f}.")
+        lines.append("")
     lines += ["## The paper's numbers (π0, Table 1 and Table 2a)", "", "| setting | method | final success | success AUC | Rel. NFE |",
               "|---|---|---|---|---|"]
     for s, ms in PAPER.items():
@@ -300,8 +317,8 @@ def main() -> None:
     tasks = {}
     for spec in a.task:
         task, store, sampler, *scores = spec.split("=")
-        tasks[task] = task_table(task, store, sampler, seeds, a.steps, a.episodes, a.ckpt_episodes, Path(a.work), a.reuse)
-        tasks[task]["scores"] = scores[0] if scores else None
+        tasks[task] = task_table(task, store, sampler, seeds, a.steps, a.episodes, a.ckpt_episodes, Path(a.work), a.reuse,
+                                 scores[0] if scores else None)
         note = (f"Training seeds {seeds}, {a.steps} gradient steps per adaptor, {a.episodes} held-out episodes per seed "
                 f"(eval seed index = training seed), checkpoints at {a.steps // 2} and {a.steps} steps "
                 f"({a.ckpt_episodes} episodes each for the AUC). Differences in parentheses are against DSRL.")
