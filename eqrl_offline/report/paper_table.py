@@ -4,7 +4,9 @@ For each task and training seed: train DSRL, EQRL and the ablations (same comman
 checkpoints along training; evaluate every checkpoint closed loop (success AUC = mean success over
 checkpoints, as the area under the learning curve normalized by its length) and the final adaptor on 50
 held-out episodes of eval seed index = training seed. matched-NFE DSRL takes the episode NFE that EQRL reached
-at the end of its training (same seed, offline) as its fixed schedule. The fixed-schedule base is evaluated on the same seeds.
+at the end of its training (same seed, offline) as its fixed schedule. The fixed-schedule base is evaluated on the same seeds,
+and so is proxy-fixed (given the task's scores table): the fixed (K, C) that the offline proxy ranks best at K/C ≤ EQRL's
+closed-loop Rel. NFE — what a user gets by picking the schedule from the expert data instead of learning an adaptor.
 """
 
 from __future__ import annotations
