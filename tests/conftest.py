@@ -1,4 +1,5 @@
-"""Shared fixtures: LeRobot-written test data from ../shared/fixtures, and a tiny real Meta-World recording."""
+"""Shared fixtures: LeRobot-written test data (tests/fixtures, a copy of ../shared/fixtures), and a tiny real Meta-World
+recording."""
 
 from __future__ import annotations
 
@@ -12,7 +13,7 @@ os.environ.setdefault("HF_HUB_OFFLINE", "1")
 os.environ.setdefault("MUJOCO_GL", "egl")
 
 REPO = Path(__file__).resolve().parents[1]
-SHARED_FIXTURES = Path(os.environ.get("EQRL_FIXTURES", REPO.parent / "shared" / "fixtures"))
+SHARED_FIXTURES = Path(os.environ.get("EQRL_FIXTURES", REPO / "tests" / "fixtures"))  # shipped, so a bare clone tests
 
 
 @pytest.fixture(scope="session")
