@@ -88,10 +88,10 @@ def eval_cmd(
         cells = None
         if fixed_grid:
             cells = base_schedule_report(report_dir, task, fixed, info, seeds_note)["cells"]
-        elif (report_dir / f"{base_schedule_name(task)}.json").is_file():  # the frontier plot shows earlier fixed cells
+        elif (prior_path := report_dir / f"{base_schedule_name(task)}.json").is_file():  # the frontier shows earlier cells
             import json
 
-            prior = json.loads((report_dir / f"{base_schedule_name(task)}.json").read_text())
+            prior = json.loads(prior_path.read_text())
             cells = prior["cells"] if prior.get("task") == task else None
         others = {n: m for n, m in summary.items() if not n.startswith("fixed:") or not fixed_grid}
         if others:

@@ -23,6 +23,7 @@ def schedule_cmd(
     """Per difficulty decile and task phase: mean K, mean C, amortized NFE, success; Spearman s~K, s~C."""
     from eqrl_offline.errors import EqrlError
     from eqrl_offline.report.schedule_report import write_offline_schedule_report, write_schedule_report
+    from eqrl_offline.sim.metaworld_env import task_slug
 
     out_dir.mkdir(parents=True, exist_ok=True)
     if (source / "manifest.json").is_file():
@@ -36,7 +37,7 @@ def schedule_cmd(
     for m, t in doc["methods"].items():
         out.print(f"{m:>16}: Spearman s~K {t['correlations']['s_K']:+.2f}, s~C {t['correlations']['s_C']:+.2f} "
                   f"over {t['queries']} queries")
-    out.print(f"report -> {out_dir / ('schedule-' + doc['task'].removesuffix('-v3') + '.md')}")
+    out.print(f"report -> {out_dir / ('schedule-' + task_slug(doc['task']) + '.md')}")
 
 
 @report_app.command("scores")

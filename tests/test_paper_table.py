@@ -54,3 +54,13 @@ def test_report_of_three_tasks(tmp_path):
     assert doc["tasks"]["a-v3"]["best_fixed_cell_at_eqrl_nfe"]["K"] == 2 and "best_fixed_cell_at_eqrl_nfe" not in doc["tasks"]["b-v3"]
     assert "(eval seed 0 only) is (K, C) = (2, 10) at 0.94." in md
     assert "At or above EQRL's success: steps-only (0.60), chunks-only (0.60)" in md
+
+
+@pytest.mark.parametrize("spec", ["a-v3=store", "a-v3=store=sampler=scores=extra", "a-v3==sampler"])
+def test_bad_task_spec_is_refused_in_one_line(spec, monkeypatch, capsys):
+    from eqrl_offline.report import paper_table
+
+    monkeypatch.setattr("sys.argv", ["paper_table", "--task", spec])
+    with pytest.raises(SystemExit) as e:
+        paper_table.main()
+    assert e.value.code == 2 and f"--task {spec!r}: expected TASK=STORE=SAMPLER" in capsys.readouterr().err

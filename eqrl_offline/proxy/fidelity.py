@@ -22,6 +22,7 @@ from scipy.stats import spearmanr
 from eqrl_offline.errors import EqrlError
 from eqrl_offline.fsutil import write_json_atomic, write_text_atomic
 from eqrl_offline.proxy.score import read_scores
+from eqrl_offline.sim.metaworld_env import task_slug
 
 VARIANTS = ("mean_draws_full", "mean_draws", "best_of_draws", "drift", "best_of_draws_drift")
 DRIFT_WEIGHT_FOR = {"drift": 1.0, "best_of_draws_drift": 1.0}
@@ -63,7 +64,7 @@ def write_fidelity_report(scores_path: Path, base_schedule_path: Path, out_dir: 
     base = json.loads(bp.read_text())
     doc = fidelity(read_scores(scores_path), base)
     doc["task"] = base.get("task")
-    name = f"proxy-fidelity-{str(doc['task']).removesuffix('-v3')}"
+    name = f"proxy-fidelity-{task_slug(str(doc['task']))}"
     lines = [f"# Proxy fidelity: {doc['task']}", "",
              "Spearman rank correlation between each fixed (K, C) cell's proxy score (lower error = better) and that "
              f"cell's closed-loop success in `{bp.name}`.", "", "| variant | Spearman |", "|---|---|"]

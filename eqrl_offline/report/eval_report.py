@@ -11,6 +11,7 @@ import matplotlib.pyplot as plt  # noqa: E402
 import polars as pl  # noqa: E402
 
 from eqrl_offline.fsutil import write_json_atomic, write_text_atomic  # noqa: E402
+from eqrl_offline.sim.metaworld_env import task_slug  # noqa: E402
 
 
 def _pct(x: float) -> str:
@@ -19,7 +20,7 @@ def _pct(x: float) -> str:
 
 def base_schedule_name(task: str) -> str:
     """``base-schedule-<task>`` (without the ``-v3`` suffix): one fixed-schedule table per task in reports/."""
-    return f"base-schedule-{task.removesuffix('-v3')}"
+    return f"base-schedule-{task_slug(task)}"
 
 
 def base_schedule_report(out_dir: Path, task: str, summary: dict, info: dict, seeds_note: str) -> dict:
@@ -128,7 +129,7 @@ def timeline_plot(path: Path, queries: pl.DataFrame, method: str, episode: int) 
 
 def eval_report(out_dir: Path, task: str, methods: dict, queries: pl.DataFrame, ref: str | None,
                 fixed_cells: list[dict] | None, timeline_method: str, seeds_note: str) -> dict:
-    slug = task.removesuffix("-v3")
+    slug = task_slug(task)
     doc = {"task": task, "episodes": max(m["episodes"] for m in methods.values()),
            "methods": {n: {k: m[k] for k in ("success", "ci", "rel_nfe", "mean_K", "mean_C", "time_s", "episodes",
                                              "inference_s", "mean_length")} for n, m in methods.items()},

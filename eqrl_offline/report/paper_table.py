@@ -227,14 +227,18 @@ def mean_over_tasks(tasks: dict) -> dict:
             for m in names}
 
 
+def deltas(r: dict, ref: dict) -> tuple[str, str, str]:
+    """' (+0.05)', ' (-45.4%)', ' (-12.2%)': success, Rel. NFE and modeled time against the reference (DSRL)."""
+    rel = {k: f" ({100 * (r[k] - ref[k]) / ref[k]:+.1f}%)" for k in ("rel_nfe", "time_s")}
+    return f" ({r['success'] - ref['success']:+.2f})", rel["rel_nfe"], rel["time_s"]
+
+
 def method_rows(ms: dict) -> list[str]:
     ref = ms["dsrl"]
     lines = ["| method | final success [95% CI] | success AUC | Rel. NFE | modeled time (s) | mean K / C |",
              "|---|---|---|---|---|---|"]
     for m, r in ms.items():
-        ds = f" ({r['success'] - ref['success']:+.2f})" if m != "dsrl" else ""
-        dn = f" ({100 * (r['rel_nfe'] - ref['rel_nfe']) / ref['rel_nfe']:+.1f}%)" if m != "dsrl" else ""
-        dt = f" ({100 * (r['time_s'] - ref['time_s']) / ref['time_s']:+.1f}%)" if m != "dsrl" else ""
+        ds, dn, dt = deltas(r, ref) if m != "dsrl" else ("", "", "")
         lines.append(f"| {m} | {r['success']:.2f} [{r['ci'][0]:.2f}, {r['ci'][1]:.2f}]{ds} | {r['auc']:.2f} | "
                      f"{r['rel_nfe']:.3f}{dn} | {r['time_s']:.2f}{dt} | {r['mean_K']:.1f} / {r['mean_C']:.1f} |")
     return lines
@@ -254,9 +258,8 @@ def write_report(tasks: dict, out_dir: Path, note: str) -> None:
         lines += [f"## Mean over the {len(tasks)} tasks", "", "| method | final success | success AUC | Rel. NFE | modeled time (s) |",
                   "|---|---|---|---|---|"]
         for m, r in means.items():
-            lines.append(f"| {m} | {r['success']:.2f} ({r['success'] - ref['success']:+.2f}) | {r['auc']:.2f} | {r['rel_nfe']:.3f} "
-                         f"({100 * (r['rel_nfe'] - ref['rel_nfe']) / ref['rel_nfe']:+.1f}%) | {r['time_s']:.2f} "
-                         f"({100 * (r['time_s'] - ref['time_s']) / ref['time_s']:+.1f}%) |")
+            ds, dn, dt = deltas(r, ref)
+            lines.append(f"| {m} | {r['success']:.2f}{ds} | {r['auc']:.2f} | {r['rel_nfe']:.3f}{dn} | {r['time_s']:.2f}{dt} |")
         lines += ["", "| task | target reached | ablations all below EQRL |", "|---|---|---|"]
         lines += [f"| {t} | {'yes' if v['target'] else '**no**'} | {'yes' if v['ablations_below'] else '**no**'} |"
                   for t, v in verdicts.items()]
@@ -318,7 +321,10 @@ def main() -> None:
     seeds = [int(s) for s in a.seeds.split(",")]
     tasks = {}
     for spec in a.task:
-        task, store, sampler, *scores = spec.split("=")
+        parts = spec.split("=")
+        if len(parts) not in (3, 4) or not all(parts):
+            ap.error(f"--task {spec!r}: expected TASK=STORE=SAMPLER or TASK=STORE=SAMPLER=SCORES")
+        task, store, sampler, *scores = parts
         tasks[task] = task_table(task, store, sampler, seeds, a.steps, a.episodes, a.ckpt_episodes, Path(a.work), a.reuse,
                                  scores[0] if scores else None)
         note = (f"Training seeds {seeds}, {a.steps} gradient steps per adaptor, {a.episodes} held-out episodes per seed "

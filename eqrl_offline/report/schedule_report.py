@@ -21,6 +21,7 @@ from scipy.stats import spearmanr  # noqa: E402
 from eqrl_offline.errors import EqrlError
 from eqrl_offline.fsutil import write_json_atomic, write_text_atomic  # noqa: E402
 from eqrl_offline.proxy.score import read_scores  # noqa: E402
+from eqrl_offline.sim.metaworld_env import task_slug  # noqa: E402
 
 PHASES = ("approach", "grasp", "transport", "insert")
 
@@ -137,7 +138,7 @@ def write_schedule_report(eval_dir: Path, out_dir: Path) -> dict:
         raise EqrlError(ep_path, "missing from the eval output")
     where = str(Path(eval_dir) / "queries.parquet")
     tables = schedule_tables(queries, steps, pl.read_parquet(ep_path), where)
-    task = summary["task"].removesuffix("-v3")
+    task = task_slug(summary["task"])
     out_dir = Path(out_dir)
     decile_figure(out_dir / f"schedule-{task}-deciles.png", tables, task)
     elastic = [m for m in tables if m not in ("base", "base-zero") and not m.startswith("fixed:")]
