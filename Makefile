@@ -7,7 +7,7 @@ export HF_HUB_OFFLINE := 1
 export MUJOCO_GL ?= egl
 export PYTHONUNBUFFERED := 1
 
-.PHONY: setup test lint demo bench bench-quick clean
+.PHONY: setup test test-fast lint demo bench bench-quick clean
 
 $(STAMP): pyproject.toml
 	@set -e; \
@@ -27,6 +27,9 @@ lint: $(STAMP)
 
 test: $(STAMP) lint
 	$(VENV)/bin/pytest
+
+test-fast: $(STAMP) lint
+	$(VENV)/bin/pytest -m "not slow"
 
 demo: $(STAMP)
 	bash scripts/demo.sh

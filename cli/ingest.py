@@ -35,14 +35,14 @@ def summary_table(m: dict) -> Table:
 def ingest_cmd(
     source: Path = typer.Argument(..., help="local LeRobot dataset root (v3.0 or v2.1)"),
     store: Path = typer.Option(..., "--out", help="store folder to write"),
-    episodes: str = typer.Option(None, "--episodes", help="episodes to keep, e.g. 0:50 or 0,3,7"),
+    episode_ids: str = typer.Option(None, "--episode-ids", help="episode indices to keep: inclusive range or list, e.g. 0:49 or 0,3,7"),
     state_key: str = typer.Option("observation.state", "--state-key"),
     action_key: str = typer.Option("action", "--action-key"),
     force: bool = typer.Option(False, "--force", help="replace an existing store"),
     as_json: bool = typer.Option(False, "--json", help="print the summary as JSON"),
 ) -> None:
     """Read a LeRobot dataset into an analysis store (frames, episodes, manifest)."""
-    m = ingest(source, store, episodes=episodes, state_key=state_key, action_key=action_key, force=force)
+    m = ingest(source, store, episodes=episode_ids, state_key=state_key, action_key=action_key, force=force)
     if as_json:
         keys = ("episodes", "frames", "fps", "codebase_version", "tasks", "images", "stats_vs_source", "source_fingerprint")
         doc = {k: m[k] for k in keys} | {

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import typer
 
+from .common import OneLineErrors
 from .eval import eval_cmd
 from .ingest import ingest_cmd
 from .record import record_cmd
@@ -13,7 +14,7 @@ from .train_base import train_base_cmd
 from .train_offline import train_offline_cmd
 from .viz import viz_app
 
-app = typer.Typer(add_completion=False, no_args_is_help=True, pretty_exceptions_enable=False,
+app = typer.Typer(cls=OneLineErrors, add_completion=False, no_args_is_help=True, pretty_exceptions_enable=False,
                   help="EQRL offline: score, steer and schedule frozen flow-matching action policies.")
 app.command("record")(record_cmd)
 app.command("ingest")(ingest_cmd)

@@ -14,15 +14,16 @@ from .common import handles_errors, out, progress
 @handles_errors
 def record_cmd(
     sim: str = typer.Option(..., "--sim", help="SIM:TASK, e.g. metaworld:peg-insert-side-v3"),
-    episodes: int = typer.Option(..., "--episodes", help="episodes to keep"),
+    episodes: int = typer.Option(..., "--episodes", min=1, help="episodes to keep"),
     out_dir: Path = typer.Option(..., "--out", help="new LeRobot dataset root"),
-    seed: int = typer.Option(0, "--seed", help="episode i tries env seed SEED + attempt; also seeds the expert's noise"),
-    action_noise: float = typer.Option(0.0, "--action-noise", help="std of Gaussian noise on each executed action"),
-    via_offset: float = typer.Option(0.0, "--via-offset", help="half-width of the per-episode random via-point detour"),
+    seed: int = typer.Option(0, "--seed", min=0, help="episode i tries env seed SEED + attempt; also seeds the expert's noise"),
+    action_noise: float = typer.Option(0.0, "--action-noise", min=0.0, help="std of Gaussian noise on each executed action"),
+    via_offset: float = typer.Option(0.0, "--via-offset", min=0.0, help="half-width of the per-episode random via-point detour"),
     cameras: str = typer.Option("", "--cameras", help="comma-separated camera names to record, e.g. corner,topview"),
-    image_size: int = typer.Option(64, "--image-size", help="square image size in pixels"),
+    image_size: int = typer.Option(64, "--image-size", min=8, help="square image size in pixels"),
     keep_failures: bool = typer.Option(False, "--keep-failures", help="keep episodes where the expert failed"),
-    max_steps: int = typer.Option(500, "--max-steps", help="step limit per episode"),
+    max_steps: int = typer.Option(500, "--max-steps", min=1, help="step limit per episode"),
+    force: bool = typer.Option(False, "--force", help="replace an existing --out (the old one stays until the new one is whole)"),
 ) -> None:
     """Record scripted Meta-World experts into a LeRobot v3.0 dataset (LeRobot's own writer)."""
     from eqrl_offline.sim.metaworld_env import ExpertNoise, parse_sim
@@ -33,7 +34,8 @@ def record_cmd(
         raise EqrlError("--sim", f"recording supports metaworld only for now, not {kind!r}")
     cams = tuple(c for c in cameras.split(",") if c)
     cfg = RecordConfig(task=task, episodes=episodes, out=out_dir, seed=seed, noise=ExpertNoise(action_noise, via_offset),
-                       cameras=cams, image_size=image_size, keep_failures=keep_failures, max_steps=max_steps)
+                       cameras=cams, image_size=image_size, keep_failures=keep_failures, max_steps=max_steps,
+                       force=force)
     stats = {"ok": 0, "n": 0}
     with progress() as bar:
         job = bar.add_task("record", total=None, info="")

@@ -15,15 +15,15 @@ report_app = typer.Typer(no_args_is_help=True, help="Reports from eval logs and 
 @handles_errors
 def schedule_cmd(
     source: Path = typer.Argument(..., help="an eval output dir, or a store with --adaptor/--sampler/--scores"),
-    out_dir: Path = typer.Option(Path("reports"), "--out-dir", help="where schedule-<task>.md/.json go"),
+    out_dir: Path = typer.Option(Path("reports"), "--report-dir", help="where schedule-<task>.md/.json go"),
     adaptor: Path = typer.Option(None, "--adaptor", help="offline: adaptor dir"),
     sampler: Path = typer.Option(None, "--sampler", help="offline: sampler dir"),
     scores: Path = typer.Option(None, "--scores", help="offline: scores.parquet of the store (proxy hardness)"),
 ) -> None:
     """Per difficulty decile and task phase: mean K, mean C, amortized NFE, success; Spearman s~K, s~C."""
+    from eqrl_offline.analysis.schedule import write_offline_schedule_report, write_schedule_report
     from eqrl_offline.errors import EqrlError
-    from eqrl_offline.report.schedule_report import write_offline_schedule_report, write_schedule_report
-    from eqrl_offline.sim.metaworld_env import task_slug
+    from eqrl_offline.naming import task_slug
 
     out_dir.mkdir(parents=True, exist_ok=True)
     if (source / "manifest.json").is_file():
@@ -45,17 +45,17 @@ def schedule_cmd(
 def scores_cmd(
     scores: Path = typer.Argument(..., help="scores.parquet written by 'eqrl score'"),
     store: Path = typer.Option(..., "--store", help="the store that was scored"),
-    out_dir: Path = typer.Option(Path("reports"), "--out-dir"),
+    out_dir: Path = typer.Option(Path("reports"), "--report-dir", help="where scores-<store>.md goes"),
     fidelity: Path = typer.Option(None, "--fidelity", help="base-schedule-<task>.json: also write proxy-fidelity-<task>.md/.json"),
 ) -> None:
     """The analysis report of a scores table (and the proxy-fidelity report)."""
+    from eqrl_offline.analysis.scores import scores_report
     from eqrl_offline.data import Store
-    from eqrl_offline.report.scores_report import scores_report
 
     path = scores_report(scores, Store(store), out_dir)
     out.print(f"report -> {path}")
     if fidelity is not None:
-        from eqrl_offline.proxy.fidelity import write_fidelity_report
+        from eqrl_offline.analysis.fidelity import write_fidelity_report
 
         doc = write_fidelity_report(scores, fidelity, out_dir)
         out.print(f"proxy fidelity default: {doc['default']} ({doc['variants'][doc['default']]:+.2f})")

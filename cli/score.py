@@ -3,68 +3,90 @@
 from __future__ import annotations
 
 from pathlib import Path
+from typing import Annotated
 
 import typer
 
 from .common import handles_errors, out, progress
+from .options import (
+    Address,
+    DeviceOpt,
+    Engine,
+    EngineOpt,
+    Force,
+    ReportDir,
+    SamplerDir,
+    Seed,
+    StoreArg,
+    int_set,
+    latent_choice,
+)
 
 
 @handles_errors
 def score_cmd(
-    store: Path = typer.Argument(..., help="store written by 'eqrl ingest'"),
-    sampler: Path = typer.Option(..., "--sampler", help="frozen sampler checkpoint"),
-    out_path: Path = typer.Option(..., "--out", help="scores.parquet to write (with a .meta.json twin)"),
-    k: str = typer.Option("1:15", "--k", help="K grid: range a:b[:step] or list"),
-    c: str = typer.Option("5:40:5", "--c", help="C grid: range a:b[:step] or list"),
-    seeds: int = typer.Option(4, "--seeds", help="latent draws per state"),
-    stride: int = typer.Option(10, "--stride", help="score every stride-th frame"),
-    latent: str = typer.Option("gaussian", "--latent", help="gaussian | zero | adaptor:DIR"),
-    batch: int = typer.Option(256, "--batch", help="chunks per sampler call"),
-    discrete: str = typer.Option("", "--discrete", help="discrete action dims scored separately, e.g. 3"),
-    seed: int = typer.Option(0, "--seed"),
-    engine: str = typer.Option("local", "--engine", help="local, or ray (Ray Data, one sampler per worker actor)"),
-    address: str = typer.Option(None, "--address", help="ray: address of an existing cluster (default: a local Ray)"),
-    workers: int = typer.Option(2, "--workers", help="ray: worker actors"),
-    num_cpus: float = typer.Option(1.0, "--num-cpus", help="ray: CPUs per actor"),
-    num_gpus: float = typer.Option(0.0, "--num-gpus", help="ray: GPUs per actor"),
-    device: str = typer.Option("cpu", "--device"),
-    report: bool = typer.Option(False, "--report", help="also write reports/scores-<dataset>.md"),
-    report_dir: Path = typer.Option(Path("reports"), "--report-dir"),
-    fidelity: Path = typer.Option(None, "--fidelity", help="base-schedule-<task>.json: also write proxy-fidelity-<task>.md/.json"),
+    store: StoreArg,
+    sampler: SamplerDir,
+    out_path: Annotated[Path, typer.Option("--out", help="scores.parquet to write (with a .meta.json twin); ray: a folder")],
+    k: Annotated[str, typer.Option("--k", help="K grid: inclusive range a:b[:step] or list")] = "1:15",
+    c: Annotated[str, typer.Option("--c", help="C grid: inclusive range a:b[:step] or list")] = "5:40:5",
+    draws: Annotated[int, typer.Option("--draws", min=1, help="latent draws per state")] = 4,
+    stride: Annotated[int, typer.Option("--stride", min=1, help="score every stride-th frame")] = 10,
+    latent: Annotated[str, typer.Option("--latent", help="gaussian | zero | adaptor:DIR")] = "gaussian",
+    batch: Annotated[int, typer.Option("--batch", min=1, help="chunks per sampler call")] = 256,
+    discrete: Annotated[str, typer.Option("--discrete", help="discrete action dims scored separately, e.g. 3")] = "",
+    seed: Seed = 0,
+    engine: EngineOpt = Engine.local,
+    address: Address = None,
+    actors: Annotated[int, typer.Option("--actors", min=1, help="ray: worker actors")] = 2,
+    num_cpus: Annotated[float, typer.Option("--num-cpus", min=0.0, help="ray: CPUs per actor")] = 1.0,
+    num_gpus: Annotated[float, typer.Option("--num-gpus", min=0.0, help="ray: GPUs per actor")] = 0.0,
+    device: DeviceOpt = "cpu",
+    force: Force = False,
+    report_dir: ReportDir = None,
+    fidelity: Annotated[Path | None, typer.Option("--fidelity", help="base-schedule-<task>.json: also write "
+                                                  "proxy-fidelity-<task>.md/.json into --report-dir")] = None,
 ) -> None:
     """Generate chunks at every (K, C) and score them against the expert's actions."""
     from eqrl_offline.data import Store
+    from eqrl_offline.eqrl.policy import latent_policy
+    from eqrl_offline.errors import EqrlError
+    from eqrl_offline.fsutil import check_out
     from eqrl_offline.proxy.score import ScoreConfig, parse_grid, validate_inputs
     from eqrl_offline.proxy.score import score as run_score
     from eqrl_offline.sampler import load_sampler
 
+    cfg = ScoreConfig(ks=parse_grid(k, "--k"), cs=parse_grid(c, "--c"), seeds=draws, stride=stride,
+                      latent=latent_choice(latent), batch=batch,
+                      discrete_dims=tuple(int_set(discrete, "--discrete", min_value=0, allow_empty=True)), seed=seed)
+    if fidelity is not None and report_dir is None:
+        raise EqrlError("--fidelity", "needs --report-dir DIR, where the proxy-fidelity report goes")
+    if engine is Engine.local and address:
+        raise EqrlError("--address", "is for --engine ray")
+    if engine is Engine.local:
+        check_out(out_path, force)  # the ray engine resumes a matching folder, checked in score_ray
     st = Store(store)
     smp = load_sampler(sampler, device=device)
-    cfg = ScoreConfig(ks=parse_grid(k, "--k"), cs=parse_grid(c, "--c"), seeds=seeds, stride=stride, latent=latent,
-                      batch=batch, discrete_dims=tuple(int(d) for d in discrete.split(",") if d), seed=seed)
     validate_inputs(st, smp, cfg)
-    if engine == "ray":
+    policy = latent_policy(cfg.latent, smp)
+    if engine is Engine.ray:
         from eqrl_offline.scale.ray_engine import score_ray
 
-        meta = score_ray(st, smp, out_path, cfg, str(store), str(sampler), address=address, workers=workers,
-                         num_cpus_per_actor=num_cpus, num_gpus_per_actor=num_gpus, device=device)
-    elif engine == "local":
+        meta = score_ray(st, smp, out_path, cfg, str(store), str(sampler), address=address, workers=actors,
+                         num_cpus_per_actor=num_cpus, num_gpus_per_actor=num_gpus, device=device, force=force)
+    else:
         with progress() as bar:
             job = bar.add_task("score", total=None, info="")
-            meta = run_score(st, smp, out_path, cfg, on_block=lambda d, n: bar.update(job, completed=d, total=n, info="states"))
-    else:
-        from eqrl_offline.errors import EqrlError
-
-        raise EqrlError("--engine", f"{engine!r}; expected local or ray")
+            meta = run_score(st, smp, out_path, cfg, on_block=lambda d, n: bar.update(job, completed=d, total=n, info="states"),
+                             policy=policy, force=force)
     out.print(f"{meta['rows']} rows, {meta['query_states']} states x {cfg.seeds} draws x {len(cfg.ks)} K, "
               f"{meta['chunks_per_s']:.0f} chunks/s -> {out_path}")
-    if report:
-        from eqrl_offline.report.scores_report import scores_report
+    if report_dir is not None:
+        from eqrl_offline.analysis.scores import scores_report
 
-        path = scores_report(out_path, st, report_dir, sampler=smp)
-        out.print(f"report -> {path}")
+        out.print(f"report -> {scores_report(out_path, st, report_dir, sampler=smp)}")
     if fidelity is not None:
-        from eqrl_offline.proxy.fidelity import write_fidelity_report
+        from eqrl_offline.analysis.fidelity import write_fidelity_report
 
         doc = write_fidelity_report(out_path, fidelity, report_dir)
         ranked = ", ".join(f"{k} {v:+.2f}" for k, v in sorted(doc["variants"].items(), key=lambda kv: -kv[1]))

@@ -3,33 +3,35 @@
 from __future__ import annotations
 
 from pathlib import Path
+from typing import Annotated
 
 import typer
 
-from eqrl_offline.data import Store
-from eqrl_offline.sampler.train import TrainBaseConfig, train_base
-
 from .common import handles_errors, out, progress
+from .options import DeviceOpt, Force, Seed, StoreArg, TrainLatent
 
 
 @handles_errors
 def train_base_cmd(
-    store: Path = typer.Argument(..., help="store written by 'eqrl ingest'"),
-    out_dir: Path = typer.Option(..., "--out", help="checkpoint folder to write"),
-    horizon: int = typer.Option(50, "--horizon", help="H, actions per chunk"),
-    steps: int = typer.Option(20000, "--steps", help="gradient steps"),
-    batch: int = typer.Option(256, "--batch"),
-    lr: float = typer.Option(3e-4, "--lr"),
-    hidden: int = typer.Option(512, "--hidden"),
-    layers: int = typer.Option(4, "--layers"),
-    latent: str = typer.Option("tiled", "--latent", help="tiled (w in R^A, DSRL-pi0) or full (w in R^{HxA})"),
-    seed: int = typer.Option(0, "--seed"),
-    device: str = typer.Option("cpu", "--device"),
-    force: bool = typer.Option(False, "--force", help="replace an existing checkpoint"),
+    store: StoreArg,
+    out_dir: Annotated[Path, typer.Option("--out", help="checkpoint folder to write")],
+    horizon: Annotated[int, typer.Option("--horizon", min=1, help="H, actions per chunk")] = 50,
+    steps: Annotated[int, typer.Option("--steps", min=1, help="gradient steps")] = 20000,
+    batch: Annotated[int, typer.Option("--batch", min=1)] = 256,
+    lr: Annotated[float, typer.Option("--lr", min=0.0, help="learning rate (> 0)")] = 3e-4,
+    hidden: Annotated[int, typer.Option("--hidden", min=1)] = 512,
+    layers: Annotated[int, typer.Option("--layers", min=1)] = 4,
+    latent: Annotated[TrainLatent, typer.Option("--latent", help="tiled (w in R^A, DSRL-pi0) or full (w in R^{HxA})")] = TrainLatent.tiled,
+    seed: Seed = 0,
+    device: DeviceOpt = "cpu",
+    force: Force = False,
 ) -> None:
     """Train the built-in frozen flow-matching chunk sampler on a store."""
+    from eqrl_offline.data import Store
+    from eqrl_offline.sampler.train import TrainBaseConfig, train_base
+
     st = Store(store)
-    tc = TrainBaseConfig(horizon=horizon, latent=latent, steps=steps, batch=batch, lr=lr, hidden=hidden, layers=layers,
+    tc = TrainBaseConfig(horizon=horizon, latent=latent.value, steps=steps, batch=batch, lr=lr, hidden=hidden, layers=layers,
                          seed=seed, device=device)
     with progress() as bar:
         job = bar.add_task("train-base", total=steps, info="")

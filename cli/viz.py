@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import tempfile
 from pathlib import Path
 
 import typer
@@ -37,10 +36,12 @@ def trajectory_cmd(
     out_file: Path = typer.Option(Path("trajectory.rrd"), "--out", help=".rrd file to write"),
     ee_slice: str = typer.Option(None, "--ee-slice", help="state dims of the end-effector position, e.g. 0:3"),
     spawn: bool = typer.Option(False, "--spawn", help="open the Rerun viewer (needs a display)"),
+    force: bool = typer.Option(False, "--force", help="replace an existing --out file"),
     serve: bool = typer.Option(False, "--serve", help="serve a web viewer on localhost"),
 ) -> None:
     """Write a Rerun recording of one episode's schedule: K, C, NFE, s(o), actions, 3D path, images."""
     from eqrl_offline.errors import EqrlError
+    from eqrl_offline.fsutil import check_out
     from eqrl_offline.viz.trajectory import (
         METAWORLD_LAYOUT,
         trace_from_store,
@@ -51,12 +52,17 @@ def trajectory_cmd(
 
     if not source.exists():
         raise EqrlError(source, "no such file or directory")
+    if out_file.suffix != ".rrd":
+        raise EqrlError("--out", f"{out_file}: expected a .rrd file name")
+    check_out(out_file, force)
+    if episode < 0:
+        raise EqrlError("--episode", f"{episode}: expected an episode index >= 0")
     if (source / "summary.json").is_file():
         traces = traces_from_eval(source, episode, method or None)
     elif (source / "manifest.json").is_file():
         traces = [trace_from_store(source, episode, adaptor, sampler)]
     elif (source / "meta" / "info.json").is_file():
-        traces = [traces_from_dataset(source, episode, Path(tempfile.mkdtemp()) / "store")]
+        traces = [traces_from_dataset(source, episode)]
     else:
         raise EqrlError(source, "not an eval dir (summary.json), a store (manifest.json) or a LeRobot dataset (meta/info.json)")
     sl = _parse_slice(ee_slice)

@@ -2,12 +2,12 @@
 
 from __future__ import annotations
 
-import json
 from pathlib import Path
 
 import torch
 
 from eqrl_offline.errors import EqrlError
+from eqrl_offline.fsutil import read_json_object
 
 
 def match_state_dict(expected: dict[str, torch.Tensor], tensors: dict[str, torch.Tensor], where: Path, config_name: str,
@@ -29,16 +29,48 @@ def match_state_dict(expected: dict[str, torch.Tensor], tensors: dict[str, torch
     return out
 
 
+def load_tensors(path: Path) -> dict[str, torch.Tensor]:
+    """A safetensors file; a damaged one is refused in one line naming it."""
+    from safetensors.torch import load_file
+
+    try:
+        return load_file(path)
+    except Exception as e:  # noqa: BLE001 - safetensors raises its own error types for a damaged file
+        raise EqrlError(path, f"corrupt or truncated safetensors file ({str(e).splitlines()[0][:100]})") from None
+
+
 def read_config(folder: Path, name: str, what: str, maker: str) -> dict:
     """``folder/name`` parsed as a JSON object; a missing or unparseable file is refused in one line."""
     folder = Path(folder)
     path = folder / name
     if not path.is_file():
         raise EqrlError(folder, f"not {what}: {name} is missing (make one with '{maker}')")
-    try:
-        raw = json.loads(path.read_text())
-    except (json.JSONDecodeError, UnicodeDecodeError) as e:
-        raise EqrlError(path, f"not valid JSON ({e})") from None
-    if not isinstance(raw, dict):
-        raise EqrlError(path, f"expected a JSON object, got {type(raw).__name__}")
-    return raw
+    return read_json_object(path)
+
+
+def flatten_optimizer(name: str, opt: torch.optim.Optimizer) -> tuple[dict[str, torch.Tensor], dict]:
+    """``opt.state_dict()`` as safetensors-compatible tensors ``opt.NAME.PID.KEY`` and a JSON-able rest
+    (param groups; non-tensor state values). :func:`restore_optimizer` is its inverse."""
+    sd = opt.state_dict()
+    tensors, meta = {}, {"param_groups": sd["param_groups"], "scalars": {}}
+    for pid, st in sd["state"].items():
+        for k, v in st.items():
+            if isinstance(v, torch.Tensor):
+                tensors[f"opt.{name}.{pid}.{k}"] = v.detach().clone().contiguous()
+            else:
+                meta["scalars"][f"{pid}.{k}"] = v
+    return tensors, meta
+
+
+def restore_optimizer(name: str, opt: torch.optim.Optimizer, tensors: dict[str, torch.Tensor], meta: dict) -> None:
+    """Load what :func:`flatten_optimizer` wrote back into ``opt``."""
+    state: dict[int, dict] = {}
+    prefix = f"opt.{name}."
+    for key, v in tensors.items():
+        if key.startswith(prefix):
+            pid, k = key[len(prefix):].split(".", 1)
+            state.setdefault(int(pid), {})[k] = v
+    for key, v in meta["scalars"].items():
+        pid, k = key.split(".", 1)
+        state.setdefault(int(pid), {})[k] = v
+    opt.load_state_dict({"state": state, "param_groups": meta["param_groups"]})

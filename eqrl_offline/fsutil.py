@@ -1,60 +1,190 @@
-"""Atomic writes: everything is written to a temporary sibling and renamed into place."""
+"""Atomic writes: everything is written to a temporary sibling and published by one rename.
+
+:func:`publish` is the one place an artifact goes live. A new path appears with ``renameat2(RENAME_NOREPLACE)``, so of
+two concurrent writers exactly one wins and the other is refused by name; an existing artifact is swapped with
+``RENAME_EXCHANGE``, so the old one stays whole until the new one is in place, and no moment exists where neither is
+there. Where the kernel lacks renameat2, two plain renames stand in (the old one is moved aside first).
+"""
 
 from __future__ import annotations
 
 import contextlib
+import ctypes
+import errno
 import json
 import os
 import shutil
+import tempfile
 from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
 
+from eqrl_offline.errors import EqrlError
+
+_RENAME_NOREPLACE, _RENAME_EXCHANGE = 1, 2
+_AT_FDCWD = -100
+_libc = None
+
+
+def _renameat2(src: Path, dst: Path, flags: int) -> bool:
+    """renameat2(2); False when the kernel or libc lacks it (then the caller falls back)."""
+    global _libc
+    if _libc is None:
+        try:
+            _libc = ctypes.CDLL(None, use_errno=True)
+            _libc.renameat2  # noqa: B018 - probe the symbol
+        except (OSError, AttributeError):
+            _libc = False
+    if _libc is False:
+        return False
+    rc = _libc.renameat2(_AT_FDCWD, os.fsencode(src), _AT_FDCWD, os.fsencode(dst), flags)
+    if rc == 0:
+        return True
+    err = ctypes.get_errno()
+    if err in (errno.ENOSYS, errno.EINVAL):
+        return False
+    raise OSError(err, os.strerror(err), str(dst))
+
+
+def _remove(path: Path) -> None:
+    if path.is_dir() and not path.is_symlink():
+        shutil.rmtree(path, ignore_errors=True)
+    elif path.exists() or path.is_symlink():
+        path.unlink(missing_ok=True)
+
+
+def tmp_sibling(out: Path, tag: str = "tmp") -> Path:
+    """``.NAME.tmp-PID`` beside ``out``: where a writer builds the artifact before :func:`publish`."""
+    out = Path(out)
+    return out.parent / f".{out.name}.{tag}-{os.getpid()}"
+
+
+def clean_stale(out: Path) -> list[Path]:
+    """Remove ``.NAME.tmp-PID`` / ``.NAME.old-PID`` siblings of ``out`` left by killed runs (their PID is gone)."""
+    out = Path(out)
+    removed = []
+    if not out.parent.is_dir():
+        return removed
+    for p in out.parent.glob(f".{out.name}.*-*"):
+        tag, _, pid = p.name.rpartition("-")
+        if not pid.isdigit() or not (tag.endswith(".tmp") or tag.endswith(".old")):
+            continue
+        if int(pid) == os.getpid() or _alive(int(pid)):
+            continue
+        _remove(p)
+        removed.append(p)
+    return removed
+
+
+def _alive(pid: int) -> bool:
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    except PermissionError:
+        return True
+    return True
+
+
+def publish(tmp: Path, out: Path, replace: bool, flag: str = "--out") -> None:
+    """Make ``tmp`` live at ``out`` in one rename. ``replace`` False: ``out`` must not exist (checked by the rename
+    itself, so a concurrent writer cannot slip in); True: the old ``out`` is swapped out and removed afterwards."""
+    tmp, out = Path(tmp), Path(out)
+    if not out.exists() and not out.is_symlink():
+        try:
+            if _renameat2(tmp, out, _RENAME_NOREPLACE):
+                return
+        except FileExistsError:
+            pass
+        except OSError as e:
+            if e.errno != errno.EEXIST:
+                raise
+        else:
+            if not out.exists():
+                os.rename(tmp, out)  # no renameat2 here
+                return
+    if not replace:
+        _remove(tmp)
+        raise EqrlError(out, f"already exists (another run wrote it meanwhile?); pass --force to replace it (from {flag})")
+    if out.is_dir() != tmp.is_dir():
+        _remove(tmp)
+        raise EqrlError(out, f"exists as a {'folder' if out.is_dir() else 'file'}; remove it or choose another {flag}")
+    if _renameat2(tmp, out, _RENAME_EXCHANGE):
+        _remove(tmp)  # tmp now holds the old artifact
+        return
+    old = tmp_sibling(out, "old")
+    os.rename(out, old)
+    os.rename(tmp, out)
+    _remove(old)
+
+
+def check_out(out: Path, force: bool, flag: str = "--out", resume_hint: bool = False) -> None:
+    """Refuse before any work: an existing ``out`` without ``force``; a parent that cannot be written; ``out`` a file
+    where a folder goes (or the other way round is the caller's business)."""
+    out = Path(out)
+    if (out.exists() or out.is_symlink()) and not force:
+        hint = "pass --resume to continue it or --force to replace it" if resume_hint else "pass --force to replace it"
+        raise EqrlError(out, f"already exists; {hint} (from {flag})")
+    parent = out.parent
+    probe = parent
+    while not probe.exists():
+        probe = probe.parent
+    if not probe.is_dir():
+        raise EqrlError(out, f"cannot be written: {probe} is not a folder (from {flag})")
+    try:  # a real probe: root passes os.access checks on folders it still cannot write (/proc, read-only mounts)
+        fd, name = tempfile.mkstemp(prefix=".eqrl-probe-", dir=probe)
+        os.close(fd)
+        os.unlink(name)
+    except OSError as e:
+        raise EqrlError(out, f"cannot be written: {probe} refuses new files ({e.strerror}) (from {flag})") from None
+    if out.resolve() == Path.cwd().resolve() or out.resolve() == Path("/"):
+        raise EqrlError(out, f"is the current or root folder; give a new folder (from {flag})")
+
 
 @contextlib.contextmanager
 def atomic_dir(out: Path, force: bool = False, flag: str = "--out") -> Iterator[Path]:
-    """Yield a temporary sibling of ``out``; on success it replaces ``out`` (old one kept until the swap).
+    """Yield a temporary sibling of ``out``; on success it is published at ``out`` (the old one kept until the swap).
 
     An exception (or Ctrl-C) inside the block removes the temporary folder and leaves ``out`` as it was.
     """
-    from eqrl_offline.errors import EqrlError
-
     out = Path(out)
-    if out.exists() and not force:
-        raise EqrlError(out, f"already exists; pass --force to replace it (from {flag})")
+    check_out(out, force, flag)
     out.parent.mkdir(parents=True, exist_ok=True)
-    tmp = out.parent / f".{out.name}.tmp-{os.getpid()}"
-    if tmp.exists():
-        shutil.rmtree(tmp)
+    clean_stale(out)
+    tmp = tmp_sibling(out)
+    _remove(tmp)
     tmp.mkdir()
     try:
         yield tmp
     except BaseException:
-        shutil.rmtree(tmp, ignore_errors=True)
+        _remove(tmp)
         raise
-    old = out.parent / f".{out.name}.old-{os.getpid()}"
-    if out.exists():
-        out.rename(old)
-    tmp.rename(out)
-    if old.exists():
-        shutil.rmtree(old) if old.is_dir() else old.unlink()
+    publish(tmp, out, replace=force, flag=flag)
+
+
+@contextlib.contextmanager
+def atomic_file(out: Path, force: bool = True, flag: str = "--out") -> Iterator[Path]:
+    """Yield a temporary sibling path for a file; on success it is published at ``out``."""
+    out = Path(out)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    tmp = tmp_sibling(out)
+    try:
+        yield tmp
+    except BaseException:
+        _remove(tmp)
+        raise
+    publish(tmp, out, replace=force, flag=flag)
 
 
 def write_json_atomic(path: Path, obj: Any) -> None:
     """Write JSON to ``path`` through a temporary sibling and a rename."""
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(f".{path.name}.tmp-{os.getpid()}")
-    tmp.write_text(json.dumps(obj, indent=2, sort_keys=False, default=_json_default) + "\n")
-    tmp.replace(path)
+    with atomic_file(path) as tmp:
+        tmp.write_text(json.dumps(obj, indent=2, sort_keys=False, default=_json_default) + "\n")
 
 
 def write_text_atomic(path: Path, text: str) -> None:
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(f".{path.name}.tmp-{os.getpid()}")
-    tmp.write_text(text)
-    tmp.replace(path)
+    with atomic_file(path) as tmp:
+        tmp.write_text(text)
 
 
 def _json_default(o: Any) -> Any:
@@ -67,3 +197,17 @@ def _json_default(o: Any) -> Any:
     if isinstance(o, Path):
         return str(o)
     raise TypeError(f"not JSON serializable: {type(o).__name__}")
+
+
+def read_json_object(path: Path, expected: str = "a JSON object") -> dict:
+    """``path`` parsed as a JSON object; a missing, unparseable or non-object file is refused in one line."""
+    path = Path(path)
+    if not path.is_file():
+        raise EqrlError(path, "no such file")
+    try:
+        raw = json.loads(path.read_text())
+    except (json.JSONDecodeError, UnicodeDecodeError) as e:
+        raise EqrlError(path, f"not valid JSON ({e})") from None
+    if not isinstance(raw, dict):
+        raise EqrlError(path, f"expected {expected}, got {type(raw).__name__}")
+    return raw

@@ -15,16 +15,16 @@ else
 fi
 mkdir -p $W $R
 echo "== throughput benchmarks -> $R"
-$PY -m eqrl_offline.report.bench ingest sampler score train eval scale $Q --out-dir $R
+$PY -m eqrl_offline.experiments.bench ingest sampler score train eval scale $Q --report-dir $R
 PAPER_TASKS=()
 for t in $TASKS; do
   store=$W/store-$t; base=models/$t-v3-base
   echo "== $t: store, fixed-schedule table (base-schedule-$t.md), scores and proxy fidelity"
   $E ingest datasets/$t-v3 --out $store --force >/dev/null
   # shellcheck disable=SC2086
-  $E eval --sim metaworld:$t --sampler $base --fixed-grid $GRID --episodes $EP --workers 2 --out $W/eval-grid-$t --report-dir $R --no-steps
-  $E score $store --sampler $base --out $W/scores-$t.parquet --k 1,2,3,5,10,15 --c 5,10,20,40 --seeds $SEEDS --stride $STRIDE \
-    --report --report-dir $R --fidelity $R/base-schedule-$t.json
+  $E eval --sim metaworld:$t --sampler $base --fixed-grid $GRID --episodes $EP --workers 2 --out $W/eval-grid-$t --report-dir $R --no-steps --force
+  $E score $store --sampler $base --out $W/scores-$t.parquet --k 1,2,3,5,10,15 --c 5,10,20,40 --draws $SEEDS --stride $STRIDE \
+    --report-dir $R --fidelity $R/base-schedule-$t.json --force
   PAPER_TASKS+=(--task "$t-v3=$store=$base=$W/scores-$t.parquet")
 done
 echo "== peg-insert-side: EQRL, DSRL and ablations, eval, schedule diagnostics and the recording"
@@ -36,17 +36,17 @@ for m in eqrl dsrl steps-only chunks-only budget-only; do
 done
 $E eval --sim metaworld:peg-insert-side --sampler $base --method base --method dsrl=$A/dsrl --method eqrl=$A/eqrl \
   --method steps-only=$A/steps-only --method chunks-only=$A/chunks-only --method budget-only=$A/budget-only \
-  --episodes $EP --workers 2 --out $W/eval-methods --report-dir $R --reference dsrl
-$E report schedule $W/eval-methods --out-dir $R
-$E viz trajectory $W/eval-methods --episode 0 --method dsrl --method eqrl --out $R/peg-insert-side.rrd
+  --episodes $EP --workers 2 --out $W/eval-methods --report-dir $R --reference dsrl --force
+$E report schedule $W/eval-methods --report-dir $R
+$E viz trajectory $W/eval-methods --episode 0 --method dsrl --method eqrl --out $R/peg-insert-side.rrd --force
 [ "$MODE" = quick ] || $PY scripts/render_viz_frame.py $W/eval-methods --method eqrl --episode 0 --out docs/viz-frame.png
 echo "== the paper's comparison on ${TASKS// /, }"
-$PY -m eqrl_offline.report.paper_table "${PAPER_TASKS[@]}" --seeds $PSEEDS --steps $((STEPS * 2 / 3)) \
-  --episodes $PEP --ckpt-episodes $CKEP --work $W/paper --out-dir $R
+$PY -m eqrl_offline.experiments.paper_table "${PAPER_TASKS[@]}" --seeds $PSEEDS --steps $((STEPS * 2 / 3)) \
+  --episodes $PEP --ckpt-episodes $CKEP --work $W/paper --report-dir $R
 for t in $TASKS; do  # offline schedule diagnostics of every task's seed-0 EQRL adaptor; closed loop for the other two
   P=$W/paper/$t-v3/seed${PSEEDS%%,*}
-  $E report schedule $W/store-$t --adaptor $P/eqrl --sampler models/$t-v3-base --scores $W/scores-$t.parquet --out-dir $R
-  [ $t = peg-insert-side ] || $E report schedule $P/eval --out-dir $R
+  $E report schedule $W/store-$t --adaptor $P/eqrl --sampler models/$t-v3-base --scores $W/scores-$t.parquet --report-dir $R
+  [ $t = peg-insert-side ] || $E report schedule $P/eval --report-dir $R
 done
 echo "== make demo (reports/demo.md)"
 DEMO_OUT=$W/demo DEMO_STEPS=$((STEPS * 2 / 3)) DEMO_EPISODES=$EP bash scripts/demo.sh

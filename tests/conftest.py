@@ -59,3 +59,11 @@ def store3(recorded3, tmp_path_factory) -> Path:
     out = tmp_path_factory.mktemp("store") / "peg3"
     ingest(recorded3, out)
     return out
+
+
+@pytest.fixture(scope="session")
+def tiny_flow_sampler():
+    """Write a random-weight built-in flow sampler: ``tiny_flow_sampler(dir, horizon=..., store=...)`` -> dir."""
+    from synthetic import write_tiny_flow
+
+    return write_tiny_flow

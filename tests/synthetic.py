@@ -53,3 +53,23 @@ class EasyHardSampler(FrozenSampler):
         expert = torch.as_tensor(expert_action(phase.numpy(), self.length), dtype=torch.float32)
         drift = obs[:, :1, None] * self.kappa * h[None, :, None] / k
         return expert + drift.expand(-1, -1, 2) + 0.01 * w[:, None, :]
+
+
+def write_tiny_flow(out: Path, obs_dim: int = 39, action_dim: int = 4, horizon: int = 16, hidden: int = 32,
+                    latent: str = "full", layers: int = 1, store=None, obs_stats: dict | None = None,
+                    act_stats: dict | None = None, seed: int = 0) -> Path:
+    """A random-weight built-in flow sampler written to ``out`` (safetensors + JSON), with the normalization of
+    ``store`` when given, else of ``obs_stats`` / ``act_stats`` (default: zero mean, unit std; actions std 0.5)."""
+    from eqrl_offline.sampler.flow import FlowConfig, Normalizer, VelocityNet, save_checkpoint
+
+    out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    if store is not None:
+        obs_dim, action_dim = store.state_dim, store.action_dim
+        obs_stats, act_stats = store.manifest["stats"]["observation.state"], store.manifest["stats"]["action"]
+    obs_stats = obs_stats or {"mean": [0.0] * obs_dim, "std": [1.0] * obs_dim}
+    act_stats = act_stats or {"mean": [0.0] * action_dim, "std": [0.5] * action_dim}
+    cfg = FlowConfig(obs_dim=obs_dim, action_dim=action_dim, horizon=horizon, latent=latent, hidden=hidden, layers=layers)
+    torch.manual_seed(seed)
+    save_checkpoint(out, cfg, VelocityNet(cfg), Normalizer.from_stats(obs_stats, act_stats))
+    return out

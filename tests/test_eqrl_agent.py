@@ -12,7 +12,8 @@ from eqrl_offline.eqrl.agent import EQRLAgent
 from eqrl_offline.eqrl.config import build_config
 from eqrl_offline.eqrl.networks import CriticEnsemble, LoopCriticEnsemble
 from eqrl_offline.eqrl.policy_io import load_agent
-from eqrl_offline.eqrl.trainer import OfflineTrainer
+from eqrl_offline.eqrl.resume import resume_run
+from eqrl_offline.eqrl.train import new_run, train
 from synthetic import EasyHardSampler, write_easy_hard_dataset
 
 
@@ -81,9 +82,9 @@ def test_actor_heads_are_bounded_and_schedule_in_range():
 
 def _train(store, cfg, out):
     torch.set_num_threads(1)
-    tr = OfflineTrainer(cfg, store, EasyHardSampler(), out)
-    tr.train()
-    return tr
+    run = new_run(cfg, store, EasyHardSampler())
+    train(run, out)
+    return run
 
 
 def _schedule_by_difficulty(agent, store):
@@ -131,14 +132,14 @@ def test_budget_only_schedule_ignores_difficulty(easy_hard_store, tmp_path):
 
 def test_resume_reproduces_an_uninterrupted_run(easy_hard_store, tmp_path):
     cfg = small_cfg(train_steps=300, checkpoint_every=100)
-    full = OfflineTrainer(cfg, easy_hard_store, EasyHardSampler(), tmp_path / "full")
-    full.train()
-    part = OfflineTrainer(cfg, easy_hard_store, EasyHardSampler(), tmp_path / "part")
-    part.train(stop_at=140)
-    again = OfflineTrainer(cfg, easy_hard_store, EasyHardSampler(), tmp_path / "part")
-    again.resume()
+    full = new_run(cfg, easy_hard_store, EasyHardSampler())
+    train(full, tmp_path / "full")
+    part = new_run(cfg, easy_hard_store, EasyHardSampler())
+    train(part, tmp_path / "part", stop_at=140)
+    again = new_run(cfg, easy_hard_store, EasyHardSampler())
+    resume_run(again, tmp_path / "part")
     assert again.step == 140
-    again.train()
+    train(again, tmp_path / "part")
     a = pl.read_parquet(tmp_path / "full" / "metrics.parquet")
     b = pl.read_parquet(tmp_path / "part" / "metrics.parquet")
     assert a.equals(b)

@@ -14,11 +14,14 @@ import numpy as np
 import pytest
 import torch
 
+from eqrl_offline.eqrl.policy import FixedSchedule, QueryDecision
 from eqrl_offline.errors import EqrlError
-from eqrl_offline.sampler.flow import FlowConfig, Normalizer, VelocityNet, load_flow_sampler, save_checkpoint
+from eqrl_offline.sampler.flow import load_flow_sampler
 from eqrl_offline.sampler.interface import FrozenSampler
-from eqrl_offline.sim.evaluate import parse_method, summarize, wilson_interval
-from eqrl_offline.sim.rollout import FixedSchedule, QueryDecision, run_episodes
+from eqrl_offline.sim.elastic_loop import plan_waves, run_episodes
+from eqrl_offline.sim.methods import parse_method
+from eqrl_offline.sim.summary import summarize
+from eqrl_offline.stats import wilson_interval
 
 
 class CountingSampler(FrozenSampler):
@@ -78,7 +81,7 @@ class Alternating:
 
 def _run(env, sched, sampler=None, max_steps=100):
     sampler = sampler or CountingSampler()
-    return run_episodes(lambda: env, lambda e, s: e.reset_to(s), sampler, sched, [(0, 1)], max_steps, batch_envs=1)[0], sampler
+    return run_episodes(lambda: env, lambda e, s: e.reset_to(s), sampler, sched, [[(0, 1)]], max_steps)[0], sampler
 
 
 def test_elastic_loop_executes_c_actions_and_l_at_episode_end():
@@ -140,13 +143,8 @@ def test_method_parsing():
 
 
 @pytest.fixture(scope="module")
-def mw_sampler(tmp_path_factory):
-    d = tmp_path_factory.mktemp("mwsmp")
-    cfg = FlowConfig(obs_dim=39, action_dim=4, horizon=16, latent="full", hidden=32, layers=1)
-    torch.manual_seed(0)
-    save_checkpoint(d, cfg, VelocityNet(cfg), Normalizer.from_stats({"mean": [0.0] * 39, "std": [1.0] * 39},
-                                                                    {"mean": [0.0] * 4, "std": [0.5] * 4}))
-    return d
+def mw_sampler(tmp_path_factory, tiny_flow_sampler):
+    return tiny_flow_sampler(tmp_path_factory.mktemp("mwsmp"), horizon=20)  # H >= base C0 = 20
 
 
 def test_eval_cli_on_metaworld_writes_the_log(mw_sampler, tmp_path):
@@ -177,11 +175,11 @@ def test_adaptor_for_another_sampler_is_refused_by_name(mw_sampler, tmp_path):
     from eqrl_offline.eqrl.policy_io import load_agent, save_adaptor
 
     smp = load_flow_sampler(mw_sampler)
-    agent = EQRLAgent(build_config("metaworld", overrides=["hidden=16", "num_qs=2"]), 39, 64, np.zeros(39), np.ones(39))
-    save_adaptor(tmp_path, agent, {"sampler_id": "someone-else", "latent_shape": [16, 4], "obs_dim": 39})
+    agent = EQRLAgent(build_config("metaworld", overrides=["hidden=16", "num_qs=2"]), 39, 80, np.zeros(39), np.ones(39))
+    save_adaptor(tmp_path, agent, {"sampler_id": "someone-else", "latent_shape": [20, 4], "obs_dim": 39})
     with pytest.raises(EqrlError, match=f"trained for sampler someone-else, not {smp.sampler_id}"):
         load_agent(tmp_path, smp)
-    save_adaptor(tmp_path, agent, {"sampler_id": smp.sampler_id, "latent_shape": [16, 4], "obs_dim": 38})
+    save_adaptor(tmp_path, agent, {"sampler_id": smp.sampler_id, "latent_shape": [20, 4], "obs_dim": 38})
     with pytest.raises(EqrlError, match="observation size 38 does not match the sampler's 39"):
         load_agent(tmp_path, smp)
 
@@ -199,11 +197,11 @@ def test_sigint_writes_everything_finished_so_far(mw_sampler, tmp_path):
         done += line.startswith("done ")
     p.send_signal(signal.SIGINT)
     out, _ = p.communicate(timeout=60)
-    assert p.returncode == 0, out
+    assert p.returncode == 130, out
     summary = json.loads((tmp_path / "ev" / "summary.json").read_text())
     assert summary["info"]["interrupted"] is True
     n = summary["methods"]["fixed:1,16"]["episodes"]
-    assert 3 <= n < 200
+    assert 3 <= n < 200 and summary["episodes_finished"] == n and summary["episodes"] == 200
 
 
 def test_aloha_transfer_cube_state_only_rollout(tmp_path):
@@ -217,10 +215,10 @@ def test_aloha_transfer_cube_state_only_rollout(tmp_path):
     env = make_aloha("transfer-cube")
     a, b = reset_aloha(env, 3), reset_aloha(env, 3)
     assert a.shape == (21,) and np.array_equal(a, b) and not np.array_equal(a, reset_aloha(env, 4))
-    cfg = FlowConfig(obs_dim=21, action_dim=14, horizon=10, latent="full", hidden=16, layers=1)
-    torch.manual_seed(0)
-    save_checkpoint(tmp_path, cfg, VelocityNet(cfg), Normalizer.from_stats({"mean": a.tolist(), "std": [1.0] * 21},
-                                                                           {"mean": a[:14].tolist(), "std": [0.01] * 14}))
+    from synthetic import write_tiny_flow
+
+    write_tiny_flow(tmp_path, obs_dim=21, action_dim=14, horizon=10, hidden=16, obs_stats={"mean": a.tolist(), "std": [1.0] * 21},
+                    act_stats={"mean": a[:14].tolist(), "std": [0.01] * 14})
     r = CliRunner().invoke(app, ["eval", "--sim", "aloha:transfer-cube", "--sampler", str(tmp_path), "--out",
                                  str(tmp_path / "ev"), "--method", "fixed:2,4", "--episodes", "2", "--max-steps", "30"])
     assert r.exit_code == 0, r.output
@@ -257,8 +255,32 @@ def test_fixed_grid_cells_are_chosen_on_the_command_line(mw_sampler, tmp_path):
     args = ["eval", "--sim", "metaworld:peg-insert-side", "--sampler", str(mw_sampler), "--fixed-grid", "--episodes", "1",
             "--max-steps", "10", "--report-dir", str(tmp_path / "rep")]
     bad = CliRunner().invoke(app, [*args, "--out", str(tmp_path / "bad"), "--grid-k", "1,x"])
-    assert bad.exit_code == 2 and "--grid-k: '1,x' is not a range" in bad.output and not (tmp_path / "bad").exists()
+    assert bad.exit_code == 2 and "--grid-k: '1,x' is not a list" in bad.output and not (tmp_path / "bad").exists()
     r = CliRunner().invoke(app, [*args, "--out", str(tmp_path / "ev"), "--grid-k", "1,3", "--grid-c", "4"])
     assert r.exit_code == 0, r.output
     doc = json.loads((tmp_path / "rep" / "base-schedule-peg-insert-side.json").read_text())
     assert [(c["K"], c["C"]) for c in doc["cells"]] == [(1, 4), (3, 4)]
+
+
+def test_waves_are_planned_once_and_dealt_whole():
+    from eqrl_offline.sim.evaluate import deal_waves
+
+    eps = [(i, 100 + i) for i in range(7)]
+    waves = plan_waves(eps, 3)
+    assert waves == [eps[0:3], eps[3:6], eps[6:7]]
+    assert deal_waves(waves, 2) == [[eps[0:3], eps[6:7]], [eps[3:6]]]
+    with pytest.raises(ValueError, match="batch_envs"):
+        plan_waves(eps, 0)
+
+
+def test_non_finite_actions_end_the_episode_with_the_reason():
+    class NaNSampler(CountingSampler):
+        def _generate(self, obs, w, k):
+            out = super()._generate(obs, w, k)
+            out[:, 2:] = float("nan")
+            return out
+
+    env = LineEnv(length=30)
+    r, _ = _run(env, Alternating(), sampler=NaNSampler())
+    assert not r.success and r.length == 2 and len(env.executed) == 2
+    assert r.failure == "step 2: the sampler returned a non-finite action (query 0)" and r.queries[0]["L"] == 2

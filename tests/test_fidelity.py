@@ -6,9 +6,10 @@ import json
 import polars as pl
 import pytest
 
+from eqrl_offline.analysis.fidelity import write_fidelity_report
 from eqrl_offline.errors import EqrlError
-from eqrl_offline.proxy.fidelity import cell_scores, fidelity, write_fidelity_report
-from eqrl_offline.report.paper_table import best_fixed_cell, proxy_fixed_cell
+from eqrl_offline.experiments.paper_table import best_fixed_cell, proxy_fixed_cell
+from eqrl_offline.proxy.fidelity import cell_scores, fidelity
 
 # Two draws per state. K = 1 is the mode average (both draws mediocre); K = 5 has one draw close to the expert and
 # one far off, so its mean is worse but its best draw is better. Closed loop favours K = 5, as on Meta-World.

@@ -120,6 +120,7 @@ def test_record_ingest_round_trip_matches_the_expert(recorded3, store3):
     assert "observation.images.corner" in s.manifest["images"]
 
 
+@pytest.mark.slow
 def test_same_seed_records_same_dataset(recorded3, tmp_path):
     from eqrl_offline.sim.metaworld_env import ExpertNoise
     from eqrl_offline.sim.record import RecordConfig, record

@@ -142,3 +142,41 @@ def test_json_output(v30, tmp_path):
     doc = json.loads(r.output)
     assert doc["episodes"] == 3 and doc["frames"] == 38 and doc["action_dim"] == 7
     assert len(doc["action_min"]) == 7 and doc["tasks"] == {"0": "task 0", "1": "task 1"}
+
+
+# ---- corrupt or mistyped metadata and columns: one line, exit 2, never a traceback -----------------------------------
+@pytest.mark.parametrize("case,needles", [
+    ("tasks", ("tasks.parquet", "corrupt or truncated")),
+    ("stats", ("stats.json", "not valid JSON")),
+    ("fps", ("info.json", "'fps'")),
+    ("features", ("info.json", "'features' is a list")),
+    ("string_action", ("action", "expected numbers")),
+    ("string_index", ("index column is not numeric",)),
+    ("empty_episode", ("have metadata", "no frames")),
+])
+def test_corrupt_metadata_and_columns(v30, tmp_path, case, needles):
+    if case == "tasks":
+        (v30 / "meta" / "tasks.parquet").write_bytes(b"PAR1 broken")
+    elif case == "stats":
+        (v30 / "meta" / "stats.json").write_bytes(b"\xff\xfe{not utf-8")
+    elif case == "fps":
+        _edit_info(v30, lambda i: i.update(fps="twenty"))
+    elif case == "features":
+        _edit_info(v30, lambda i: i.update(features=list(i["features"])))
+    else:
+        data = v30 / "data" / "chunk-000" / "file-000.parquet"
+        t = pq.read_table(data)
+        if case == "string_action":
+            col = t.column("action").combine_chunks()
+            strs = pa.array([[str(v) for v in row] for row in col.to_pylist()], pa.list_(pa.string()))
+            t = t.set_column(t.column_names.index("action"), "action", strs)
+        elif case == "string_index":
+            idx = t.column_names.index("frame_index")
+            t = t.set_column(idx, "frame_index", pa.array(["f"] * t.num_rows))
+        else:  # the last episode's frames removed, its metadata kept
+            last = max(t.column("episode_index").to_pylist())
+            t = t.filter(pa.compute.not_equal(t.column("episode_index"), last))
+        pq.write_table(t, data)
+    r = run_ingest(v30, tmp_path / "out")
+    assert_one_line_error(r, *needles)
+    assert not (tmp_path / "out").exists()

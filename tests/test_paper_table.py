@@ -4,7 +4,8 @@ import json
 
 import pytest
 
-from eqrl_offline.report.paper_table import mean_over_tasks, verdict, write_report
+from eqrl_offline.experiments.paper_table import best_fixed_cell, mean_over_tasks, verdict
+from eqrl_offline.report.paper_table import write_report
 
 
 def _method(success, rel_nfe, time_s=2.0):
@@ -37,7 +38,9 @@ def test_report_of_three_tasks(tmp_path):
     means = mean_over_tasks(tasks)
     assert "proxy-fixed" not in means  # only methods every task has are averaged
     assert means["eqrl"]["success"] == pytest.approx(0.7) and means["dsrl"]["rel_nfe"] == pytest.approx(0.5)
-    write_report(tasks, tmp_path, "note")
+    verdicts = {t: verdict(d["methods"]) for t, d in tasks.items()}
+    best = {t: best_fixed_cell(tmp_path, t, d["methods"]["eqrl"]["rel_nfe"]) for t, d in tasks.items()}
+    write_report(tasks, verdicts, means, best, tmp_path, "note")
     doc = json.loads((tmp_path / "paper-table.json").read_text())
     assert set(doc["tasks"]) == {"a-v3", "b-v3", "c-v3"}
     eq = doc["tasks"]["a-v3"]["methods"]["eqrl"]
@@ -58,7 +61,7 @@ def test_report_of_three_tasks(tmp_path):
 
 @pytest.mark.parametrize("spec", ["a-v3=store", "a-v3=store=sampler=scores=extra", "a-v3==sampler"])
 def test_bad_task_spec_is_refused_in_one_line(spec, monkeypatch, capsys):
-    from eqrl_offline.report import paper_table
+    from eqrl_offline.experiments import paper_table
 
     monkeypatch.setattr("sys.argv", ["paper_table", "--task", spec])
     with pytest.raises(SystemExit) as e:

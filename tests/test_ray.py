@@ -4,13 +4,13 @@ from __future__ import annotations
 
 import json
 
+import numpy as np
 import polars as pl
 import pytest
-import torch
 
 from eqrl_offline.data import Store
 from eqrl_offline.proxy.score import ScoreConfig, read_scores, score
-from eqrl_offline.sampler.flow import FlowConfig, Normalizer, VelocityNet, load_flow_sampler, save_checkpoint
+from eqrl_offline.sampler.flow import load_flow_sampler
 
 ray = pytest.importorskip("ray")
 
@@ -25,14 +25,8 @@ def ray_local():
 
 
 @pytest.fixture(scope="module")
-def sampler_dir(store3, tmp_path_factory):
-    st = Store(store3)
-    d = tmp_path_factory.mktemp("raysmp")
-    cfg = FlowConfig(obs_dim=39, action_dim=4, horizon=12, latent="full", hidden=32, layers=1)
-    torch.manual_seed(0)
-    save_checkpoint(d, cfg, VelocityNet(cfg), Normalizer.from_stats(st.manifest["stats"]["observation.state"],
-                                                                    st.manifest["stats"]["action"]))
-    return d
+def sampler_dir(store3, tmp_path_factory, tiny_flow_sampler):
+    return tiny_flow_sampler(tmp_path_factory.mktemp("raysmp"), horizon=12, store=Store(store3))
 
 
 CFG = dict(ks=[1, 3], cs=[4, 12], seeds=2, stride=4, batch=16, seed=1)
@@ -76,22 +70,38 @@ def test_rerun_skips_finished_shards(ray_local, store3, sampler_dir, tmp_path):
     assert read_scores(tmp_path / "ray.parquet").height == first["rows"]
 
 
-def test_eval_ray_summary_equals_local(ray_local, tmp_path):
-    from eqrl_offline.sim.evaluate import MethodSpec, eval_seeds, evaluate, summarize
+def test_rerun_with_another_grid_is_refused_and_force_starts_over(ray_local, store3, sampler_dir, tmp_path):
+    from eqrl_offline.errors import EqrlError
+    from eqrl_offline.scale.ray_engine import score_ray
 
-    d = tmp_path / "smp"
-    d.mkdir()
-    cfg = FlowConfig(obs_dim=39, action_dim=4, horizon=16, latent="full", hidden=16, layers=1)
-    torch.manual_seed(0)
-    save_checkpoint(d, cfg, VelocityNet(cfg), Normalizer.from_stats({"mean": [0.0] * 39, "std": [1.0] * 39},
-                                                                    {"mean": [0.0] * 4, "std": [0.5] * 4}))
-    specs = [MethodSpec("fixed:2,8", 2, 8)]
-    eps = eval_seeds(4)
-    kw = dict(max_steps=40, batch_envs=2, log_steps=False)
-    local, _ = evaluate("peg-insert-side-v3", str(d), specs, eps, workers=1, **kw)
-    viaray, _ = evaluate("peg-insert-side-v3", str(d), specs, eps, workers=2, engine="ray", **kw)
+    _ray_score(store3, sampler_dir, tmp_path / "ray.parquet")
+    sorted((tmp_path / "ray.parquet").glob("part-*.parquet"))[0].unlink()
+    other = ScoreConfig(**{**CFG, "ks": [3, 4]})
+    st, smp = Store(store3), load_flow_sampler(sampler_dir)
+    with pytest.raises(EqrlError, match="another grid, store, sampler or seed"):
+        score_ray(st, smp, tmp_path / "ray.parquet", other, str(store3), str(sampler_dir), workers=2)
+    meta = score_ray(st, smp, tmp_path / "ray.parquet", other, str(store3), str(sampler_dir), workers=2, force=True)
+    t = read_scores(tmp_path / "ray.parquet")
+    assert sorted(t["K"].unique().to_list()) == [3, 4] and meta["shards_run"] == meta["shards"]
+
+
+def test_eval_ray_equals_local_down_to_the_plans(ray_local, tmp_path, tiny_flow_sampler):
+    from eqrl_offline.scale.ray_engine import eval_ray
+    from eqrl_offline.sim.evaluate import EvalSpec, eval_seeds, evaluate_local
+    from eqrl_offline.sim.methods import MethodSpec
+    from eqrl_offline.sim.summary import summarize
+
+    d = tiny_flow_sampler(tmp_path / "smp", hidden=16)
+    spec = EvalSpec("peg-insert-side-v3", str(d), [MethodSpec("fixed:2,8", 2, 8)], eval_seeds(4), max_steps=40,
+                    batch_envs=2, log_steps=False, workers=1)
+    local, _ = evaluate_local(spec)
+    viaray, _ = eval_ray(spec.__class__(**{**spec.__dict__, "workers": 2}))
     strip = lambda s: {k: v for k, v in s.items() if k not in ("inference_s", "time_s")}  # noqa: E731  (wall times)
     a, b = summarize(local["fixed:2,8"], 80.0), summarize(viaray["fixed:2,8"], 80.0)
     assert json.dumps(strip(a), sort_keys=True) == json.dumps(strip(b), sort_keys=True)
     assert [q["K"] for r in local["fixed:2,8"] for q in r.queries] == [q["K"] for r in viaray["fixed:2,8"] for q in r.queries]
     assert pl.Series([r.length for r in local["fixed:2,8"]]).to_list() == [r.length for r in viaray["fixed:2,8"]]
+    # the random sampler never succeeds, so equal summaries say little: the planned chunks themselves must match
+    plans_a = np.stack([q["plan"] for r in local["fixed:2,8"] for q in r.queries])
+    plans_b = np.stack([q["plan"] for r in viaray["fixed:2,8"] for q in r.queries])
+    assert plans_a.shape[0] > 8 and np.array_equal(plans_a, plans_b)

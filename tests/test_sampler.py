@@ -123,23 +123,19 @@ def test_ddpm_diffusion_is_refused_with_the_reason():
         LeRobotChunkSampler(_tiny_diffusion("DDPM"))
 
 
-def test_pi0_and_smolvla_cannot_be_built_offline_here():
-    """π0 builds only from its gemma variants (1.8 B random parameters, ~55 s on CPU: too big for CI) and needs
-    the 'pi' extra; SmolVLA needs its VLM config from the hub. Both are checked on a GPU machine by
-    scripts/check_vla_adapters.py. This test pins why they are not built here."""
-    from eqrl_offline.sampler.lerobot_adapters import LeRobotChunkSampler, policy_kind
+def test_policy_kinds_are_named_and_unknown_ones_refused():
+    """Which LeRobot policies have an adapter, by type name (π0 itself cannot be built here: it builds only from its
+    gemma variants, 1.8 B random parameters, and SmolVLA needs its VLM config from the hub; both are checked on a GPU
+    machine by scripts/check_vla_adapters.py)."""
+    from types import SimpleNamespace
 
-    class Fake:
-        name = "act"
-        config = None
+    from eqrl_offline.sampler.lerobot_adapters import policy_kind
 
-    with pytest.raises(EqrlError, match="has no adapter"):
-        policy_kind(Fake())
-    try:
-        import transformers  # noqa: F401
-    except ImportError:
-        pytest.skip("the 'pi' / 'smolvla' extras (transformers) are not installed; see scripts/check_vla_adapters.py")
-    assert LeRobotChunkSampler is not None
+    for name in ("pi0", "pi05", "smolvla", "diffusion", "PI0"):
+        assert policy_kind(SimpleNamespace(name=name, config=None)) == name.lower()
+    assert policy_kind(SimpleNamespace(name=None, config=SimpleNamespace(type="smolvla"))) == "smolvla"
+    with pytest.raises(EqrlError, match="LeRobot policy type 'act' has no adapter; supported: pi0, pi05, smolvla, diffusion"):
+        policy_kind(SimpleNamespace(name="act", config=None))
 
 
 class _FakePI0:

@@ -10,9 +10,9 @@ import pytest
 from typer.testing import CliRunner
 
 from eqrl_cli.main import app
+from eqrl_offline.analysis.schedule import correlations, decile_bins, metaworld_phase, schedule_tables
 from eqrl_offline.errors import EqrlError
 from eqrl_offline.fsutil import write_json_atomic
-from eqrl_offline.report.schedule_report import correlations, decile_bins, metaworld_phase, schedule_tables
 
 
 def synthetic_log(tmp_path, n=200, n_queries=None):
@@ -64,14 +64,14 @@ def test_phases_from_metaworld_info():
 
 def test_cli_writes_report_and_refuses_tiny_logs(tmp_path):
     d, _, _ = synthetic_log(tmp_path)
-    r = CliRunner().invoke(app, ["report", "schedule", str(d), "--out-dir", str(tmp_path / "rep")])
+    r = CliRunner().invoke(app, ["report", "schedule", str(d), "--report-dir", str(tmp_path / "rep")])
     assert r.exit_code == 0, r.output
     doc = json.loads((tmp_path / "rep" / "schedule-synthetic.json").read_text())
     assert len(doc["methods"]["elastic"]["deciles_q_std"]) == 10
     for n, needle in ((0, "empty"), (1, "single query")):
         (tmp_path / f"x{n}").mkdir()
         d2, _, _ = synthetic_log(tmp_path / f"x{n}", n_queries=n)
-        r = CliRunner().invoke(app, ["report", "schedule", str(d2), "--out-dir", str(tmp_path / "rep2")])
+        r = CliRunner().invoke(app, ["report", "schedule", str(d2), "--report-dir", str(tmp_path / "rep2")])
         assert r.exit_code == 2 and needle in r.output and len(r.output.strip().splitlines()) == 1
     with pytest.raises(EqrlError, match="empty"):
         schedule_tables(pl.DataFrame(schema={"K": pl.Int64}), pl.DataFrame(), pl.DataFrame())
@@ -82,7 +82,7 @@ def test_offline_schedule_against_proxy_hardness(store3, tmp_path):
 
     from eqrl_offline.data import Store
     from eqrl_offline.eqrl.config import build_config
-    from eqrl_offline.eqrl.trainer import OfflineTrainer
+    from eqrl_offline.eqrl.train import new_run, train
     from eqrl_offline.proxy.score import ScoreConfig, score
     from eqrl_offline.sampler.flow import (
         FlowConfig,
@@ -100,13 +100,26 @@ def test_offline_schedule_against_proxy_hardness(store3, tmp_path):
     smp = load_flow_sampler(tmp_path)
     ecfg = build_config("metaworld", overrides=["k0=3", "k_min=1", "k_max=5", "c0=6", "c_min=2", "c_max=12", "num_qs=3",
                                                 "hidden=16", "train_steps=20", "warmup_queries=8", "batch=16", "log_every=10"])
-    OfflineTrainer(ecfg, st, smp, tmp_path / "ad").train()
+    train(new_run(ecfg, st, smp), tmp_path / "ad")
     score(st, smp, tmp_path / "s.parquet", ScoreConfig(ks=[1, 3, 5], cs=[2, 6, 12], seeds=3, stride=5))
     r = CliRunner().invoke(app, ["report", "schedule", str(store3), "--adaptor", str(tmp_path / "ad"), "--sampler",
-                                 str(tmp_path), "--scores", str(tmp_path / "s.parquet"), "--out-dir", str(tmp_path / "rep")])
+                                 str(tmp_path), "--scores", str(tmp_path / "s.parquet"), "--report-dir", str(tmp_path / "rep")])
     assert r.exit_code == 0, r.output
     doc = json.loads(next((tmp_path / "rep").glob("schedule-offline-*.json")).read_text())
     n = pl.read_parquet(tmp_path / "s.parquet")["row"].n_unique()
     assert doc["queries"] == n and sum(b["queries"] for b in doc["deciles_proxy_hardness"]) == n
-    assert -1 <= doc["correlations"]["q_std_vs_proxy_hardness"] <= 1
+    # recompute the figure independently: the adaptor's own q_std at each scored state (rows aligned by row id)
+    # against the std of the prefix error across draws at the base cell (K0, C0) = (3, 6)
+    import torch
+    from scipy.stats import spearmanr
+
+    from eqrl_offline.eqrl.policy_io import load_agent
+
+    agent, _ = load_agent(tmp_path / "ad")
+    hard = pl.read_parquet(tmp_path / "s.parquet").filter((pl.col("K") == 3) & (pl.col("C") == 6)).group_by("row").agg(
+        pl.col("mse").std().alias("h")).sort("row")
+    with torch.no_grad():
+        q = agent.q_std(agent.norm_obs(torch.as_tensor(st.states()[hard["row"].to_numpy()]))).numpy()
+    rho = spearmanr(q, hard["h"].to_numpy()).statistic
+    assert hard.height == n and doc["correlations"]["q_std_vs_proxy_hardness"] == pytest.approx(rho, abs=1e-9)
     assert all(1 <= b["mean_K"] <= 5 and 2 <= b["mean_C"] <= 12 for b in doc["deciles_q_std"])

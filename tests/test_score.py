@@ -5,7 +5,6 @@ from __future__ import annotations
 import numpy as np
 import polars as pl
 import pytest
-import torch
 from typer.testing import CliRunner
 
 from eqrl_cli.main import app
@@ -13,18 +12,12 @@ from eqrl_offline.data import Store
 from eqrl_offline.errors import EqrlError
 from eqrl_offline.proxy.metrics import drift_after_prefix, per_step_error, prefix_metrics
 from eqrl_offline.proxy.score import ScoreConfig, parse_grid, read_meta, score
-from eqrl_offline.sampler.flow import FlowConfig, Normalizer, VelocityNet, load_flow_sampler, save_checkpoint
+from eqrl_offline.sampler.flow import load_flow_sampler
 
 
 @pytest.fixture(scope="module")
-def tiny_sampler_dir(store3, tmp_path_factory):
-    st = Store(store3)
-    d = tmp_path_factory.mktemp("smp")
-    cfg = FlowConfig(obs_dim=st.state_dim, action_dim=st.action_dim, horizon=12, latent="full", hidden=32, layers=1)
-    torch.manual_seed(0)
-    save_checkpoint(d, cfg, VelocityNet(cfg), Normalizer.from_stats(st.manifest["stats"]["observation.state"],
-                                                                     st.manifest["stats"]["action"]))
-    return d
+def tiny_sampler_dir(store3, tmp_path_factory, tiny_flow_sampler):
+    return tiny_flow_sampler(tmp_path_factory.mktemp("smp"), horizon=12, store=Store(store3))
 
 
 def naive_scores(store, sampler, rows, ks, cs, seeds, seed):
@@ -96,10 +89,14 @@ def test_same_seed_same_table_and_provenance(store3, tiny_sampler_dir, tmp_path)
 
 
 @pytest.mark.parametrize("args,needle", [
-    (["--k", "0:3"], "--k: K must be >= 1"),
+    (["--k", "0:3"], "--k: '0:3': values must be >= 1, got 0"),
     (["--c", "5:40"], "--c: C = 40 exceeds the sampler's horizon H = 12"),
     (["--k", "5:1"], "--k: '5:1' is an empty range"),
-    (["--c", "a,b"], "--c: 'a,b' is not a range"),
+    (["--c", "a,b"], "--c: 'a,b' is not a list like 1,2,5 or an inclusive range"),
+    (["--draws", "0"], "--draws"),
+    (["--discrete", "x"], "--discrete: 'x' is not a list"),
+    (["--engine", "spark"], "--engine"),
+    (["--device", "gpu"], "--device"),
 ])
 def test_bad_grid_is_refused_in_one_line(store3, tiny_sampler_dir, tmp_path, args, needle):
     r = CliRunner().invoke(app, ["score", str(store3), "--sampler", str(tiny_sampler_dir), "--out",
@@ -110,10 +107,9 @@ def test_bad_grid_is_refused_in_one_line(store3, tiny_sampler_dir, tmp_path, arg
 
 
 def test_sampler_with_other_action_dim_is_refused_by_name(store3, tmp_path):
-    cfg = FlowConfig(obs_dim=39, action_dim=3, horizon=8, hidden=16, layers=1)
-    norm = Normalizer.from_stats({"mean": [0.0] * 39, "std": [1.0] * 39}, {"mean": [0.0] * 3, "std": [1.0] * 3})
-    save_checkpoint(tmp_path, cfg, VelocityNet(cfg), norm)
-    smp = load_flow_sampler(tmp_path)
+    from synthetic import write_tiny_flow
+
+    smp = load_flow_sampler(write_tiny_flow(tmp_path, action_dim=3, horizon=8, hidden=16, latent="tiled"))
     with pytest.raises(EqrlError, match=f"sampler {smp.sampler_id} has action dim 3, store .* has 4"):
         score(Store(store3), smp, tmp_path / "s.parquet", ScoreConfig(ks=[1], cs=[2]))
     assert parse_grid("1:7:3", "--k") == [1, 4, 7]

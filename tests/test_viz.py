@@ -4,22 +4,16 @@ from __future__ import annotations
 
 import polars as pl
 import pytest
-import torch
 from typer.testing import CliRunner
 
 from eqrl_cli.main import app
-from eqrl_offline.sampler.flow import FlowConfig, Normalizer, VelocityNet, save_checkpoint
 from eqrl_offline.viz.readback import read_scalars, verify
 
 
 @pytest.fixture(scope="module")
-def eval_dir(tmp_path_factory):
+def eval_dir(tmp_path_factory, tiny_flow_sampler):
     d = tmp_path_factory.mktemp("viz")
-    cfg = FlowConfig(obs_dim=39, action_dim=4, horizon=16, latent="full", hidden=32, layers=1)
-    torch.manual_seed(0)
-    (d / "smp").mkdir()
-    save_checkpoint(d / "smp", cfg, VelocityNet(cfg),
-                    Normalizer.from_stats({"mean": [0.0] * 39, "std": [1.0] * 39}, {"mean": [0.0] * 4, "std": [0.5] * 4}))
+    tiny_flow_sampler(d / "smp")
     r = CliRunner().invoke(app, ["eval", "--sim", "metaworld:peg-insert-side", "--sampler", str(d / "smp"), "--out",
                                  str(d / "ev"), "--method", "fixed:3,10", "--method", "fixed:1,16", "--episodes", "1",
                                  "--max-steps", "30"])

@@ -16,6 +16,7 @@ import pyarrow.compute as pc
 import pyarrow.parquet as pq
 
 from eqrl_offline.errors import EqrlError
+from eqrl_offline.fsutil import read_json_object
 
 SUPPORTED_VERSIONS = ("v2.1", "v3.0")
 INDEX_COLUMNS = ("index", "episode_index", "frame_index", "timestamp", "task_index")
@@ -47,12 +48,15 @@ def read_info(root: Path) -> dict:
     info_path = root / "meta" / "info.json"
     if not info_path.is_file():
         raise EqrlError(root, "not a LeRobot dataset: meta/info.json is missing")
-    try:
-        info = json.loads(info_path.read_text())
-    except (json.JSONDecodeError, UnicodeDecodeError) as e:
-        raise EqrlError(info_path, f"not valid JSON ({e})") from None
-    if not isinstance(info, dict) or "features" not in info:
+    info = read_json_object(info_path)
+    if "features" not in info:
         raise EqrlError(info_path, "field 'features' is missing")
+    if not isinstance(info["features"], dict) or not all(isinstance(v, dict) for v in info["features"].values()):
+        raise EqrlError(info_path, f"field 'features' is a {type(info['features']).__name__}; expected an object of "
+                                   "feature name -> {dtype, shape}")
+    fps = info.get("fps", 0)
+    if isinstance(fps, bool) or not isinstance(fps, int | float) or fps < 0:
+        raise EqrlError(info_path, f"field 'fps' is {fps!r}; expected a number > 0")
     version = info.get("codebase_version")
     if version not in SUPPORTED_VERSIONS:
         raise EqrlError(info_path, f"codebase_version {version!r} is not supported; expected one of {', '.join(SUPPORTED_VERSIONS)}")
@@ -132,6 +136,9 @@ def _as_matrix(table: pa.Table, key: str, dim: int, path: Path) -> np.ndarray:
         raise EqrlError(path, f"column {key!r} has width {width}; info.json declares shape [{dim}]")
     if col.null_count:
         raise EqrlError(path, f"column {key!r} has {col.null_count} null rows")
+    vt = typ.value_type
+    if not (pa.types.is_integer(vt) or pa.types.is_floating(vt)):
+        raise EqrlError(path, f"column {key!r} holds {vt} values; expected numbers")
     values = pc.list_flatten(col).to_numpy(zero_copy_only=False).astype(np.float64)
     return values.reshape(len(col), dim)
 
@@ -160,7 +167,10 @@ def read_frames(root: Path, info: dict, state_key: str, action_key: str) -> tupl
                 row = int(np.flatnonzero(~np.isfinite(arr).all(axis=1))[0])
                 key = state_key if name == "state" else action_key
                 raise EqrlError(f, f"column {key!r} has NaN or Inf (first at row {row}); expected finite values")
-        cols_out = {c: t.column(c).cast(pa.float64() if c == "timestamp" else pa.int64()) for c in INDEX_COLUMNS}
+        try:
+            cols_out = {c: t.column(c).cast(pa.float64() if c == "timestamp" else pa.int64()) for c in INDEX_COLUMNS}
+        except (pa.ArrowInvalid, pa.ArrowNotImplementedError) as e:
+            raise EqrlError(f, f"an index column is not numeric ({_short(e)}); expected integers in {', '.join(INDEX_COLUMNS)}") from None
         cols_out["observation.state"] = _fixed_list(state.astype(np.float32))
         cols_out["action"] = _fixed_list(action.astype(np.float32))
         for e in extras:
@@ -206,7 +216,10 @@ def read_tasks(root: Path, version: str) -> tuple[dict[int, str], list[Path]]:
         path = root / "meta" / "tasks.parquet"
         if not path.is_file():
             raise EqrlError(path, "missing; expected the v3.0 task table")
-        t = pq.read_table(path)
+        try:
+            t = pq.read_table(path)
+        except (pa.ArrowInvalid, OSError) as e:
+            raise EqrlError(path, f"corrupt or truncated parquet file ({_short(e)})") from None
         if "task_index" not in t.column_names:
             raise EqrlError(path, "column 'task_index' missing")
         name_col = "task" if "task" in t.column_names else "__index_level_0__"
@@ -225,9 +238,12 @@ def read_meta_stats(root: Path, version: str) -> tuple[dict, list[Path]]:
         if not path.is_file():
             return {}, []
         try:
-            return json.loads(path.read_text()), [path]
-        except json.JSONDecodeError as e:
-            raise EqrlError(path, f"not valid JSON ({e})") from None
+            stats = json.loads(path.read_text())
+        except (json.JSONDecodeError, UnicodeDecodeError) as e:
+            raise EqrlError(path, f"not valid JSON ({_short(e)})") from None
+        if not isinstance(stats, dict):
+            raise EqrlError(path, f"expected a JSON object of feature -> stats, got {type(stats).__name__}")
+        return stats, [path]
     path = root / "meta" / "episodes_stats.jsonl"
     if not path.is_file():
         return {}, []
@@ -294,6 +310,10 @@ def check_episodes(frames: pa.Table, episodes: list[dict], meta_path: Path, data
             raise EqrlError(meta_path, f"episode {e} has frames in data/ but no metadata entry")
         if meta_len[e] != n:
             raise EqrlError(meta_path, f"episode {e}: length {meta_len[e]} in metadata, {n} frames in data/")
+    empty = sorted(set(meta_len) - set(ep[starts].tolist()))
+    if empty:
+        raise EqrlError(meta_path, f"episode(s) {empty[:5]} have metadata (length {meta_len[empty[0]]}) but no frames in "
+                                   "data/; the dataset is incomplete")
 
 
 def read_dataset(root: Path, state_key: str = "observation.state", action_key: str = "action") -> LeRobotSource:

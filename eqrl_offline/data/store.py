@@ -21,7 +21,8 @@ import pyarrow.parquet as pq
 from eqrl_offline import __version__
 from eqrl_offline.data.lerobot_io import LeRobotSource, read_dataset
 from eqrl_offline.errors import EqrlError
-from eqrl_offline.fsutil import atomic_dir, write_json_atomic
+from eqrl_offline.fsutil import atomic_dir, check_out, write_json_atomic
+from eqrl_offline.ranges import parse_int_set
 
 STORE_FORMAT = 1
 
@@ -59,23 +60,12 @@ def compare_stats(ours: dict, theirs: dict) -> dict:
     return out
 
 
-def parse_episode_selection(text: str | None, flag: str = "--episodes") -> list[int] | None:
-    """``"0,2,5"`` or ``"0:10"`` (end exclusive) or a mix like ``"0:3,7"``; None means all."""
+def parse_episode_selection(text: str | None, flag: str = "--episode-ids") -> list[int] | None:
+    """Episode indices in the one integer-set grammar (``eqrl_offline/ranges.py``; ranges are inclusive:
+    ``0:9`` is ten episodes); None or empty means all."""
     if text is None or text.strip() == "":
         return None
-    out: list[int] = []
-    try:
-        for part in text.split(","):
-            if ":" in part:
-                a, b = part.split(":")
-                out += list(range(int(a), int(b)))
-            else:
-                out.append(int(part))
-    except ValueError:
-        raise EqrlError(flag, f"{text!r} is not a list like '0,2,5' or a range like '0:10'") from None
-    if not out:
-        raise EqrlError(flag, f"{text!r} selects no episode")
-    return sorted(set(out))
+    return parse_int_set(text, flag, min_value=0)
 
 
 def _select(src: LeRobotSource, episodes: list[int] | None) -> tuple[pa.Table, list[dict]]:
@@ -84,7 +74,7 @@ def _select(src: LeRobotSource, episodes: list[int] | None) -> tuple[pa.Table, l
     have = {int(e["episode_index"]) for e in src.episodes}
     missing = [e for e in episodes if e not in have]
     if missing:
-        raise EqrlError("--episodes", f"episode(s) {missing[:5]} not in {src.root} (it has {len(have)} episodes)")
+        raise EqrlError("--episode-ids", f"episode(s) {missing[:5]} not in {src.root} (it has {len(have)} episodes)")
     mask = pa.compute.is_in(src.frames.column("episode_index"), pa.array(episodes, pa.int64()))
     return src.frames.filter(mask), [e for e in src.episodes if int(e["episode_index"]) in set(episodes)]
 
@@ -118,8 +108,7 @@ def ingest(
 ) -> dict:
     """Read a LeRobot dataset root and write the store at ``out``; returns the manifest."""
     out = Path(out)
-    if out.exists() and not force:
-        raise EqrlError(out, "already exists; pass --force to replace it")
+    check_out(out, force)
     selection = parse_episode_selection(episodes)
     src = read_dataset(Path(source), state_key=state_key, action_key=action_key)
     frames, meta = _select(src, selection)
@@ -181,9 +170,22 @@ class Store:
             raise EqrlError(mpath, f"not valid JSON ({e})") from None
         if self.manifest.get("format") != STORE_FORMAT:
             raise EqrlError(mpath, f"store format {self.manifest.get('format')!r}; expected {STORE_FORMAT}")
-        for name in ("frames.parquet", "episodes.parquet"):
-            if not (self.path / name).is_file():
-                raise EqrlError(self.path / name, "missing from the store")
+        need = {"frames.parquet": ("episode_index", "frame_index", "observation.state", "action"),
+                "episodes.parquet": ("episode_index", "from_row", "to_row", "length")}
+        for name, cols in need.items():
+            f = self.path / name
+            if not f.is_file():
+                raise EqrlError(f, "missing from the store")
+            try:
+                md = pq.read_metadata(f)
+                schema = md.schema.to_arrow_schema()
+            except Exception as e:  # noqa: BLE001 - pyarrow raises several types for a damaged file
+                raise EqrlError(f, f"corrupt or truncated parquet file ({str(e).splitlines()[0][:100]}); re-run 'eqrl ingest'") from None
+            missing = [c for c in cols if c not in schema.names]
+            if missing:
+                raise EqrlError(f, f"not a store table: column {missing[0]!r} is missing; re-run 'eqrl ingest'")
+            if name == "frames.parquet" and md.num_rows != self.manifest.get("frames", md.num_rows):
+                raise EqrlError(f, f"holds {md.num_rows} frames, the manifest says {self.manifest.get('frames')}; re-run 'eqrl ingest'")
         self._frames: pl.DataFrame | None = None
         self._state: np.ndarray | None = None
         self._action: np.ndarray | None = None

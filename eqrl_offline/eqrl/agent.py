@@ -3,7 +3,8 @@ temperature, difficulty-guided schedule and the alignment loss. Every loss is vi
 
     q_std(o)  = Std_i Q^(i)(o, [w_π(o), K̄0, C̄0])                                  (difficulty source)
     s(o)      = tanh(τ r_c(d(o)))                                               (signed difficulty)
-    y         = R + γ^L (1 − d) · (1/M) Σ_i Q_targ^(i)(o′, ũ′),  ũ′ ~ π(·|o′)         (Bellman target)
+    y         = R + γ^L (1 − d) · (1/M) Σ_i Q_targ^(i)(o′, ũ′),  ũ′ ~ π(·|o′)         (Bellman target, §3.4)
+                (``backup_entropy=False``, jaxrl's name: the paper's target has no −α log π(ũ′|o′) term)
     L_critic  = Σ_i mean (Q^(i)(o, ũ) − y)²
     L_actor   = E[α log π(u|o) − Q̄(o, ũ)] + λ_align · L_align(a_alloc, s)
     L_α       = −E[log α · (log π(u|o) + H_target)]
@@ -110,12 +111,18 @@ class EQRLAgent:
 
     # ---- learning -----------------------------------------------------------------------------------
     def critic_loss(self, b: dict[str, torch.Tensor]) -> tuple[torch.Tensor, dict]:
-        """Mean-squared Bellman error of every member against y = R + γ^L (1 − d) Q̄_targ(o′, ũ′)."""
+        """Mean-squared Bellman error of every member against the paper's macro-step target
+
+            y = R + γ^L (1 − d) · (1/M) Σ_i Q_targ^(i)(o′, ũ′),   ũ′ ~ π(·|o′)
+
+        ``cfg.backup_entropy`` (default False, as in the paper) adds SAC's soft backup −α log π(ũ′|o′) to the target."""
         obs_n, next_n = self.norm_obs(b["obs"]), self.norm_obs(b["next_obs"])
         with torch.no_grad():
             s_next, q_next = self.difficulty_batch(next_n)
             nxt = self.decide(next_n, s_next, q_next)
             q_targ = self.critic_targ(next_n, nxt.u).mean(0)
+            if self.cfg.backup_entropy:
+                q_targ = q_targ - self.alpha * nxt.logp
             y = b["reward"] + self.cfg.discount ** b["length"] * (1.0 - b["done"]) * q_targ
         q = self.critic(obs_n, b["u"])
         loss = ((q - y[None]) ** 2).mean(1).sum()
@@ -142,22 +149,6 @@ class EQRLAgent:
     def temperature_loss(self, logp: torch.Tensor) -> torch.Tensor:
         """L_α = −E[log α · (log π + H_target)]."""
         return -(self.log_alpha * (logp + self.target_entropy)).mean()
-
-    def update(self, b: dict[str, torch.Tensor]) -> dict:
-        c_loss, info = self.critic_loss(b)
-        self.opt_critic.zero_grad(set_to_none=True)
-        c_loss.backward()
-        self.opt_critic.step()
-        a_loss, logp, a_info = self.actor_loss(b)
-        self.opt_actor.zero_grad(set_to_none=True)
-        a_loss.backward()
-        self.opt_actor.step()
-        t_loss = self.temperature_loss(logp)
-        self.opt_alpha.zero_grad(set_to_none=True)
-        t_loss.backward()
-        self.opt_alpha.step()
-        self.polyak()
-        return {**info, **a_info, "alpha": float(self.alpha.detach())}
 
     @torch.no_grad()
     def polyak(self) -> None:

@@ -46,6 +46,7 @@ class EQRLConfig:
     target_entropy: str | float = 0.0  # "auto" = −dim(u)/2
     init_temperature: float = 0.1
     tau_polyak: float = 0.005
+    backup_entropy: bool = False  # SAC's −α log π(ũ′|o′) in the critic target; the paper's target (§3.4) omits it
     hidden: int = 256
     # difficulty
     difficulty_source: str = "q_std"
@@ -110,6 +111,19 @@ class EQRLConfig:
             raise EqrlError("config", "schedule_gate g must lie in [0, 1]")
         if not (0 < self.nfe_lower <= self.nfe_upper):
             raise EqrlError("config", "need 0 < nfe_lower <= nfe_upper")
+        for name in ("batch", "train_steps", "grad_steps_per_collection", "episodes_per_collection", "replay_size",
+                     "checkpoint_every", "log_every", "hidden"):
+            if not isinstance(getattr(self, name), int) or getattr(self, name) < 1:
+                raise EqrlError("config", f"{name} must be an integer >= 1, got {getattr(self, name)!r}")
+        if not (0 <= self.warmup_queries <= self.replay_size):
+            raise EqrlError("config", f"warmup_queries must lie in [0, replay_size], got {self.warmup_queries}")
+        for name in ("lr_actor", "lr_critic", "lr_temp", "init_temperature", "action_magnitude"):
+            if not getattr(self, name) > 0:
+                raise EqrlError("config", f"{name} must be > 0, got {getattr(self, name)!r}")
+        if not (0 < self.discount <= 1) or not (0 < self.tau_polyak <= 1):
+            raise EqrlError("config", "need 0 < discount <= 1 and 0 < tau_polyak <= 1")
+        if self.target_entropy != "auto" and not isinstance(self.target_entropy, int | float):
+            raise EqrlError("config", f"target_entropy {self.target_entropy!r}; expected auto or a number")
         return self
 
 
@@ -120,21 +134,33 @@ def _paper_offline_real() -> dict:
                 grad_steps_per_collection=20)
 
 
-def _libero(k_range, c_range, band, under, saving, weight, scale, signal) -> dict:
-    return dict(k0=10, c0=20, k_min=k_range[0], k_max=k_range[1], c_min=c_range[0], c_max=c_range[1],
-                action_magnitude=1.0, target_entropy="auto", nfe_lower=band[0], nfe_upper=band[1],
-                nfe_upper_anneal=band[2], nfe_under_weight=under, nfe_saving_weight=saving, difficulty_weight=weight,
-                prior_scale=scale, signal=signal, train_steps=500_000, grad_steps_per_collection=20)
+def _libero(*, k_min: int, k_max: int, c_min: int, c_max: int, nfe_lower: float, nfe_upper: float,
+            nfe_upper_anneal: float, nfe_under_weight: float, nfe_saving_weight: float, difficulty_weight: float,
+            prior_scale: float, signal: str) -> dict:
+    """A column of Appendix Table 2 (LIBERO-90), by the config's own key names."""
+    return dict(k0=10, c0=20, k_min=k_min, k_max=k_max, c_min=c_min, c_max=c_max, action_magnitude=1.0,
+                target_entropy="auto", nfe_lower=nfe_lower, nfe_upper=nfe_upper, nfe_upper_anneal=nfe_upper_anneal,
+                nfe_under_weight=nfe_under_weight, nfe_saving_weight=nfe_saving_weight,
+                difficulty_weight=difficulty_weight, prior_scale=prior_scale, signal=signal, train_steps=500_000,
+                grad_steps_per_collection=20)
 
 
 PRESETS: dict[str, dict[str, Any]] = {
     # Appendix Table 1 (real robot, offline column)
     "paper-offline-real": _paper_offline_real(),
     # Appendix Table 2 (LIBERO-90)
-    "paper-libero-t55": _libero((4, 14), (16, 42), (0.34, 0.50, 0.40), 0.55, 0.018, 0.024, 0.82, "rank_tanh"),
-    "paper-libero-t10": _libero((3, 15), (16, 44), (0.28, 0.50, 0.39), 0.35, 0.09, 0.06, 0.80, "raw"),
-    "paper-libero-t57": _libero((3, 15), (10, 40), (0.28, 0.50, 0.50), 0.35, 0.06, 0.06, 0.75, "rank_tanh"),
-    "paper-libero-t59": _libero((3, 15), (16, 44), (0.28, 0.50, 0.50), 0.35, 0.12, 0.06, 0.85, "raw"),
+    "paper-libero-t55": _libero(k_min=4, k_max=14, c_min=16, c_max=42, nfe_lower=0.34, nfe_upper=0.50, nfe_upper_anneal=0.40,
+                                nfe_under_weight=0.55, nfe_saving_weight=0.018, difficulty_weight=0.024, prior_scale=0.82,
+                                signal="rank_tanh"),
+    "paper-libero-t10": _libero(k_min=3, k_max=15, c_min=16, c_max=44, nfe_lower=0.28, nfe_upper=0.50, nfe_upper_anneal=0.39,
+                                nfe_under_weight=0.35, nfe_saving_weight=0.09, difficulty_weight=0.06, prior_scale=0.80,
+                                signal="raw"),
+    "paper-libero-t57": _libero(k_min=3, k_max=15, c_min=10, c_max=40, nfe_lower=0.28, nfe_upper=0.50, nfe_upper_anneal=0.50,
+                                nfe_under_weight=0.35, nfe_saving_weight=0.06, difficulty_weight=0.06, prior_scale=0.75,
+                                signal="rank_tanh"),
+    "paper-libero-t59": _libero(k_min=3, k_max=15, c_min=16, c_max=44, nfe_lower=0.28, nfe_upper=0.50, nfe_upper_anneal=0.50,
+                                nfe_under_weight=0.35, nfe_saving_weight=0.12, difficulty_weight=0.06, prior_scale=0.85,
+                                signal="raw"),
     # Appendix Table 3 (ALOHA transfer_cube)
     "paper-aloha": dict(k0=10, c0=50, k_min=3, k_max=13, c_min=35, c_max=50, action_magnitude=2.0, target_entropy=0.0,
                         nfe_lower=0.08, nfe_upper=0.20, nfe_upper_anneal=0.17, nfe_under_weight=0.25,
@@ -183,7 +209,14 @@ def _coerce(name: str, text: str, current: Any) -> Any:
             return float(text)
         except ValueError:
             raise EqrlError("--set", f"{name}={text!r}: expected a number") from None
-    if current is None or name == "target_entropy":
+    if name == "target_entropy":
+        if text == "auto":
+            return text
+        try:
+            return float(text)
+        except ValueError:
+            raise EqrlError("--set", f"{name}={text!r}: expected auto or a number") from None
+    if current is None:
         try:
             return float(text)
         except ValueError:

@@ -3,8 +3,8 @@
 A query at expert frame t picks (w, K, C); the frozen sampler generates the chunk with K steps from w;
 the reward is the proxy over the executed prefix L = min(C, frames left); the next state is the expert
 frame t + L, and the episode's end is terminal. When an episode ends its queries receive the budget reward
-b_ep and, if the proxy calls the episode a success, the success bonus on the final query; then the macro
-transitions (o, ũ, R, o′, L, d) enter the replay.
+b_ep and, if the proxy calls the episode a success, the success bonus on the final query; ``step`` returns those
+macro transitions (o, ũ, R, o′, L, d) with their full reward, for the training loop to put in the replay.
 """
 
 from __future__ import annotations
@@ -17,7 +17,6 @@ from eqrl_offline.data.store import Store
 from eqrl_offline.eqrl.agent import EQRLAgent
 from eqrl_offline.eqrl.budget import budget_rewards, episode_nfe
 from eqrl_offline.eqrl.config import EQRLConfig
-from eqrl_offline.eqrl.replay import Replay
 from eqrl_offline.proxy.metrics import (
     ProxyConfig,
     drift_after_prefix,
@@ -25,6 +24,7 @@ from eqrl_offline.proxy.metrics import (
     per_step_error,
     query_reward,
 )
+from eqrl_offline.sampler.interface import sample_by_k
 
 
 @dataclass
@@ -71,17 +71,14 @@ class OfflineMDP:
         drift = drift_after_prefix(pred, expert, np.ones((1, length), bool), self.std, self.continuous, [length])
         return length, float(err.sum()), float(drift[0, 0])
 
-    def step(self, agent: EQRLAgent, replay: Replay, progress: float) -> list[EpisodeStats]:
-        """One query in every slot; finished episodes are rewarded, pushed to the replay and replaced."""
+    def step(self, agent: EQRLAgent, progress: float) -> tuple[list[dict], list[EpisodeStats]]:
+        """One query in every slot. Finished episodes are rewarded and replaced; returns their transitions (``Replay.add``
+        keywords, reward complete) and their stats."""
         obs = self.states[[s.t for s in self.slots]]
         d = agent.act(obs)
         k = d.K.numpy()
-        chunks = np.empty((len(self.slots), self.sampler.horizon, self.sampler.action_dim), np.float32)
-        for kk in np.unique(k):
-            idx = np.flatnonzero(k == kk)
-            w = d.w[idx].numpy().reshape(len(idx), *self.sampler.latent_shape)
-            chunks[idx] = self.sampler.sample(obs[idx], w, int(kk))
-        finished = []
+        chunks = sample_by_k(self.sampler, obs, d.w.numpy(), k)
+        transitions, finished = [], []
         for i, slot in enumerate(self.slots):
             c = int(min(d.C[i], self.sampler.horizon))
             length, err, drift = self.executed_error(chunks[i], slot.t, slot.end, c)
@@ -92,20 +89,23 @@ class OfflineMDP:
                                  "K": int(k[i]), "C": c, "err": err})
             slot.t = nxt
             if done:
-                finished.append(self._finish(slot, replay, progress))
+                trs, stats = self._finish(slot, progress)
+                transitions += trs
+                finished.append(stats)
                 self.slots[i] = self._new_slot()
-        return finished
+        return transitions, finished
 
-    def _finish(self, slot: Slot, replay: Replay, progress: float) -> EpisodeStats:
+    def _finish(self, slot: Slot, progress: float) -> tuple[list[dict], EpisodeStats]:
+        """R_j = r_j + b_ep,j (+ the success bonus on the last query, inside ``budget_rewards``) for every query j."""
         ks = np.array([p["K"] for p in slot.pending])
         cs = np.array([p["C"] for p in slot.pending])
         errs = np.array([p["err"] for p in slot.pending])
         lens = np.array([p["L"] for p in slot.pending])
         success = episode_success_proxy(errs, lens, self.proxy)
         bonus = budget_rewards(ks, cs, success, self.cfg, progress)
-        for p, b in zip(slot.pending, bonus, strict=True):
-            replay.add(p["obs"], p["u"], p["r"] + b, p["next_obs"], p["L"], p["done"])
-        return EpisodeStats(nfe=episode_nfe(ks, cs), success=success, mean_k=float(ks.mean()), mean_c=float(cs.mean()),
+        transitions = [{"obs": p["obs"], "u": p["u"], "reward": p["r"] + b, "next_obs": p["next_obs"], "length": p["L"],
+                        "done": p["done"]} for p, b in zip(slot.pending, bonus, strict=True)]
+        return transitions, EpisodeStats(nfe=episode_nfe(ks, cs), success=success, mean_k=float(ks.mean()), mean_c=float(cs.mean()),
                             queries=len(ks), mean_err=float(errs.sum() / max(lens.sum(), 1)))
 
     # ---- resume --------------------------------------------------------------------------------------

@@ -12,17 +12,11 @@ is the Spearman rank correlation between −score and the cell's success in ``ba
 
 from __future__ import annotations
 
-import json
-from pathlib import Path
-
 import numpy as np
 import polars as pl
 from scipy.stats import spearmanr
 
 from eqrl_offline.errors import EqrlError
-from eqrl_offline.fsutil import write_json_atomic, write_text_atomic
-from eqrl_offline.proxy.score import read_scores
-from eqrl_offline.sim.metaworld_env import task_slug
 
 VARIANTS = ("mean_draws_full", "mean_draws", "best_of_draws", "drift", "best_of_draws_drift")
 DRIFT_WEIGHT_FOR = {"drift": 1.0, "best_of_draws_drift": 1.0}
@@ -55,29 +49,3 @@ def fidelity(scores: pl.DataFrame, base_schedule: dict) -> dict:
     default = max(out, key=out.get)
     return {"variants": out, "default": default, "cells": joined.to_dicts(),
             "drift_weight": DRIFT_WEIGHT_FOR.get(default, 0.0)}
-
-
-def write_fidelity_report(scores_path: Path, base_schedule_path: Path, out_dir: Path) -> dict:
-    bp = Path(base_schedule_path)
-    if not bp.is_file():
-        raise EqrlError(bp, "missing; run 'eqrl eval --sim ... --fixed-grid --report-dir reports' first")
-    base = json.loads(bp.read_text())
-    doc = fidelity(read_scores(scores_path), base)
-    doc["task"] = base.get("task")
-    name = f"proxy-fidelity-{task_slug(str(doc['task']))}"
-    lines = [f"# Proxy fidelity: {doc['task']}", "",
-             "Spearman rank correlation between each fixed (K, C) cell's proxy score (lower error = better) and that "
-             f"cell's closed-loop success in `{bp.name}`.", "", "| variant | Spearman |", "|---|---|"]
-    for v, r in sorted(doc["variants"].items(), key=lambda kv: -kv[1]):
-        lines.append(f"| {v}{' (default)' if v == doc['default'] else ''} | {r:+.3f} |")
-    lines += ["", "Variants (see `eqrl_offline/proxy/fidelity.py`): whole-chunk mse (K only), executed-prefix mse "
-              "averaged over latent draws, best of draws (min over w, what a steering adaptor can reach), and both "
-              "with the open-loop drift after the prefix added.", "",
-              "Known trap: with noisy, multimodal demonstrations the mean-squared error against the one expert sample "
-              "is lowest for the mode-averaging K = 1–2, while closed loop favours more steps.", "",
-              "| K | C | " + " | ".join(VARIANTS) + " | success |", "|---" * (len(VARIANTS) + 3) + "|"]
-    for c in doc["cells"]:
-        lines.append(f"| {c['K']} | {c['C']} | " + " | ".join(f"{c[v]:.3f}" for v in VARIANTS) + f" | {c['success']:.2f} |")
-    write_text_atomic(Path(out_dir) / f"{name}.md", "\n".join(lines) + "\n")
-    write_json_atomic(Path(out_dir) / f"{name}.json", {k: doc[k] for k in ("task", "variants", "default", "drift_weight")})
-    return doc

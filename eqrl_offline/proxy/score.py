@@ -8,7 +8,6 @@ generated and every prefix C is scored from it (:func:`prefix_metrics`): the cos
 from __future__ import annotations
 
 import json
-import os
 import time
 from collections.abc import Callable
 from dataclasses import asdict, dataclass
@@ -20,8 +19,9 @@ import pyarrow.parquet as pq
 
 from eqrl_offline.data.store import Store
 from eqrl_offline.errors import EqrlError
-from eqrl_offline.fsutil import write_json_atomic
+from eqrl_offline.fsutil import check_out, clean_stale, publish, tmp_sibling, write_json_atomic
 from eqrl_offline.proxy.metrics import discrete_mismatch, drift_after_prefix, per_step_error, prefix_metrics
+from eqrl_offline.ranges import parse_int_set
 
 METRIC_DOC = {
     "mse": "mean over valid steps h<C of e_h = mean_a ((pred-expert)/std_a)^2 over continuous dims",
@@ -35,22 +35,8 @@ METRIC_DOC = {
 
 
 def parse_grid(text: str, flag: str) -> list[int]:
-    """``"1:15"`` (inclusive range), ``"1:15:2"`` (with step) or ``"1,2,5,10"``."""
-    try:
-        if ":" in text:
-            parts = [int(p) for p in text.split(":")]
-            if len(parts) not in (2, 3):
-                raise ValueError
-            a, b = parts[0], parts[1]
-            step = parts[2] if len(parts) == 3 else 1
-            vals = list(range(a, b + 1, step)) if step > 0 else []
-        else:
-            vals = [int(p) for p in text.split(",") if p.strip() != ""]
-    except ValueError:
-        raise EqrlError(flag, f"{text!r} is not a range like 1:15 or a list like 1,2,5") from None
-    if not vals:
-        raise EqrlError(flag, f"{text!r} is an empty range")
-    return sorted(set(vals))
+    """A (K or C) grid in the one integer-set grammar (``eqrl_offline/ranges.py``): ``1:15``, ``5:40:5``, ``1,2,5``."""
+    return parse_int_set(text, flag, min_value=1)
 
 
 def check_grid(ks: list[int], cs: list[int], horizon: int) -> None:
@@ -81,15 +67,17 @@ def query_rows(store: Store, stride: int) -> np.ndarray:
 
 
 class LatentSource:
-    """w for (rows, draws): Gaussian from a generator keyed on (seed, row, draw), zero, or an adaptor's mode."""
+    """w for (rows, draws): Gaussian from a generator keyed on (seed, row, draw), zero, or an adaptor's mode.
 
-    def __init__(self, mode: str, sampler, seed: int, states: np.ndarray):
+    For ``adaptor:DIR`` the caller loads the adaptor (``eqrl.policy.latent_policy``) and passes it as ``policy``:
+    the proxy sits below the method in the import order."""
+
+    def __init__(self, mode: str, sampler, seed: int, states: np.ndarray, policy=None):
         self.mode, self.sampler, self.seed = mode, sampler, seed
-        self.adaptor = None
+        self.adaptor = policy
         if mode.startswith("adaptor:"):
-            from eqrl_offline.eqrl.policy_io import load_adaptor_scheduler
-
-            self.adaptor = load_adaptor_scheduler(mode.split(":", 1)[1], sampler)
+            if policy is None:
+                raise EqrlError("--latent", f"{mode!r}: the adaptor was not loaded (pass policy=)")
         elif mode not in ("gaussian", "zero"):
             raise EqrlError("--latent", f"{mode!r} is not gaussian, zero or adaptor:DIR")
         self.states = states
@@ -169,17 +157,23 @@ def validate_inputs(store: Store, sampler, cfg: ScoreConfig) -> None:
         raise EqrlError("--discrete", f"dims {list(cfg.discrete_dims)} out of range for action dim {store.action_dim}")
 
 
-def score(store: Store, sampler, out: Path, cfg: ScoreConfig, on_block: Callable[[int, int], None] | None = None) -> dict:
-    """Write ``out`` (scores.parquet, streamed in row groups) and ``out``'s ``.meta.json`` twin."""
+def score(store: Store, sampler, out: Path, cfg: ScoreConfig, on_block: Callable[[int, int], None] | None = None,
+          policy=None, force: bool = True) -> dict:
+    """Write ``out`` (scores.parquet, streamed in row groups) and ``out``'s ``.meta.json`` twin; ``policy`` is the
+    adaptor of ``--latent adaptor:DIR``. ``force`` False refuses an existing ``out`` (checked before any work)."""
     validate_inputs(store, sampler, cfg)
     discrete = np.asarray(sorted(cfg.discrete_dims), dtype=np.int64)
     continuous = np.asarray([d for d in range(store.action_dim) if d not in set(discrete.tolist())], dtype=np.int64)
     rows = query_rows(store, cfg.stride)
-    latents = LatentSource(cfg.latent, sampler, cfg.seed, store.states())
+    latents = LatentSource(cfg.latent, sampler, cfg.seed, store.states(), policy)
     per_block = max(1, cfg.batch // cfg.seeds)
     out = Path(out)
+    check_out(out, force)
+    if out.is_dir():
+        raise EqrlError(out, "is a folder (a ray scores folder?); give a .parquet file path or remove it")
     out.parent.mkdir(parents=True, exist_ok=True)
-    tmp = out.with_name(f".{out.name}.tmp-{os.getpid()}")
+    clean_stale(out)
+    tmp = tmp_sibling(out)
     nfe0 = sampler.nfe
     t0 = time.perf_counter()
     n_rows = 0
@@ -196,7 +190,7 @@ def score(store: Store, sampler, out: Path, cfg: ScoreConfig, on_block: Callable
             if on_block is not None:
                 on_block(min(start + per_block, len(rows)), len(rows))
         writer.close()
-        tmp.replace(out)
+        publish(tmp, out, replace=force)
     except BaseException:
         if writer is not None:
             writer.close()

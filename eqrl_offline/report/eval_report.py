@@ -11,7 +11,8 @@ import matplotlib.pyplot as plt  # noqa: E402
 import polars as pl  # noqa: E402
 
 from eqrl_offline.fsutil import write_json_atomic, write_text_atomic  # noqa: E402
-from eqrl_offline.sim.metaworld_env import task_slug  # noqa: E402
+from eqrl_offline.naming import task_slug  # noqa: E402
+from eqrl_offline.report.format import delta_abs, delta_pct  # noqa: E402
 
 
 def _pct(x: float) -> str:
@@ -79,9 +80,10 @@ def method_table(methods: dict, ref: str | None) -> list[str]:
              "|---|---|---|---|---|---|---|"]
     r = methods.get(ref) if ref else None
     for name, m in methods.items():
-        d_s = f" ({m['success'] - r['success']:+.2f})" if r and name != ref else ""
-        d_n = f" ({100 * (m['rel_nfe'] - r['rel_nfe']) / r['rel_nfe']:+.1f}%)" if r and name != ref and r["rel_nfe"] else ""
-        d_t = f" ({100 * (m['time_s'] - r['time_s']) / r['time_s']:+.1f}%)" if r and name != ref and r["time_s"] else ""
+        other = r is not None and name != ref
+        d_s = delta_abs(m["success"], r["success"]) if other else ""
+        d_n = delta_pct(m["rel_nfe"], r["rel_nfe"]) if other else ""
+        d_t = delta_pct(m["time_s"], r["time_s"]) if other else ""
         lines.append(f"| {name} | {m['success']:.2f} [{m['ci'][0]:.2f}, {m['ci'][1]:.2f}]{d_s} | {m['rel_nfe']:.3f}{d_n} | "
                      f"{m['mean_K']:.1f} | {m['mean_C']:.1f} | {m['time_s']:.2f}{d_t} | {m['inference_s']:.3f} |")
     return lines

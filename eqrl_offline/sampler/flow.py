@@ -21,10 +21,10 @@ from pathlib import Path
 
 import numpy as np
 import torch
-from safetensors.torch import load_file, save_file
+from safetensors.torch import save_file
 from torch import nn
 
-from eqrl_offline.checkpoint import match_state_dict, read_config
+from eqrl_offline.checkpoint import load_tensors, match_state_dict, read_config
 from eqrl_offline.errors import EqrlError
 from eqrl_offline.sampler.interface import FrozenSampler, tile_latent
 
@@ -194,13 +194,22 @@ def load_flow_sampler(path: Path, device: str = "cpu") -> FlowSampler:
         cfg = FlowConfig(**raw)
     except TypeError as e:
         raise EqrlError(path / CONFIG_NAME, f"not a valid sampler config ({e})") from None
+    for name in ("obs_dim", "action_dim", "horizon", "hidden", "layers", "tau_embed"):
+        v = getattr(cfg, name)
+        if not isinstance(v, int) or isinstance(v, bool) or v < 1:
+            raise EqrlError(path / CONFIG_NAME, f"{name} is {v!r}; expected an integer >= 1")
+    if cfg.latent not in ("tiled", "full"):
+        raise EqrlError(path / CONFIG_NAME, f"latent is {cfg.latent!r}; expected tiled or full")
     for name in (WEIGHTS_NAME, NORM_NAME):
         if not (path / name).is_file():
             raise EqrlError(path / name, "missing from the sampler checkpoint")
     net = VelocityNet(cfg)
-    state = match_state_dict(net.state_dict(), load_file(path / WEIGHTS_NAME), path / WEIGHTS_NAME, CONFIG_NAME)
+    state = match_state_dict(net.state_dict(), load_tensors(path / WEIGHTS_NAME), path / WEIGHTS_NAME, CONFIG_NAME)
     net.load_state_dict(state)
-    n = load_file(path / NORM_NAME)
+    n = load_tensors(path / NORM_NAME)
+    for key in ("obs_mean", "obs_std", "act_mean", "act_std"):
+        if key not in n:
+            raise EqrlError(path / NORM_NAME, f"tensor {key!r} missing; not a normalization file")
     norm = Normalizer(n["obs_mean"], n["obs_std"], n["act_mean"], n["act_std"])
     return FlowSampler(cfg, net, norm, device=device, sampler_id=checkpoint_id(path))
 

@@ -7,7 +7,9 @@ runs batched under ``torch.no_grad``, and counts NFE (K network evaluations per 
 
 from __future__ import annotations
 
+import time
 from abc import ABC, abstractmethod
+from collections.abc import Callable
 
 import numpy as np
 import torch
@@ -66,3 +68,20 @@ class FrozenSampler(ABC):
 def tile_latent(w: torch.Tensor, horizon: int) -> torch.Tensor:
     """DSRL-π0 latent convention: one noise vector per query, (B, D) -> (B, H, D) repeated over the chunk."""
     return w.unsqueeze(1).expand(w.shape[0], horizon, w.shape[-1])
+
+
+def sample_by_k(sampler: FrozenSampler, obs: np.ndarray, w: np.ndarray, ks: np.ndarray,
+                on_call: Callable[[np.ndarray, float], None] | None = None) -> np.ndarray:
+    """Chunks for a batch of queries with per-row K: one batched sampler call per distinct K.
+
+    ``on_call(idx, seconds)`` is told which rows each call served and its wall time (latency logging)."""
+    ks = np.asarray(ks)
+    w = np.asarray(w, dtype=np.float32).reshape(len(obs), *sampler.latent_shape)
+    chunks = np.empty((len(obs), sampler.horizon, sampler.action_dim), np.float32)
+    for k in np.unique(ks):
+        idx = np.flatnonzero(ks == k)
+        t0 = time.perf_counter()
+        chunks[idx] = sampler.sample(obs[idx], w[idx], int(k))
+        if on_call is not None:
+            on_call(idx, time.perf_counter() - t0)
+    return chunks

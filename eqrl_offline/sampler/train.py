@@ -12,7 +12,7 @@ import torch
 
 from eqrl_offline.data.store import Store
 from eqrl_offline.errors import EqrlError
-from eqrl_offline.fsutil import atomic_dir, write_json_atomic
+from eqrl_offline.fsutil import atomic_dir, check_out, write_json_atomic
 from eqrl_offline.sampler.flow import (
     FlowConfig,
     Normalizer,
@@ -48,8 +48,13 @@ def train_base(store: Store, out: Path, tc: TrainBaseConfig, force: bool = False
     """Train and write config.json, model.safetensors, normalization.safetensors and metrics.json to ``out``."""
     if tc.latent not in ("tiled", "full"):
         raise EqrlError("--latent", f"{tc.latent!r} is not a latent mode; expected tiled or full")
-    if tc.horizon < 1 or tc.steps < 1:
-        raise EqrlError("--horizon/--steps", "both must be >= 1")
+    for flag, v in (("--horizon", tc.horizon), ("--steps", tc.steps), ("--batch", tc.batch), ("--hidden", tc.hidden),
+                    ("--layers", tc.layers)):
+        if v < 1:
+            raise EqrlError(flag, f"must be >= 1, got {v}")
+    if not tc.lr > 0:
+        raise EqrlError("--lr", f"must be > 0, got {tc.lr}")
+    check_out(Path(out), force)  # before two minutes of training, not after
     set_seed(tc.seed)
     rng = np.random.default_rng(tc.seed)
     device = torch.device(tc.device)

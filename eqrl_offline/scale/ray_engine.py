@@ -12,6 +12,7 @@ Eval: whole waves of envs (the local engine's unit) fan out to Ray tasks; the su
 
 from __future__ import annotations
 
+import json
 import os
 import time
 from dataclasses import asdict
@@ -52,6 +53,7 @@ class ScoreActor:
         import torch
 
         from eqrl_offline.data.store import Store
+        from eqrl_offline.eqrl.policy import latent_policy
         from eqrl_offline.proxy.score import LatentSource, ScoreConfig
         from eqrl_offline.sampler import load_sampler
 
@@ -60,7 +62,8 @@ class ScoreActor:
         self.sampler = load_sampler(sampler, device=device)
         self.cfg = ScoreConfig(**cfg)
         self.out_dir = Path(out_dir)
-        self.latents = LatentSource(self.cfg.latent, self.sampler, self.cfg.seed, self.store.states())
+        self.latents = LatentSource(self.cfg.latent, self.sampler, self.cfg.seed, self.store.states(),
+                                    latent_policy(self.cfg.latent, self.sampler))
         discrete = set(self.cfg.discrete_dims)
         self.discrete = np.asarray(sorted(discrete), dtype=np.int64)
         self.continuous = np.asarray([d for d in range(self.store.action_dim) if d not in discrete], dtype=np.int64)
@@ -100,9 +103,42 @@ def _maybe_die(shard: int) -> None:
         os._exit(1)  # a killed worker, mid-shard
 
 
+RUN_FILE = "_run.json"
+
+
+def _run_identity(store, sampler, cfg, blocks_per_shard: int) -> dict:
+    """What a part file depends on: a re-run reuses finished parts only when all of it matches."""
+    return {"config": asdict(cfg), "sampler_id": sampler.sampler_id, "store_fingerprint": store.fingerprint,
+            "blocks_per_shard": blocks_per_shard}
+
+
+def prepare_out(out: Path, identity: dict, force: bool) -> None:
+    """A new folder, or one left by an interrupted run of the same grid, store, sampler and seed (resumed). Any
+    other folder is refused, or emptied first with ``force``."""
+    import shutil
+
+    out = Path(out)
+    if out.exists() and not out.is_dir():
+        raise EqrlError(out, "exists as a file; the ray engine writes a folder of part files (pass --force to replace it)"
+                        if not force else "exists as a file; remove it, the ray engine writes a folder")
+    if out.is_dir() and any(out.iterdir()):
+        run = out / RUN_FILE
+        try:
+            same = run.is_file() and json.loads(run.read_text()) == json.loads(json.dumps(identity))
+        except (json.JSONDecodeError, UnicodeDecodeError):
+            same = False
+        if not same:
+            if not force:
+                raise EqrlError(out, "holds scores of another grid, store, sampler or seed (or not a scores folder); "
+                                     "pass --force to start over")
+            shutil.rmtree(out)
+    out.mkdir(parents=True, exist_ok=True)
+    write_json_atomic(out / RUN_FILE, identity)
+
+
 def score_ray(store, sampler, out: Path, cfg, store_path: str, sampler_path: str, address: str | None = None,
               workers: int = 2, num_cpus_per_actor: float = 1.0, num_gpus_per_actor: float = 0.0,
-              blocks_per_shard: int = 2, device: str = "cpu") -> dict:
+              blocks_per_shard: int = 2, device: str = "cpu", force: bool = False) -> dict:
     """Score with Ray Data; ``out`` becomes a folder of part files (identical rows to the local engine)."""
     import ray
 
@@ -110,9 +146,7 @@ def score_ray(store, sampler, out: Path, cfg, store_path: str, sampler_path: str
 
     validate_inputs(store, sampler, cfg)
     out = Path(out)
-    if out.exists() and not out.is_dir():
-        raise EqrlError(out, "exists as a file; the ray engine writes a folder of part files")
-    out.mkdir(parents=True, exist_ok=True)
+    prepare_out(out, _run_identity(store, sampler, cfg, blocks_per_shard), force)
     rows = query_rows(store, cfg.stride)
     per_block = max(1, cfg.batch // cfg.seeds)
     shards = shard_rows(rows, per_block, blocks_per_shard)
@@ -144,25 +178,30 @@ def score_ray(store, sampler, out: Path, cfg, store_path: str, sampler_path: str
     return meta
 
 
-def eval_ray(job_kwargs: dict, episodes: list[tuple[int, int]], batch_envs: int, address: str | None = None,
-             workers: int = 2) -> dict:
-    """Fan whole waves out to Ray tasks; returns {method: [EpisodeResult]} like the local engine."""
+def eval_ray(spec, on_done=None, address: str | None = None) -> tuple[dict, dict]:
+    """The Ray engine of ``eqrl eval``: the spec's waves fan out to Ray tasks (``spec.workers`` CPUs on a local Ray);
+    returns ``({method: [EpisodeResult]}, info)`` like ``sim.evaluate.evaluate_local``."""
     import ray
 
-    from eqrl_offline.sim.evaluate import EvalJob, run_job
+    from eqrl_offline.sim.evaluate import EvalJob, prepare, run_job
 
-    init_ray(address, num_cpus=workers)
+    spec, info = prepare(spec)
+    latency = (info["latency_s_intercept"], info["latency_s_per_nfe"])
+    init_ray(address, num_cpus=spec.workers)
 
     @ray.remote(num_cpus=1, max_retries=3)
-    def run_wave(kwargs, wave):
-        return run_job(EvalJob(**kwargs, episodes=wave, batch_envs=batch_envs))
+    def run_wave(job):
+        return run_job(job)
 
-    waves = [episodes[i:i + batch_envs] for i in range(0, len(episodes), batch_envs)]
-    outs = ray.get([run_wave.remote(job_kwargs, w) for w in waves])
-    merged: dict = {}
+    outs = ray.get([run_wave.remote(EvalJob(spec, [w], latency)) for w in spec.waves])
+    merged: dict = {m.name: [] for m in spec.methods}
     for o in outs:
         for name, res in o.items():
-            merged.setdefault(name, []).extend(res)
+            merged[name].extend(res)
     for name in merged:
         merged[name].sort(key=lambda r: r.episode)
-    return merged
+        for r in merged[name]:
+            if on_done is not None:
+                on_done(name, r)
+    info["episodes_finished"] = {n: len(r) for n, r in merged.items()}
+    return merged, info

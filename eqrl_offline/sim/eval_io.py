@@ -10,7 +10,7 @@ import polars as pl
 
 from eqrl_offline.errors import EqrlError
 from eqrl_offline.fsutil import atomic_dir, write_json_atomic
-from eqrl_offline.sim.rollout import EpisodeResult
+from eqrl_offline.sim.elastic_loop import EpisodeResult
 
 
 def queries_frame(results: dict[str, list[EpisodeResult]]) -> pl.DataFrame:
@@ -52,7 +52,8 @@ def episodes_frame(results: dict[str, list[EpisodeResult]]) -> pl.DataFrame:
                                       "failure": pl.Utf8})
 
 
-def write_eval_log(out: Path, results: dict[str, list[EpisodeResult]], summary: dict, force: bool = True) -> None:
+def write_eval_log(out: Path, results: dict[str, list[EpisodeResult]], summary: dict, force: bool = False) -> None:
+    """The eval folder, published by one rename; an existing ``out`` is replaced only with ``force``."""
     with atomic_dir(Path(out), force=force) as tmp:
         queries_frame(results).write_parquet(tmp / "queries.parquet")
         steps_frame(results).write_parquet(tmp / "steps.parquet")

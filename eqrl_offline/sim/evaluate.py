@@ -1,77 +1,93 @@
-"""``eqrl eval --sim``: closed-loop evaluation of methods (fixed cells, adaptors) on held-out seeds.
+"""``eqrl eval --sim``: closed-loop evaluation of methods (fixed cells, adaptors) on held-out seeds, local engine.
 
-Metrics per method (paper §4): success with a 95 % Wilson interval, mean episode length, amortized NFE
-ΣK/ΣC per episode (the paper's Rel. NFE), mean K and C, inference wall time per episode, and modeled
-episode time = steps / control rate + Σ query latency (synchronous execution, as on a robot), where the
-query latency is the sampler's measured batch-1 latency at that K.
+:class:`EvalSpec` says what to run; :func:`prepare` loads the sampler once, refuses what cannot run and calibrates its
+latency; :func:`run_job` runs some waves of every method in one process (the unit of both engines); and
+:func:`evaluate_local` deals the waves round-robin to worker processes. The Ray engine (``scale/ray_engine.py``)
+takes the same spec and returns the same results; the caller picks the engine.
 """
 
 from __future__ import annotations
 
-import math
 import multiprocessing as mp
 import queue as queue_mod
 import time
 from collections.abc import Callable
-from dataclasses import dataclass
-from pathlib import Path
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 
+from eqrl_offline.eqrl.policy_io import adaptor_digest
 from eqrl_offline.errors import EqrlError
+from eqrl_offline.sim.elastic_loop import Episode, EpisodeResult, plan_waves, run_episodes
 from eqrl_offline.sim.metaworld_env import CONTROL_HZ, EVAL_SEED_BASE, make_metaworld, reset_seeded
-from eqrl_offline.sim.rollout import EpisodeResult, FixedSchedule, run_episodes
+from eqrl_offline.sim.methods import MethodSpec, build_scheduler, check_methods
 
-FIXED_GRID_K = (1, 2, 3, 5, 10, 15)
-FIXED_GRID_C = (5, 10, 20, 40)
+OnDone = Callable[[str, EpisodeResult], None]
 
 
 @dataclass
-class MethodSpec:
-    """A method to evaluate: a fixed cell (K, C, latent) or an adaptor checkpoint."""
+class EvalSpec:
+    """One evaluation: every method on every episode (``(episode index, env seed)`` pairs)."""
 
-    name: str
-    K: int = 10
-    C: int = 20
-    latent: str = "gaussian"
-    adaptor: str | None = None
+    task: str
+    sampler_dir: str
+    methods: list[MethodSpec]
+    episodes: list[Episode]
+    sim: str = "metaworld"
+    workers: int = 1
+    batch_envs: int = 25
+    max_steps: int = 500
+    latent_seed: int = 0
+    device: str = "cpu"
+    log_steps: bool = True
+    allow_partial: bool = False
 
-
-def parse_method(text: str, base_k: int = 10, base_c: int = 20) -> MethodSpec:
-    """``base``, ``base-zero``, ``fixed:K,C`` or ``NAME=ADAPTOR_DIR``."""
-    if text == "base":
-        return MethodSpec("base", base_k, base_c)
-    if text == "base-zero":
-        return MethodSpec("base-zero", base_k, base_c, latent="zero")
-    if text.startswith("fixed:"):
-        try:
-            k, c = (int(v) for v in text[len("fixed:"):].split(","))
-        except ValueError:
-            raise EqrlError("--method", f"{text!r} is not of the form fixed:K,C (e.g. fixed:10,20)") from None
-        if k < 1 or c < 1:
-            raise EqrlError("--method", f"{text!r}: K and C must be >= 1")
-        return MethodSpec(f"fixed:{k},{c}", k, c)
-    if "=" in text:
-        name, path = text.split("=", 1)
-        if not Path(path).is_dir():
-            raise EqrlError(path, f"adaptor folder for method {name!r} does not exist")
-        return MethodSpec(name, adaptor=path)
-    raise EqrlError("--method", f"{text!r} is not base, base-zero, fixed:K,C or NAME=ADAPTOR_DIR")
+    @property
+    def waves(self) -> list[list[Episode]]:
+        return plan_waves(self.episodes, self.batch_envs)
 
 
-def fixed_grid_methods(ks=FIXED_GRID_K, cs=FIXED_GRID_C) -> list[MethodSpec]:
-    return [MethodSpec(f"fixed:{k},{c}", k, c) for k in ks for c in cs]
+@dataclass
+class EvalJob:
+    """What one worker process (or Ray task) runs: every method on some waves."""
+
+    spec: EvalSpec
+    waves: list[list[Episode]]
+    latency: tuple[float, float] = (0.0, 0.0)
+    torch_threads: int = 1
 
 
-def wilson_interval(successes: int, n: int, z: float = 1.959964) -> tuple[float, float]:
-    """95 % Wilson score interval for a binomial proportion; it always holds successes / n (no rounding past it)."""
-    if n == 0:
-        return (0.0, 1.0)
-    p = successes / n
-    denom = 1 + z * z / n
-    centre = (p + z * z / (2 * n)) / denom
-    half = z * math.sqrt(p * (1 - p) / n + z * z / (4 * n * n)) / denom
-    return (max(0.0, min(p, centre - half)), min(1.0, max(p, centre + half)))
+@dataclass
+class SimProfile:
+    """What differs between simulators: env construction and seeding, control rate, step limit, action and
+    observation sizes."""
+
+    make_env: Callable
+    reset: Callable
+    control_hz: float
+    max_steps: int = field(default=10**9)
+    action_dim: int | None = None
+    obs_dim: int | None = None
+
+
+def sim_profile(sim: str, task: str) -> SimProfile:
+    if sim == "aloha":
+        from eqrl_offline.sim.aloha_env import ALOHA_HZ, ALOHA_MAX_STEPS, check_aloha, make_aloha, reset_aloha
+
+        check_aloha()
+        return SimProfile(lambda: make_aloha(task), reset_aloha, ALOHA_HZ, ALOHA_MAX_STEPS, action_dim=14, obs_dim=21)
+    return SimProfile(lambda: make_metaworld(task), reset_seeded, CONTROL_HZ, action_dim=4, obs_dim=39)
+
+
+def eval_seeds(episodes: int, seed: int = 0) -> list[Episode]:
+    """Held-out evaluation seeds: episode i of eval seed s uses env seed EVAL_SEED_BASE + 10_000·s + i."""
+    return [(i, EVAL_SEED_BASE + 10_000 * seed + i) for i in range(episodes)]
+
+
+def episode_list(episodes: int, seeds: list[int]) -> list[Episode]:
+    """The episodes of several eval seeds, numbered 0.. in order (seed by seed)."""
+    seeds_ = [s for seed in seeds for _, s in eval_seeds(episodes, seed)]
+    return list(enumerate(seeds_))
 
 
 def calibrate_latency(sampler, ks=(1, 15), repeats: int = 20) -> tuple[float, float]:
@@ -90,85 +106,52 @@ def calibrate_latency(sampler, ks=(1, 15), repeats: int = 20) -> tuple[float, fl
     return max(a, 0.0), max(b, 1e-9)
 
 
-def summarize(results: list[EpisodeResult], fps: float, dsrl: dict | None = None) -> dict:
-    """Per-method metrics from episode results."""
-    n = len(results)
-    succ = sum(r.success for r in results)
-    rel = [r.sum_k / r.sum_c for r in results if r.sum_c > 0]
-    ks = [q["K"] for r in results for q in r.queries]
-    cs = [q["C"] for r in results for q in r.queries]
-    infer = [sum(q["latency_s"] for q in r.queries) for r in results]
-    modeled = [r.length / fps + t for r, t in zip(results, infer, strict=True)]
-    out = {
-        "episodes": n,
-        "success": succ / max(n, 1),
-        "ci": list(wilson_interval(succ, n)),
-        "mean_length": float(np.mean([r.length for r in results])) if n else 0.0,
-        "rel_nfe": float(np.mean(rel)) if rel else 0.0,
-        "mean_K": float(np.mean(ks)) if ks else 0.0,
-        "mean_C": float(np.mean(cs)) if cs else 0.0,
-        "inference_s": float(np.mean(infer)) if n else 0.0,
-        "time_s": float(np.mean(modeled)) if n else 0.0,
-        "failures": {r.episode: r.failure for r in results if r.failure},
-    }
-    if dsrl:
-        out["d_success"] = out["success"] - dsrl["success"]
-        out["d_rel_nfe_pct"] = 100.0 * (out["rel_nfe"] - dsrl["rel_nfe"]) / dsrl["rel_nfe"] if dsrl["rel_nfe"] else 0.0
-        out["d_time_pct"] = 100.0 * (out["time_s"] - dsrl["time_s"]) / dsrl["time_s"] if dsrl["time_s"] else 0.0
-    return out
+def prepare(spec: EvalSpec) -> tuple[EvalSpec, dict]:
+    """Load the sampler once, refuse what cannot run (before any rollout), calibrate the latency model.
 
-
-@dataclass
-class EvalJob:
-    """What one worker process runs: methods x its share of episodes."""
-
-    task: str
-    sampler_dir: str
-    methods: list[MethodSpec]
-    episodes: list[tuple[int, int]]
-    max_steps: int = 500
-    batch_envs: int = 25
-    latent_seed: int = 0
-    device: str = "cpu"
-    log_steps: bool = True
-    latency: tuple[float, float] = (0.0, 0.0)
-    torch_threads: int = 1
-    sim: str = "metaworld"
-
-
-def build_scheduler(spec: MethodSpec, sampler):
-    if spec.adaptor is None:
-        return FixedSchedule(spec.K, spec.C, spec.latent, sampler=sampler, name=spec.name)
-    from eqrl_offline.eqrl.policy_io import load_adaptor_scheduler
-
-    return load_adaptor_scheduler(spec.adaptor, sampler, name=spec.name)
-
-
-def env_factory(sim: str, task: str) -> tuple[Callable, Callable]:
-    """(make_env, reset(env, seed)) for a simulator kind."""
-    if sim == "aloha":
-        from eqrl_offline.sim.aloha_env import make_aloha, reset_aloha
-
-        return (lambda: make_aloha(task)), reset_aloha
-    return (lambda: make_metaworld(task)), reset_seeded
-
-
-def run_job(job: EvalJob, on_done: Callable[[str, EpisodeResult], None] | None = None) -> dict[str, list[EpisodeResult]]:
+    Returns the spec with the simulator's step limit applied and the ``info`` of the summary."""
     import torch
 
     from eqrl_offline.sampler import load_sampler
 
+    if not spec.episodes:
+        raise EqrlError("--episodes", "no episode to run; expected at least 1")
+    if not spec.methods:
+        raise EqrlError("--method", "no method given; pass --method base (repeatable) or --fixed-grid")
+    profile = sim_profile(spec.sim, spec.task)
+    spec = replace(spec, max_steps=min(spec.max_steps, profile.max_steps))
+    sampler = load_sampler(spec.sampler_dir, device=spec.device)
+    for what, mine, env in (("action", sampler.action_dim, profile.action_dim), ("state", sampler.obs_dim, profile.obs_dim)):
+        if env is not None and mine != env:
+            raise EqrlError("--sampler", f"{spec.sampler_dir}: sampler {sampler.sampler_id} has {what} dim {mine}; "
+                                         f"{spec.sim}:{spec.task} needs {env}")
+    check_methods(spec.methods, sampler)
+    for m in spec.methods:  # an adaptor for another sampler, or unfinished, is refused here, not in a worker
+        build_scheduler(m, sampler, spec.allow_partial)
+    torch.set_num_threads(1)
+    a, b = calibrate_latency(sampler)
+    info = {"latency_s_intercept": a, "latency_s_per_nfe": b, "interrupted": False, "sampler_id": sampler.sampler_id,
+            "control_hz": profile.control_hz, "adaptors": {m.name: adaptor_digest(m.adaptor) for m in spec.methods if m.adaptor}}
+    return spec, info
+
+
+def run_job(job: EvalJob, on_done: OnDone | None = None) -> dict[str, list[EpisodeResult]]:
+    import torch
+
+    from eqrl_offline.sampler import load_sampler
+
+    spec = job.spec
     torch.set_num_threads(job.torch_threads)
-    sampler = load_sampler(job.sampler_dir, device=job.device)
+    sampler = load_sampler(spec.sampler_dir, device=spec.device)
     a, b = job.latency
+    profile = sim_profile(spec.sim, spec.task)
     out: dict[str, list[EpisodeResult]] = {}
-    make_env, reset = env_factory(job.sim, job.task)
-    for spec in job.methods:
-        sched = build_scheduler(spec, sampler)
-        out[spec.name] = run_episodes(
-            make_env, reset, sampler, sched, job.episodes, job.max_steps,
-            latent_seed=job.latent_seed, batch_envs=job.batch_envs, log_steps=job.log_steps,
-            on_done=(lambda r, n=spec.name: on_done(n, r)) if on_done else None,
+    for m in spec.methods:
+        sched = build_scheduler(m, sampler, spec.allow_partial)
+        out[m.name] = run_episodes(
+            profile.make_env, profile.reset, sampler, sched, job.waves, spec.max_steps,
+            latent_seed=spec.latent_seed, log_steps=spec.log_steps,
+            on_done=(lambda r, n=m.name: on_done(n, r)) if on_done else None,
             latency_model=lambda k: a + b * k,
         )
     return out
@@ -189,87 +172,64 @@ def _worker(job: EvalJob, queue) -> None:
         queue.put(("error", None, f"{type(e).__name__}: {e}"))
 
 
-def wave_shares(episodes: list[tuple[int, int]], batch_envs: int, workers: int) -> list[list[tuple[int, int]]]:
-    """Split episodes into waves of ``batch_envs`` (one batched rollout each) and deal whole waves round-robin.
-
-    A wave's results depend on the wave alone, so any number of workers (or Ray tasks) gives the same numbers."""
-    waves = [episodes[i:i + batch_envs] for i in range(0, len(episodes), batch_envs)]
-    return [[ep for w in waves[i::workers] for ep in w] for i in range(workers)]
+def deal_waves(waves: list[list[Episode]], workers: int) -> list[list[list[Episode]]]:
+    """Whole waves dealt round-robin to ``workers``; a wave's numbers depend on the wave alone, so any number of
+    workers (or Ray tasks) gives the same results."""
+    return [waves[i::workers] for i in range(workers)]
 
 
-def eval_seeds(episodes: int, seed: int = 0) -> list[tuple[int, int]]:
-    """Held-out evaluation seeds: episode i of eval seed s uses env seed EVAL_SEED_BASE + 10_000·s + i."""
-    return [(i, EVAL_SEED_BASE + 10_000 * seed + i) for i in range(episodes)]
+def evaluate_local(spec: EvalSpec, on_done: OnDone | None = None, address: str | None = None) -> tuple[dict, dict]:
+    """Run every method on every episode, over ``spec.workers`` processes (one process: in this one).
 
-
-def evaluate(task: str, sampler_dir: str, methods: list[MethodSpec], episodes: list[tuple[int, int]],
-             workers: int = 1, device: str = "cpu", max_steps: int = 500, batch_envs: int = 25,
-             latent_seed: int = 0, log_steps: bool = True, sim: str = "metaworld", engine: str = "local",
-             address: str | None = None, on_done: Callable[[str, EpisodeResult], None] | None = None) -> tuple[dict[str, list[EpisodeResult]], dict]:
-    """Run every method on every episode, split over ``workers`` processes.
-
-    On Ctrl-C the episodes finished so far are returned with ``info["interrupted"] = True``.
-    """
-    from eqrl_offline.sampler import load_sampler
-
-    sampler = load_sampler(sampler_dir, device=device)
-    import torch
-
-    torch.set_num_threads(1)
-    latency = calibrate_latency(sampler)
-    info = {"latency_s_intercept": latency[0], "latency_s_per_nfe": latency[1], "interrupted": False,
-            "sampler_id": sampler.sampler_id, "control_hz": CONTROL_HZ}
-    shares = wave_shares(episodes, batch_envs, workers)
-    jobs = [EvalJob(task, str(sampler_dir), methods, share, max_steps, batch_envs, latent_seed, device, log_steps, latency,
-                    sim=sim) for share in shares if share]
-    results: dict[str, list[EpisodeResult]] = {m.name: [] for m in methods}
+    On Ctrl-C the episodes finished so far are returned with ``info["interrupted"] = True``."""
+    if address:
+        raise EqrlError("--address", "is for --engine ray; the local engine runs on this machine")
+    spec, info = prepare(spec)
+    results: dict[str, list[EpisodeResult]] = {m.name: [] for m in spec.methods}
 
     def collect(name, r):
         results[name].append(r)
         if on_done:
             on_done(name, r)
 
-    if engine == "ray":
-        from eqrl_offline.scale.ray_engine import eval_ray
-
-        kw = {"task": task, "sampler_dir": str(sampler_dir), "methods": methods, "max_steps": max_steps,
-              "latent_seed": latent_seed, "device": device, "log_steps": log_steps, "latency": latency, "sim": sim}
-        for name, res in eval_ray(kw, episodes, batch_envs, address=address, workers=workers).items():
-            for r in res:
-                collect(name, r)
-    elif len(jobs) == 1:
-        try:
+    latency = (info["latency_s_intercept"], info["latency_s_per_nfe"])
+    jobs = [EvalJob(spec, share, latency) for share in deal_waves(spec.waves, spec.workers) if share]
+    try:
+        if len(jobs) == 1:
             run_job(jobs[0], collect)
-        except KeyboardInterrupt:
-            info["interrupted"] = True
-    else:
-        ctx = mp.get_context("spawn")
-        queue = ctx.Queue()
-        procs = [ctx.Process(target=_worker, args=(j, queue), daemon=True) for j in jobs]
-        for p in procs:
-            p.start()
-        ended = 0
-        try:
-            while ended < len(procs):
-                try:
-                    kind, name, payload = queue.get(timeout=1.0)
-                except queue_mod.Empty:
-                    dead = [p for p in procs if p.exitcode not in (None, 0)]
-                    if dead:
-                        raise EqrlError("--workers", f"an eval worker died with exit code {dead[0].exitcode}") from None
-                    continue
-                if kind == "done":
-                    collect(name, payload)
-                elif kind == "end":
-                    ended += 1
-                else:
-                    raise EqrlError("eval worker", payload)
-        except KeyboardInterrupt:
-            info["interrupted"] = True
-        finally:
-            for p in procs:
-                p.terminate()
-                p.join(timeout=5)
+        else:
+            _run_pool(jobs, collect)
+    except KeyboardInterrupt:
+        info["interrupted"] = True
     for name in results:
         results[name].sort(key=lambda r: r.episode)
+    info["episodes_finished"] = {n: len(r) for n, r in results.items()}
     return results, info
+
+
+def _run_pool(jobs: list[EvalJob], collect: OnDone) -> None:
+    ctx = mp.get_context("spawn")
+    queue = ctx.Queue()
+    procs = [ctx.Process(target=_worker, args=(j, queue), daemon=True) for j in jobs]
+    for p in procs:
+        p.start()
+    ended = 0
+    try:
+        while ended < len(procs):
+            try:
+                kind, name, payload = queue.get(timeout=1.0)
+            except queue_mod.Empty:
+                dead = [p for p in procs if p.exitcode not in (None, 0)]
+                if dead:
+                    raise EqrlError("--workers", f"an eval worker died with exit code {dead[0].exitcode}") from None
+                continue
+            if kind == "done":
+                collect(name, payload)
+            elif kind == "end":
+                ended += 1
+            else:
+                raise EqrlError("eval worker", payload)
+    finally:
+        for p in procs:
+            p.terminate()
+            p.join(timeout=5)

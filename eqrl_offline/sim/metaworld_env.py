@@ -31,11 +31,6 @@ def parse_sim(spec: str, flag: str = "--sim") -> tuple[str, str]:
     return sim, task
 
 
-def task_slug(task: str) -> str:
-    """A task's short name in report file names: ``"peg-insert-side-v3"`` -> ``"peg-insert-side"``."""
-    return task.removesuffix("-v3")
-
-
 def make_metaworld(task: str):
     """A Meta-World v3 MT1 env for ``task`` (39-d state, 4-d action in [-1, 1])."""
     os.environ.setdefault("MUJOCO_GL", "egl")

@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import os
 import shutil
 from collections.abc import Callable
 from dataclasses import asdict, dataclass, field
@@ -11,7 +10,7 @@ from pathlib import Path
 import numpy as np
 
 from eqrl_offline.errors import EqrlError
-from eqrl_offline.fsutil import write_json_atomic
+from eqrl_offline.fsutil import check_out, clean_stale, publish, tmp_sibling, write_json_atomic
 from eqrl_offline.sim.metaworld_env import CONTROL_HZ, ExpertNoise, NoisyExpert, make_metaworld, reset_seeded
 
 
@@ -28,6 +27,7 @@ class RecordConfig:
     max_steps: int = 500
     post_success_steps: int = 5
     max_attempts_factor: int = 4
+    force: bool = False  # replace an existing --out (published by one rename once the new dataset is whole)
 
 
 @dataclass
@@ -118,8 +118,6 @@ def record(cfg: RecordConfig, on_episode: Callable[[int, bool], None] | None = N
     from lerobot.datasets.lerobot_dataset import LeRobotDataset
 
     out = Path(cfg.out)
-    if out.exists():
-        raise EqrlError(out, "already exists; choose a new --out (LeRobot refuses to write into an existing root)")
     if cfg.episodes < 1:
         raise EqrlError("--episodes", f"{cfg.episodes} episodes requested; expected at least 1")
     env = make_metaworld(cfg.task)
@@ -127,9 +125,11 @@ def record(cfg: RecordConfig, on_episode: Callable[[int, bool], None] | None = N
     expert = NoisyExpert(cfg.task, cfg.noise, np.random.default_rng(cfg.seed))
     state_dim = env.observation_space.shape[0]
     action_dim = env.action_space.shape[0]
-    tmp = out.parent / f".{out.name}.tmp-{os.getpid()}"
-    shutil.rmtree(tmp, ignore_errors=True)
+    check_out(out, force=cfg.force)
     out.parent.mkdir(parents=True, exist_ok=True)
+    clean_stale(out)
+    tmp = tmp_sibling(out)
+    shutil.rmtree(tmp, ignore_errors=True)
     try:
         ds = LeRobotDataset.create(
             repo_id=f"eqrl/{cfg.task}",
@@ -164,7 +164,7 @@ def record(cfg: RecordConfig, on_episode: Callable[[int, bool], None] | None = N
             "image_size": cfg.image_size, "keep_failures": cfg.keep_failures, "max_steps": cfg.max_steps,
             "post_success_steps": cfg.post_success_steps,
         })
-        tmp.rename(out)
+        publish(tmp, out, replace=cfg.force)
     except BaseException:
         shutil.rmtree(tmp, ignore_errors=True)
         raise

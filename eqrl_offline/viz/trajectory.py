@@ -155,11 +155,18 @@ def traces_from_eval(path: Path, episode: int, methods: list[str] | None) -> lis
     return out
 
 
-def trace_from_store(store_path: Path, episode: int, adaptor: Path | None, sampler_path: Path | None) -> Trace:
-    """The adaptor's choices along an expert episode (no sim): replay the expert frames, query at t_j, jump by L."""
+def trace_from_store(store_path: Path, episode: int, adaptor: Path | None, sampler_path: Path | None,
+                     source_name: str | None = None) -> Trace:
+    """The adaptor's choices along an expert episode (no sim): the elastic loop on an env that replays the expert's
+    states (``sim.elastic_loop.ExpertReplayEnv``), querying at t_j and jumping by L."""
     from eqrl_offline.data.store import Store
 
     store = Store(store_path)
+    ep = store.episodes.filter(pl.col("episode_index") == episode)
+    if ep.height == 0:
+        have = store.episodes["episode_index"].to_list()
+        span = f"episodes {have[0]}..{have[-1]}" if have else "no episodes"
+        raise EqrlError("--episode", f"episode {episode} is not in {source_name or store_path}; it has {span}")
     rows = store.episode_rows(episode)
     states, expert = store.states()[rows.start:rows.stop], store.actions()[rows.start:rows.stop]
     images = _store_images(store, rows)
@@ -167,22 +174,16 @@ def trace_from_store(store_path: Path, episode: int, adaptor: Path | None, sampl
         return Trace("dataset", store.fps, states, expert, expert=expert, images=images)
     if sampler_path is None:
         raise EqrlError("--sampler", "offline schedules need --sampler DIR beside --adaptor DIR")
-    from eqrl_offline.eqrl.policy_io import load_adaptor_scheduler
+    from eqrl_offline.eqrl.policy import load_adaptor_scheduler
     from eqrl_offline.sampler import load_sampler
+    from eqrl_offline.sim.elastic_loop import ExpertReplayEnv, run_episodes
 
     sampler = load_sampler(sampler_path)
     sched = load_adaptor_scheduler(adaptor, sampler, name=Path(adaptor).name)
-    executed = np.zeros_like(expert)
-    queries, t = [], 0
-    rng = np.random.default_rng(0)
-    while t < len(states):
-        d = sched.decide(states[t:t + 1], rng)
-        plan = sampler.sample(states[t:t + 1], d.w, int(d.K[0]))[0]
-        length = int(min(d.C[0], len(states) - t, sampler.horizon))
-        executed[t:t + length] = plan[:length]
-        queries.append({"t": t, "K": int(d.K[0]), "C": int(d.C[0]), "L": length, "s": float(d.s[0]),
-                        "q_std": float(d.q_std[0]), "plan": plan})
-        t += length
+    (res,) = run_episodes(lambda: ExpertReplayEnv(states), lambda env, seed: env.reset(), sampler, sched,
+                          [[(episode, episode)]], max_steps=len(states))
+    executed = np.array([s["action"] for s in res.steps], np.float32).reshape(-1, expert.shape[1])
+    queries = [{k: q[k] for k in ("t", "K", "C", "L", "s", "q_std", "plan")} for q in res.queries]
     return Trace(Path(adaptor).name, store.fps, states, executed, expert=expert, queries=queries, images=images)
 
 
@@ -210,8 +211,12 @@ def _store_images(store, rows: range) -> dict[str, list]:
     return out
 
 
-def traces_from_dataset(root: Path, episode: int, tmp_store: Path) -> Trace:
+def traces_from_dataset(root: Path, episode: int) -> Trace:
+    """A LeRobot dataset's episode, through a temporary store that is removed afterwards."""
+    import tempfile
+
     from eqrl_offline.data.store import ingest
 
-    ingest(root, tmp_store, force=True)
-    return trace_from_store(tmp_store, episode, None, None)
+    with tempfile.TemporaryDirectory(prefix="eqrl-viz-") as tmp:
+        ingest(root, Path(tmp) / "store")
+        return trace_from_store(Path(tmp) / "store", episode, None, None, source_name=str(root))

@@ -1,6 +1,6 @@
 """Benchmarks behind ``make bench``: every figure measured in one run, written to reports/*.md + .json.
 
-    python -m eqrl_offline.report.bench ingest|sampler|score|train|eval [--quick]
+    python -m eqrl_offline.experiments.bench ingest|sampler|score|train|eval [--quick]
 """
 
 from __future__ import annotations
@@ -16,20 +16,19 @@ import torch
 
 from eqrl_offline.fsutil import write_json_atomic, write_text_atomic
 
-REPORTS = Path("reports")
 DATASET = Path("datasets/peg-insert-side-v3")
 BASE = Path("models/peg-insert-side-v3-base")
 
 
-def _write(name: str, doc: dict, lines: list[str]) -> None:
-    REPORTS.mkdir(parents=True, exist_ok=True)
-    write_json_atomic(REPORTS / f"{name}.json", doc)
-    write_text_atomic(REPORTS / f"{name}.md", "\n".join(lines) + "\n")
-    print(f"{REPORTS / name}.md: " + ", ".join(f"{k}={v:.4g}" if isinstance(v, float) else f"{k}={v}" for k, v in doc.items()
+def _write(out_dir: Path, name: str, doc: dict, lines: list[str]) -> None:
+    out_dir.mkdir(parents=True, exist_ok=True)
+    write_json_atomic(out_dir / f"{name}.json", doc)
+    write_text_atomic(out_dir / f"{name}.md", "\n".join(lines) + "\n")
+    print(f"{out_dir / name}.md: " + ", ".join(f"{k}={v:.4g}" if isinstance(v, float) else f"{k}={v}" for k, v in doc.items()
                                              if not isinstance(v, dict | list)))
 
 
-def bench_ingest(quick: bool) -> None:
+def bench_ingest(quick: bool, out_dir: Path) -> None:
     """Our columnar ingest against iterating the same dataset with LeRobotDataset.__getitem__."""
     from lerobot.datasets.lerobot_dataset import LeRobotDataset
 
@@ -47,7 +46,7 @@ def bench_ingest(quick: bool) -> None:
     theirs = (time.perf_counter() - t0) / n
     doc = {"frames": m["frames"], "frames_per_s": m["frames"] / ours, "lerobot_frames_per_s": 1.0 / theirs,
            "ratio": (m["frames"] / ours) * theirs, "lerobot_frames_timed": n}
-    _write("ingest", doc, ["# Ingest throughput", "",
+    _write(out_dir, "ingest", doc, ["# Ingest throughput", "",
                            f"Dataset `{DATASET}` ({m['frames']} frames), measured in one run on this machine.", "",
                            "| reader | frames/s |", "|---|---|",
                            f"| `eqrl ingest` (pyarrow, whole store written) | {doc['frames_per_s']:.0f} |",
@@ -66,7 +65,7 @@ def _nfe_rate(sampler, batch: int, k: int, seconds: float) -> float:
     return n * batch * k / (time.perf_counter() - t0)
 
 
-def bench_sampler(quick: bool) -> None:
+def bench_sampler(quick: bool, out_dir: Path) -> None:
     from eqrl_offline.sampler import load_sampler
 
     torch.set_num_threads(int(os.environ.get("EQRL_THREADS", "2")))
@@ -74,12 +73,12 @@ def bench_sampler(quick: bool) -> None:
     rates = {b: _nfe_rate(s, b, 10, 1.0 if quick else 3.0) for b in (1, 64, 1024)}
     doc = {"sampler_id": s.sampler_id, "threads": torch.get_num_threads(),
            "nfe_per_s": {str(b): r for b, r in rates.items()}, "ms_per_nfe_batch1": 1000 / rates[1]}
-    _write("sampler", doc, ["# Sampler throughput", "", f"Built-in flow sampler `{BASE}` (K = 10), CPU, "
+    _write(out_dir, "sampler", doc, ["# Sampler throughput", "", f"Built-in flow sampler `{BASE}` (K = 10), CPU, "
                             f"{doc['threads']} threads.", "", "| batch | NFE/s | chunks/s at K=10 |", "|---|---|---|",
                             *[f"| {b} | {r:.0f} | {r / 10:.0f} |" for b, r in rates.items()]])
 
 
-def bench_score(quick: bool) -> None:
+def bench_score(quick: bool, out_dir: Path) -> None:
     """Prefix sharing + batching against a naive loop that regenerates a chunk per (K, C) cell."""
     from eqrl_offline.data import Store, ingest
     from eqrl_offline.proxy.metrics import per_step_error
@@ -112,7 +111,7 @@ def bench_score(quick: bool) -> None:
     score_nfe_rate = meta["nfe"] / meta["seconds"]
     doc = {"chunks_per_s": fast, "naive_chunks_per_s": naive, "ratio": fast / naive,
            "raw_nfe_fraction": score_nfe_rate / raw, "raw_nfe_per_s_batch256": raw, "score_nfe_per_s": score_nfe_rate}
-    _write("score-bench", doc, ["# Score throughput", "",
+    _write(out_dir, "score-bench", doc, ["# Score throughput", "",
                                 f"Grid K {ks} x C {cs}, 4 latent draws, batch 256, measured in one run.", "",
                                 f"- prefix sharing + batching: **{fast:.0f} chunks/s** (a chunk = one (state, draw, K); all C from it)",
                                 f"- naive loop, one chunk per (K, C) cell at batch 1: {naive:.1f} chunks/s",
@@ -122,11 +121,12 @@ def bench_score(quick: bool) -> None:
                                 "Results stream to parquet in row groups (one per state block), so memory stays flat."])
 
 
-def bench_train(quick: bool) -> None:
+def bench_train(quick: bool, out_dir: Path) -> None:
     """Gradient steps/s at batch 256 with M = 10: vectorized ensemble against a loop of 10 critics."""
     from eqrl_offline.eqrl.agent import EQRLAgent
     from eqrl_offline.eqrl.config import build_config
     from eqrl_offline.eqrl.networks import LoopCriticEnsemble
+    from eqrl_offline.eqrl.train import sac_update
 
     torch.set_num_threads(int(os.environ.get("EQRL_THREADS", "2")))
     cfg = build_config("metaworld", overrides=["num_qs=10", "batch=256"])
@@ -138,10 +138,10 @@ def bench_train(quick: bool) -> None:
 
     def rate(agent, steps):
         b = batch()
-        agent.update(b)
+        sac_update(agent, b)
         t0 = time.perf_counter()
         for _ in range(steps):
-            agent.update(b)
+            sac_update(agent, b)
         return steps / (time.perf_counter() - t0)
 
     steps = 20 if quick else 60
@@ -155,7 +155,7 @@ def bench_train(quick: bool) -> None:
     v, lp = rate(vec, steps), rate(loop, steps)
     doc = {"steps_per_s": v, "loop_steps_per_s": lp, "ratio": v / lp, "projected_hours_500k": 500_000 / v / 3600,
            "batch": 256, "num_qs": 10, "threads": torch.get_num_threads(), "w_dim": w_dim}
-    _write("train-bench", doc, ["# Train-offline update throughput", "",
+    _write(out_dir, "train-bench", doc, ["# Train-offline update throughput", "",
                                 f"One SAC update (critic, actor with alignment loss, temperature, Polyak) at batch 256, "
                                 f"M = 10, w of width {w_dim}, {doc['threads']} CPU threads, measured in one run.", "",
                                 "| critic ensemble | grad steps/s |", "|---|---|",
@@ -165,26 +165,27 @@ def bench_train(quick: bool) -> None:
                                 f"**{doc['projected_hours_500k']:.1f} h** here (collection excluded)."])
 
 
-def bench_eval(quick: bool) -> None:
+def bench_eval(quick: bool, out_dir: Path) -> None:
     """Episodes/s of closed-loop eval at 1 and 2 workers (sampler batched across envs in each)."""
-    from eqrl_offline.sim.evaluate import MethodSpec, eval_seeds, evaluate
+    from eqrl_offline.sim.evaluate import EvalSpec, eval_seeds, evaluate_local
+    from eqrl_offline.sim.methods import MethodSpec
 
     n = 10 if quick else 24
     eps = eval_seeds(n, seed=9)
     out = {}
     for w in (1, 2):
         t0 = time.perf_counter()
-        evaluate("peg-insert-side-v3", str(BASE), [MethodSpec("fixed:10,20", 10, 20)], eps, workers=w,
-                 batch_envs=max(1, n // w), log_steps=False)
+        evaluate_local(EvalSpec("peg-insert-side-v3", str(BASE), [MethodSpec("fixed:10,20", 10, 20)], eps, workers=w,
+                                batch_envs=max(1, n // w), log_steps=False))
         out[w] = n / (time.perf_counter() - t0)
     doc = {"episodes": n, "episodes_per_s_1_worker": out[1], "episodes_per_s_2_workers": out[2], "speedup": out[2] / out[1]}
-    _write("eval-bench", doc, ["# Eval throughput", "", f"{n} peg-insert-side episodes at fixed (10, 20), measured in one run "
+    _write(out_dir, "eval-bench", doc, ["# Eval throughput", "", f"{n} peg-insert-side episodes at fixed (10, 20), measured in one run "
                                "(workers are processes; each batches the sampler across its envs; worker start-up included).", "",
                                "| workers | episodes/s |", "|---|---|", f"| 1 | {out[1]:.2f} |", f"| 2 | {out[2]:.2f} |", "",
                                f"Speed-up {doc['speedup']:.2f}x on 2 cores."])
 
 
-def bench_scale(quick: bool) -> None:
+def bench_scale(quick: bool, out_dir: Path) -> None:
     """Score throughput: local engine vs Ray at 1 and 2 workers (same grid), and whether the tables match."""
     from eqrl_offline.data import Store, ingest
     from eqrl_offline.proxy.score import ScoreConfig, read_scores, score
@@ -211,7 +212,7 @@ def bench_scale(quick: bool) -> None:
            "query_states": local["query_states"], "nfe_per_chunk_mean": float(np.mean(cfg.ks))}
     sc = doc["score"]
     per_gpu = 1000 / 15.0  # assumption below: π0 at ~15 ms per denoising step, batch 1
-    _write("scale", doc, [
+    _write(out_dir, "scale", doc, [
         "# Scale-out: score on Ray", "",
         f"Grid K {cfg.ks} x C {cfg.cs}, 4 latent draws, {local['query_states']} query states, 1 torch thread per worker, "
         "measured in one run on this 2-core machine (Ray start-up and actor start included).", "",
@@ -236,15 +237,13 @@ def main() -> None:
     ap = argparse.ArgumentParser()
     ap.add_argument("which", nargs="+", choices=[*BENCHES, "all"])
     ap.add_argument("--quick", action="store_true")
-    ap.add_argument("--out-dir", default="reports", help="where the <bench>.md + .json reports go")
+    ap.add_argument("--report-dir", default="reports", help="where the <bench>.md + .json reports go")
     a = ap.parse_args()
-    global REPORTS
-    REPORTS = Path(a.out_dir)
-    from eqrl_cli.common import quiet_libraries
+    from eqrl_offline.quiet import quiet_libraries
 
     quiet_libraries()
     for name in BENCHES if "all" in a.which else a.which:
-        BENCHES[name](a.quick)
+        BENCHES[name](a.quick, Path(a.report_dir))
 
 
 if __name__ == "__main__":

@@ -1,0 +1,75 @@
+"""The options every verb shares, as ``Annotated`` types, and the one validation layer.
+
+One name means one thing across verbs:
+    --episodes N      a count of episodes (record, eval); ingest selects with --episode-ids
+    --seeds LIST      seed indices (eval); score's latent draws per state are --draws
+    --workers N       parallel workers of this machine (eval processes); Ray actors of score are --actors
+    --report-dir DIR  where a verb also writes its reports (score, eval, report *)
+    --out PATH        the artifact a verb writes; an existing one is replaced only with --force
+Integer sets (``--k``, ``--c``, ``--grid-k``, ``--grid-c``, ``--seeds``, ``--episode-ids``, ``--discrete``) share
+one inclusive grammar (``eqrl_offline/ranges.py``). Numbers carry their range here (Typer / click check them before the
+command runs); whatever else a verb checks, it checks before any work, and every refusal is one line with exit 2
+(``EqrlError`` and click's usage errors alike, see ``cli/common.py``).
+"""
+
+from __future__ import annotations
+
+from enum import StrEnum
+from pathlib import Path
+from typing import Annotated
+
+import typer
+
+from eqrl_offline.errors import EqrlError
+from eqrl_offline.ranges import parse_int_set
+
+
+class Engine(StrEnum):
+    local = "local"
+    ray = "ray"
+
+
+class TrainLatent(StrEnum):
+    tiled = "tiled"
+    full = "full"
+
+
+def _device(text: str) -> str:
+    import re
+
+    if not re.fullmatch(r"cpu|mps|cuda(:\d+)?", text):
+        raise typer.BadParameter(f"{text!r}; expected cpu, cuda, cuda:N or mps")
+    return text
+
+
+Force = Annotated[bool, typer.Option("--force", help="replace an existing --out (the old one stays until the new one is whole)")]
+DeviceOpt = Annotated[str, typer.Option("--device", callback=_device, help="torch device: cpu, cuda, cuda:N or mps")]
+EngineOpt = Annotated[Engine, typer.Option("--engine", help="local, or ray")]
+Address = Annotated[str | None, typer.Option("--address", help="ray: address of an existing cluster (default: a local Ray)")]
+SamplerDir = Annotated[Path, typer.Option("--sampler", help="frozen sampler checkpoint folder")]
+StoreArg = Annotated[Path, typer.Argument(help="store written by 'eqrl ingest'")]
+ReportDir = Annotated[Path | None, typer.Option("--report-dir", help="also write reports there (e.g. reports/)")]
+Seed = Annotated[int, typer.Option("--seed", min=0, help="seeds every RNG of the run")]
+Episodes = Annotated[int, typer.Option("--episodes", min=1, help="a count of episodes")]
+Workers = Annotated[int, typer.Option("--workers", min=1, help="parallel worker processes on this machine")]
+
+
+def int_set(text: str | None, flag: str, min_value: int | None = None, allow_empty: bool = False) -> list[int]:
+    """An integer-set option parsed by the shared grammar; a bad value is an ``EqrlError`` naming ``flag``."""
+    return parse_int_set(text, flag, min_value=min_value, allow_empty=allow_empty)
+
+
+def existing(path: Path, flag: str, what: str = "file or folder") -> Path:
+    if not Path(path).exists():
+        raise EqrlError(path, f"no such {what} (from {flag})")
+    return Path(path)
+
+
+def latent_choice(text: str) -> str:
+    """``gaussian``, ``zero`` or ``adaptor:DIR`` (score's latent source)."""
+    if text in ("gaussian", "zero"):
+        return text
+    if text.startswith("adaptor:") and text[len("adaptor:"):]:
+        existing(Path(text[len("adaptor:"):]), "--latent", "adaptor folder")
+        return text
+    raise EqrlError("--latent", f"{text!r} is not gaussian, zero or adaptor:DIR")

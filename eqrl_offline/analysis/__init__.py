@@ -1,0 +1,1 @@
+"""Diagnostics computed from artifacts (eval logs, score tables, adaptors), written through ``report/``."""

@@ -1,0 +1,126 @@
+"""Exact resume of a training run, and publishing its adaptor folder by one rename.
+
+An adaptor folder (``--out``):
+    config.json              the resolved EQRLConfig, the sampler / store it was trained for, ``step`` and ``final``
+    adaptor.safetensors      actor, critic, target critic, log α, observation normalization (``policy_io.py``)
+    train_state.safetensors  optimizer state (``optimizer.state_dict()`` flattened), replay arrays, torch RNG
+    train_state.json         counters, numpy RNG state, running q_std stats, in-flight episodes, the rest of the
+                             optimizer state
+    metrics.parquet          the training log
+    checkpoints/step-N/      the adaptor at step N (config.json, adaptor.safetensors, running stats)
+
+Every save builds the whole folder in a temporary sibling (earlier checkpoints hard-linked in) and publishes it with
+one rename (``fsutil.publish``): a kill at any moment leaves the previous complete folder or the new one, never a
+mix of steps. ``final`` is false until the run reached ``train_steps``; eval refuses such a folder unless asked.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import shutil
+from pathlib import Path
+from typing import TYPE_CHECKING
+
+import polars as pl
+import torch
+from safetensors.torch import load_file, save_file
+
+from eqrl_offline.checkpoint import flatten_optimizer, restore_optimizer
+from eqrl_offline.eqrl.config import config_dict
+from eqrl_offline.eqrl.offline_mdp import EpisodeStats
+from eqrl_offline.eqrl.policy_io import CONFIG, WEIGHTS, load_agent_tensors, read_adaptor_config, save_adaptor
+from eqrl_offline.errors import EqrlError
+from eqrl_offline.fsutil import atomic_dir
+
+if TYPE_CHECKING:
+    from eqrl_offline.eqrl.train import Run
+
+STATE_T = "train_state.safetensors"
+STATE_J = "train_state.json"
+
+
+def _link_tree(src: Path, dst: Path) -> None:
+    """Hard-link every file of ``src`` into ``dst`` (same tree shape); checkpoints never change once written."""
+    for root, _, files in os.walk(src):
+        rel = Path(root).relative_to(src)
+        (dst / rel).mkdir(parents=True, exist_ok=True)
+        for f in files:
+            try:
+                os.link(Path(root) / f, dst / rel / f)
+            except OSError:
+                shutil.copy2(Path(root) / f, dst / rel / f)
+
+
+def save_run(run: Run, out: Path, checkpoint: bool) -> None:
+    """Publish the adaptor and everything ``--resume`` needs (and, with ``checkpoint``, ``checkpoints/step-N``)."""
+    out = Path(out)
+    with atomic_dir(out, force=True) as tmp:
+        if (out / "checkpoints").is_dir():
+            _link_tree(out / "checkpoints", tmp / "checkpoints")
+        agent, meta = run.agent, run.meta()
+        save_adaptor(tmp, agent, meta)
+        tensors = {f"replay.{k}": v for k, v in run.replay.tensors().items()}
+        opt_meta = {}
+        for name, opt in agent.optimizers().items():
+            t, opt_meta[name] = flatten_optimizer(name, opt)
+            tensors |= t
+        tensors["torch_rng"] = torch.get_rng_state()
+        save_file(tensors, tmp / STATE_T)
+        state = {"step": run.step, "rounds": run.rounds, "replay_pos": run.replay.pos, "optimizers": opt_meta,
+                 "numpy_rng": run.rng.bit_generator.state, "running": agent.running.state(), "mdp": run.mdp.state(),
+                 "recent": [e.__dict__ for e in run.recent], "last_update": run.last_update}
+        (tmp / STATE_J).write_text(json.dumps(state))
+        if run.metrics:
+            pl.DataFrame(run.metrics).write_parquet(tmp / "metrics.parquet")
+        if checkpoint:
+            ck = tmp / "checkpoints" / f"step-{run.step:07d}"
+            if ck.exists():
+                shutil.rmtree(ck)
+            ck.mkdir(parents=True)
+            save_adaptor(ck, agent, {k: v for k, v in meta.items() if k != "final"} | {"checkpoint": True})
+            (ck / STATE_J).write_text(json.dumps({"running": agent.running.state(), "step": run.step}))
+
+
+def check_resumable(run: Run, out: Path) -> None:
+    """Refuse, before any work, to resume with another config, sampler or store, or from nothing."""
+    out = Path(out)
+    cfg_d, meta = read_adaptor_config(out)
+    mine = config_dict(run.cfg)
+    if cfg_d != mine:
+        diff = sorted(k for k in set(cfg_d) | set(mine) if cfg_d.get(k) != mine.get(k))
+        raise EqrlError(out / CONFIG, f"--resume with a different config (keys {', '.join(diff[:4])}); use the saved one")
+    if meta.get("sampler_id") != run.sampler.sampler_id:
+        raise EqrlError(out / CONFIG, f"checkpoint was trained with sampler {meta.get('sampler_id')}, not {run.sampler.sampler_id}")
+    if meta.get("store_fingerprint") not in (None, run.store.fingerprint):
+        raise EqrlError(out / CONFIG, f"checkpoint was trained on store {meta.get('store')} (fingerprint "
+                                      f"{meta.get('store_fingerprint')}), not on {run.store.path} ({run.store.fingerprint})")
+    for f in (STATE_T, STATE_J, WEIGHTS):
+        if not (out / f).is_file():
+            raise EqrlError(out / f, "missing; nothing to resume from")
+
+
+def resume_run(run: Run, out: Path) -> None:
+    """Restore every piece of state so the run continues exactly as if never interrupted."""
+    out = Path(out)
+    check_resumable(run, out)
+    try:
+        tensors = load_file(out / STATE_T)
+        state = json.loads((out / STATE_J).read_text())
+        weights = load_file(out / WEIGHTS)
+    except Exception as e:  # noqa: BLE001 - a corrupt file is bad input, named
+        raise EqrlError(out, f"train state cannot be read ({type(e).__name__}: {str(e)[:120]})") from None
+    agent = run.agent
+    load_agent_tensors(agent, weights, out / WEIGHTS)
+    for name, opt in agent.optimizers().items():
+        restore_optimizer(name, opt, tensors, state["optimizers"][name])
+    run.replay.load({k.removeprefix("replay."): v for k, v in tensors.items() if k.startswith("replay.")}, state["replay_pos"])
+    torch.set_rng_state(tensors["torch_rng"])
+    run.rng.bit_generator.state = state["numpy_rng"]
+    agent.running.load(state["running"])
+    run.mdp.load(state["mdp"])
+    run.step, run.rounds = state["step"], state["rounds"]
+    run.recent = [EpisodeStats(**e) for e in state["recent"]]
+    run.last_update = state["last_update"]
+    mp = out / "metrics.parquet"
+    run.metrics = pl.read_parquet(mp).to_dicts() if mp.is_file() else []

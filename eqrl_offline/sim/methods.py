@@ -1,0 +1,68 @@
+"""What ``eqrl eval --method`` names: a fixed (K, C) cell or an adaptor folder, and the scheduler each one becomes."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from pathlib import Path
+
+from eqrl_offline.eqrl.policy import FixedSchedule, load_adaptor_scheduler
+from eqrl_offline.errors import EqrlError
+
+FIXED_GRID_K = (1, 2, 3, 5, 10, 15)
+FIXED_GRID_C = (5, 10, 20, 40)
+
+
+@dataclass
+class MethodSpec:
+    """A method to evaluate: a fixed cell (K, C, latent) or an adaptor checkpoint."""
+
+    name: str
+    K: int = 10
+    C: int = 20
+    latent: str = "gaussian"
+    adaptor: str | None = None
+
+
+def parse_method(text: str, base_k: int = 10, base_c: int = 20) -> MethodSpec:
+    """``base``, ``base-zero``, ``fixed:K,C`` or ``NAME=ADAPTOR_DIR``."""
+    if text == "base":
+        return MethodSpec("base", base_k, base_c)
+    if text == "base-zero":
+        return MethodSpec("base-zero", base_k, base_c, latent="zero")
+    if text.startswith("fixed:"):
+        try:
+            k, c = (int(v) for v in text[len("fixed:"):].split(","))
+        except ValueError:
+            raise EqrlError("--method", f"{text!r} is not of the form fixed:K,C (e.g. fixed:10,20)") from None
+        if k < 1 or c < 1:
+            raise EqrlError("--method", f"{text!r}: K and C must be >= 1")
+        return MethodSpec(f"fixed:{k},{c}", k, c)
+    if "=" in text:
+        name, path = text.split("=", 1)
+        if not name:
+            raise EqrlError("--method", f"{text!r}: the method needs a name before '='")
+        if not Path(path).is_dir():
+            raise EqrlError(path, f"adaptor folder for method {name!r} does not exist")
+        return MethodSpec(name, adaptor=path)
+    raise EqrlError("--method", f"{text!r} is not base, base-zero, fixed:K,C or NAME=ADAPTOR_DIR")
+
+
+def fixed_grid_methods(ks=FIXED_GRID_K, cs=FIXED_GRID_C) -> list[MethodSpec]:
+    return [MethodSpec(f"fixed:{k},{c}", k, c) for k in ks for c in cs]
+
+
+def check_methods(specs: list[MethodSpec], sampler) -> None:
+    """Refuse before any rollout: duplicate names, and a fixed C past the sampler's horizon H."""
+    seen = set()
+    for m in specs:
+        if m.name in seen:
+            raise EqrlError("--method", f"method {m.name!r} is given twice")
+        seen.add(m.name)
+        if m.adaptor is None and m.C > sampler.horizon:
+            raise EqrlError("--method", f"{m.name}: C = {m.C} exceeds the sampler's horizon H = {sampler.horizon}")
+
+
+def build_scheduler(spec: MethodSpec, sampler, allow_partial: bool = False):
+    if spec.adaptor is None:
+        return FixedSchedule(spec.K, spec.C, spec.latent, sampler=sampler, name=spec.name)
+    return load_adaptor_scheduler(spec.adaptor, sampler, name=spec.name, allow_partial=allow_partial)

@@ -1,0 +1,95 @@
+"""The layout holds: imports go one way between subpackages, the library never imports the CLI, report/ only writes,
+and the query loop exists once."""
+
+from __future__ import annotations
+
+import ast
+from pathlib import Path
+
+import pytest
+
+ROOT = Path(__file__).resolve().parents[1] / "eqrl_offline"
+# lower rank = lower layer; an import may only go to a strictly lower rank (same package aside)
+RANK = {"errors": 0, "stats": 0, "naming": 0, "quiet": 0, "fsutil": 0.5, "ranges": 0.5, "checkpoint": 0.7,
+        "data": 1, "sampler": 2, "proxy": 3, "eqrl": 4, "sim": 5, "scale": 6, "report": 7, "analysis": 8, "viz": 8,
+        "experiments": 9}
+
+
+def unit(path: Path) -> str:
+    rel = path.relative_to(ROOT)
+    return rel.parts[0] if len(rel.parts) > 1 else rel.stem
+
+
+def imports() -> list[tuple[str, str, str]]:
+    """(importing unit, imported unit or 'eqrl_cli', file) for every import in the package, lazy ones included."""
+    out = []
+    for f in sorted(ROOT.rglob("*.py")):
+        for node in ast.walk(ast.parse(f.read_text())):
+            names = [node.module] if isinstance(node, ast.ImportFrom) and node.module and node.level == 0 else (
+                [a.name for a in node.names] if isinstance(node, ast.Import) else [])
+            for m in names:
+                parts = m.split(".")
+                if parts[0] == "eqrl_cli":
+                    out.append((unit(f), "eqrl_cli", str(f.relative_to(ROOT))))
+                elif parts[0] == "eqrl_offline" and len(parts) > 1:
+                    out.append((unit(f), parts[1], str(f.relative_to(ROOT))))
+    return out
+
+
+def test_every_unit_has_a_rank():
+    units = {unit(f) for f in ROOT.rglob("*.py") if f.name != "__init__.py" or f.parent != ROOT}
+    assert units - {"__init__"} <= set(RANK), units - set(RANK)
+
+
+def test_no_module_imports_the_cli():
+    bad = [(a, f) for a, b, f in imports() if b == "eqrl_cli"]
+    assert not bad, bad
+
+
+def test_imports_go_one_way():
+    bad = [f"{f}: {a} -> {b}" for a, b, f in imports() if b != "eqrl_cli" and a != b and RANK[b] >= RANK[a]]
+    assert not bad, "\n".join(bad)
+
+
+def test_no_import_cycle_between_subpackages():
+    graph: dict[str, set[str]] = {}
+    for a, b, _ in imports():
+        if b != "eqrl_cli" and a != b:
+            graph.setdefault(a, set()).add(b)
+    state: dict[str, int] = {}
+
+    def visit(n: str, path: list[str]) -> None:
+        state[n] = 1
+        for m in graph.get(n, ()):
+            if state.get(m) == 1:
+                pytest.fail(f"import cycle: {' -> '.join([*path, n, m])}")
+            if m not in state:
+                visit(m, [*path, n])
+        state[n] = 2
+
+    for n in list(graph):
+        if n not in state:
+            visit(n, [])
+
+
+def test_report_only_writes():
+    """report/ modules import no simulator, sampler, method, store or scale code: they turn dicts into files."""
+    bad = [f"{f}: {b}" for a, b, f in imports() if a == "report" and b in ("sim", "sampler", "eqrl", "data", "scale", "analysis")]
+    assert not bad, bad
+
+
+def test_the_query_loop_exists_once():
+    """Only sim/elastic_loop.py commits chunks (``.commit =``) and calls the scheduler per query in a loop over envs."""
+    hits = [str(f.relative_to(ROOT)) for f in ROOT.rglob("*.py") if ".commit = " in f.read_text() or "s.commit" in f.read_text()]
+    assert hits == ["sim/elastic_loop.py"], hits
+    users = sorted(str(f.relative_to(ROOT)) for f in ROOT.rglob("*.py") if "run_episodes(" in f.read_text())
+    assert users == ["sim/elastic_loop.py", "sim/evaluate.py", "viz/trajectory.py"], users
+
+
+def test_every_subpackage_is_listed_for_the_wheel():
+    import tomllib
+
+    listed = set(tomllib.loads((ROOT.parent / "pyproject.toml").read_text())["tool"]["setuptools"]["packages"])
+    found = {"eqrl_offline"} | {"eqrl_offline." + p.parent.relative_to(ROOT).as_posix().replace("/", ".")
+                                for p in ROOT.rglob("__init__.py") if p.parent != ROOT}
+    assert found <= listed, found - listed
