@@ -17,6 +17,7 @@ from .options import (
     EngineOpt,
     Episodes,
     Force,
+    RawUnits,
     ReportDir,
     SamplerDir,
     Workers,
@@ -46,6 +47,7 @@ def eval_cmd(
     address: Address = None,
     allow_partial: Annotated[bool, typer.Option("--allow-partial", help="evaluate adaptors whose training did not finish")] = False,
     force: Force = False,
+    raw_units: RawUnits = False,
 ) -> None:
     """Closed-loop MuJoCo evaluation: success, amortized NFE and time side by side."""
     from eqrl_offline.analysis.eval import seeds_note, write_eval_reports
@@ -64,7 +66,7 @@ def eval_cmd(
     check_out(out_dir, force)
     spec = EvalSpec(task, str(sampler), [parse_method(m) for m in method] + grid, episode_list(episodes, seed_list), sim=kind,
                     workers=workers, batch_envs=batch_envs, max_steps=max_steps, device=device, log_steps=not no_steps,
-                    allow_partial=allow_partial)
+                    allow_partial=allow_partial, raw_units=raw_units)
     engines = {Engine.local: evaluate_local, Engine.ray: eval_ray}
     with progress() as bar:
         job = bar.add_task("eval", total=len(spec.episodes) * len(spec.methods), info="")

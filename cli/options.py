@@ -52,6 +52,8 @@ ReportDir = Annotated[Path | None, typer.Option("--report-dir", help="also write
 Seed = Annotated[int, typer.Option("--seed", min=0, help="seeds every RNG of the run")]
 Episodes = Annotated[int, typer.Option("--episodes", min=1, help="a count of episodes")]
 Workers = Annotated[int, typer.Option("--workers", min=1, help="parallel worker processes on this machine")]
+RawUnits = Annotated[bool, typer.Option("--raw-units", help="a LeRobot policy folder without pre/post-processors takes and "
+                                        "returns dataset units as they are (else it is refused)")]
 
 
 def int_set(text: str | None, flag: str, min_value: int | None = None, allow_empty: bool = False) -> list[int]:

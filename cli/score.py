@@ -14,6 +14,7 @@ from .options import (
     Engine,
     EngineOpt,
     Force,
+    RawUnits,
     ReportDir,
     SamplerDir,
     Seed,
@@ -43,6 +44,7 @@ def score_cmd(
     num_gpus: Annotated[float, typer.Option("--num-gpus", min=0.0, help="ray: GPUs per actor")] = 0.0,
     device: DeviceOpt = "cpu",
     force: Force = False,
+    raw_units: RawUnits = False,
     report_dir: ReportDir = None,
     fidelity: Annotated[Path | None, typer.Option("--fidelity", help="base-schedule-<task>.json: also write "
                                                   "proxy-fidelity-<task>.md/.json into --report-dir")] = None,
@@ -66,14 +68,15 @@ def score_cmd(
     if engine is Engine.local:
         check_out(out_path, force)  # the ray engine resumes a matching folder, checked in score_ray
     st = Store(store)
-    smp = load_sampler(sampler, device=device)
+    smp = load_sampler(sampler, device=device, raw_units=raw_units)
     validate_inputs(st, smp, cfg)
     policy = latent_policy(cfg.latent, smp)
     if engine is Engine.ray:
         from eqrl_offline.scale.ray_engine import score_ray
 
         meta = score_ray(st, smp, out_path, cfg, str(store), str(sampler), address=address, workers=actors,
-                         num_cpus_per_actor=num_cpus, num_gpus_per_actor=num_gpus, device=device, force=force)
+                         num_cpus_per_actor=num_cpus, num_gpus_per_actor=num_gpus, device=device, force=force,
+                         raw_units=raw_units)
     else:
         with progress() as bar:
             job = bar.add_task("score", total=None, info="")

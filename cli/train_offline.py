@@ -8,7 +8,7 @@ from typing import Annotated
 import typer
 
 from .common import handles_errors, out, progress
-from .options import DeviceOpt, Force, SamplerDir, StoreArg
+from .options import DeviceOpt, Force, RawUnits, SamplerDir, StoreArg
 
 
 @handles_errors
@@ -25,6 +25,7 @@ def train_offline_cmd(
     resume: Annotated[bool, typer.Option("--resume", help="continue a run in --out exactly where it stopped")] = False,
     force: Force = False,
     device: DeviceOpt = "cpu",
+    raw_units: RawUnits = False,
 ) -> None:
     """Train the EQRL adaptor (or DSRL / an ablation) on the dataset-replay MDP."""
     import shutil
@@ -50,7 +51,7 @@ def train_offline_cmd(
     if not resume:
         check_out(out_dir, force, resume_hint=True)
     st = Store(store)
-    smp = load_sampler(sampler, device=device)
+    smp = load_sampler(sampler, device=device, raw_units=raw_units)
     if hasattr(smp, "cfg"):
         check_store_matches(smp.cfg, st, sampler)
     run = new_run(cfg, st, smp)

@@ -37,6 +37,7 @@ def trajectory_cmd(
     ee_slice: str = typer.Option(None, "--ee-slice", help="state dims of the end-effector position, e.g. 0:3"),
     spawn: bool = typer.Option(False, "--spawn", help="open the Rerun viewer (needs a display)"),
     force: bool = typer.Option(False, "--force", help="replace an existing --out file"),
+    raw_units: bool = typer.Option(False, "--raw-units", help="a LeRobot policy folder without processors takes dataset units"),
     serve: bool = typer.Option(False, "--serve", help="serve a web viewer on localhost"),
 ) -> None:
     """Write a Rerun recording of one episode's schedule: K, C, NFE, s(o), actions, 3D path, images."""
@@ -60,7 +61,7 @@ def trajectory_cmd(
     if (source / "summary.json").is_file():
         traces = traces_from_eval(source, episode, method or None)
     elif (source / "manifest.json").is_file():
-        traces = [trace_from_store(source, episode, adaptor, sampler)]
+        traces = [trace_from_store(source, episode, adaptor, sampler, raw_units=raw_units)]
     elif (source / "meta" / "info.json").is_file():
         traces = [traces_from_dataset(source, episode)]
     else:

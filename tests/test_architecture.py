@@ -93,3 +93,20 @@ def test_every_subpackage_is_listed_for_the_wheel():
     found = {"eqrl_offline"} | {"eqrl_offline." + p.parent.relative_to(ROOT).as_posix().replace("/", ".")
                                 for p in ROOT.rglob("__init__.py") if p.parent != ROOT}
     assert found <= listed, found - listed
+
+
+@pytest.mark.slow
+def test_the_wheel_holds_every_subpackage(tmp_path):
+    """A regular (non-editable) wheel: every subpackage of eqrl_offline and the CLI are in it."""
+    import subprocess
+    import sys
+    import zipfile
+
+    r = subprocess.run([sys.executable, "-m", "pip", "wheel", "--no-deps", "--no-build-isolation", "-q", "-w", str(tmp_path),
+                        str(ROOT.parent)], capture_output=True, text=True)
+    assert r.returncode == 0, r.stderr[-2000:]
+    (whl,) = tmp_path.glob("eqrl_offline-*.whl")
+    names = set(zipfile.ZipFile(whl).namelist())
+    want = {f"eqrl_offline/{p.relative_to(ROOT).as_posix()}" for p in ROOT.rglob("*.py")}
+    assert want <= names, sorted(want - names)[:5]
+    assert "eqrl_cli/main.py" in names and "eqrl_cli/options.py" in names

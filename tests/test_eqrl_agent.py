@@ -157,3 +157,41 @@ def test_same_seed_same_numbers_and_checkpoint_roundtrip(easy_hard_store, tmp_pa
     torch.testing.assert_close(agent.actor.mode_w(agent.norm_obs(torch.as_tensor(obs))),
                                a.agent.actor.mode_w(a.agent.norm_obs(torch.as_tensor(obs))))
     assert meta["sampler_id"] == "easy-hard" and b.step == 120
+
+
+@pytest.mark.parametrize("w_dim", [4, 20])
+def test_shared_update_gives_the_reference_losses_and_gradients_bitwise(w_dim):
+    """sac_update(shared=True) skips a repeated encoder pass and the critic's unused weight gradients; the losses,
+    the actor's gradients and every parameter after three updates are the reference's, to the bit."""
+    import copy
+
+    from eqrl_offline.eqrl.train import sac_update
+
+    cfg = small_cfg(num_qs=4, hidden=32)
+    torch.manual_seed(0)
+    a = EQRLAgent(cfg, 2, w_dim, np.zeros(2), np.ones(2))
+    ref = copy.deepcopy(a)
+    g = torch.Generator().manual_seed(3)
+    b = {"obs": torch.randn(64, 2, generator=g), "u": torch.rand(64, w_dim + 2, generator=g) * 2 - 1,
+         "reward": torch.randn(64, generator=g), "next_obs": torch.randn(64, 2, generator=g),
+         "length": torch.randint(1, 20, (64,), generator=g).float(), "done": (torch.rand(64, generator=g) < 0.1).float()}
+    torch.manual_seed(5)
+    la, _, _ = a.actor_loss(b, shared=True)
+    la.backward()
+    torch.manual_seed(5)
+    lr, _, _ = ref.actor_loss(b, shared=False)
+    lr.backward()
+    assert torch.equal(la, lr)
+    for (n, p), (_, q) in zip(a.actor.named_parameters(), ref.actor.named_parameters(), strict=True):
+        assert torch.equal(p.grad, q.grad), n
+    assert all(p.grad is None for p in a.critic.parameters())  # the work the shared update skips
+    assert all(p.grad is not None for p in ref.critic.parameters())
+    for step in range(3):
+        torch.manual_seed(10 + step)
+        ia = sac_update(a, b, shared=True)
+        torch.manual_seed(10 + step)
+        ir = sac_update(ref, b, shared=False)
+        assert ia == ir
+    for m in ("actor", "critic", "critic_targ"):
+        for (n, p), (_, q) in zip(getattr(a, m).named_parameters(), getattr(ref, m).named_parameters(), strict=True):
+            assert torch.equal(p, q), f"{m}.{n}"

@@ -103,7 +103,9 @@ def _tiny_diffusion(scheduler="DDIM"):
 def test_lerobot_diffusion_adapter_through_a_saved_folder(tmp_path):
     """A tiny DDIM DiffusionPolicy saved by LeRobot and loaded back as F(o, w, K)."""
     _tiny_diffusion().save_pretrained(tmp_path / "pol")
-    s = load_sampler(tmp_path / "pol")
+    with pytest.raises(EqrlError, match="has no policy_preprocessor.json / policy_postprocessor.json"):
+        load_sampler(tmp_path / "pol")
+    s = load_sampler(tmp_path / "pol", raw_units=True)
     assert (s.kind, s.horizon, s.action_dim, s.obs_dim, s.latent_shape) == ("diffusion", 8, 4, 9, (4,))
     rng = np.random.default_rng(0)
     obs = rng.normal(size=(3, 9)).astype(np.float32)

@@ -101,14 +101,14 @@ def proxy_hardness(scores: pl.DataFrame, k: int, c: int) -> pl.DataFrame:
         pl.col("mse").std().alias("proxy_hardness"), pl.col("mse").mean().alias("proxy_error")).sort("row")
 
 
-def offline_schedule_tables(store_path: Path, adaptor: Path, sampler_path: Path, scores_path: Path) -> dict:
+def offline_schedule_tables(store_path: Path, adaptor: Path, sampler_path: Path, scores_path: Path, raw_units: bool = False) -> dict:
     """The adaptor's schedule at every scored expert state, binned by q_std and by the proxy's own hardness."""
     from eqrl_offline.data.store import Store
     from eqrl_offline.eqrl.policy import load_adaptor_scheduler
     from eqrl_offline.sampler import load_sampler
 
     store = Store(store_path)
-    sampler = load_sampler(sampler_path)
+    sampler = load_sampler(sampler_path, raw_units=raw_units)
     sched = load_adaptor_scheduler(adaptor, sampler, name=Path(adaptor).name)
     cfg = sched.agent.cfg
     hard = proxy_hardness(read_scores(scores_path), cfg.k0, cfg.c0)
@@ -135,8 +135,9 @@ def write_schedule_report(eval_dir: Path, out_dir: Path) -> dict:
     return write_report(tables, queries, steps, summary, task_slug(summary["task"]), str(eval_dir), Path(out_dir))
 
 
-def write_offline_schedule_report(store_path: Path, adaptor: Path, sampler_path: Path, scores_path: Path, out_dir: Path) -> dict:
+def write_offline_schedule_report(store_path: Path, adaptor: Path, sampler_path: Path, scores_path: Path, out_dir: Path,
+                                  raw_units: bool = False) -> dict:
     """``schedule-offline-<store>-<adaptor>.md/.json``: the adaptor along the scored expert states."""
-    t = offline_schedule_tables(store_path, adaptor, sampler_path, scores_path)
+    t = offline_schedule_tables(store_path, adaptor, sampler_path, scores_path, raw_units)
     write_offline_report(t, f"{Path(store_path).name}-{Path(adaptor).name}", str(adaptor), str(store_path), Path(out_dir))
     return t

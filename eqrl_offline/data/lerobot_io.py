@@ -36,6 +36,7 @@ class LeRobotSource:
     meta_stats: dict = field(default_factory=dict)
     data_files: list[Path] = field(default_factory=list)
     meta_files: list[Path] = field(default_factory=list)
+    obs_parts: list[tuple[str, int]] = field(default_factory=list)  # the features laid side by side in an observation row
 
 
 def read_info(root: Path) -> dict:
@@ -143,14 +144,21 @@ def _as_matrix(table: pa.Table, key: str, dim: int, path: Path) -> np.ndarray:
     return values.reshape(len(col), dim)
 
 
-def read_frames(root: Path, info: dict, state_key: str, action_key: str) -> tuple[pa.Table, list[Path]]:
+ENV_STATE_KEY = "observation.environment_state"
+
+
+def read_frames(root: Path, info: dict, state_key: str, action_key: str,
+                env_key: str | None = None) -> tuple[pa.Table, list[Path]]:
     """Read every data file's needed columns into one table sorted by (episode_index, frame_index).
 
-    State and action are returned as float32 fixed-size-list columns named ``observation.state`` / ``action``.
+    State and action are returned as float32 fixed-size-list columns named ``observation.state`` / ``action``; with
+    ``env_key`` (``observation.environment_state``, object poses) the observation row is [state, environment state],
+    the layout the LeRobot adapters split again by the policy's own feature shapes.
     """
     version = info["codebase_version"]
     info_path = root / "meta" / "info.json"
     s_dim, _ = vector_feature(info, state_key, info_path)
+    e_dim = vector_feature(info, env_key, info_path)[0] if env_key else 0
     a_dim, _ = vector_feature(info, action_key, info_path)
     extras = scalar_features(info)
     files = list_data_files(root, version)
@@ -158,9 +166,11 @@ def read_frames(root: Path, info: dict, state_key: str, action_key: str) -> tupl
     for f in files:
         schema = _read_schema(f)
         present = set(schema.names)
-        cols = [*INDEX_COLUMNS, state_key, action_key] + [e for e in extras if e in present]
+        cols = [*INDEX_COLUMNS, state_key, action_key, *([env_key] if env_key else [])] + [e for e in extras if e in present]
         t = _read_parquet(f, cols, schema)
         state = _as_matrix(t, state_key, s_dim, f)
+        if env_key:
+            state = np.concatenate([state, _as_matrix(t, env_key, e_dim, f)], axis=1)
         action = _as_matrix(t, action_key, a_dim, f)
         for name, arr in (("state", state), ("action", action)):
             if not np.isfinite(arr).all():
@@ -316,12 +326,15 @@ def check_episodes(frames: pa.Table, episodes: list[dict], meta_path: Path, data
                                    "data/; the dataset is incomplete")
 
 
-def read_dataset(root: Path, state_key: str = "observation.state", action_key: str = "action") -> LeRobotSource:
-    """Read and validate a local LeRobot dataset root (v3.0 or v2.1)."""
+def read_dataset(root: Path, state_key: str = "observation.state", action_key: str = "action",
+                 env_state: bool = True) -> LeRobotSource:
+    """Read and validate a local LeRobot dataset root (v3.0 or v2.1); with ``env_state`` an
+    ``observation.environment_state`` feature, when the dataset has one, is appended to the observation row."""
     root = Path(root)
     info = read_info(root)
     version = info["codebase_version"]
-    frames, data_files = read_frames(root, info, state_key, action_key)
+    env_key = ENV_STATE_KEY if env_state and ENV_STATE_KEY in info["features"] and state_key != ENV_STATE_KEY else None
+    frames, data_files = read_frames(root, info, state_key, action_key, env_key)
     episodes, ep_files = read_episodes_meta(root, version)
     check_episodes(frames, episodes, ep_files[0], root / "data")
     tasks, task_files = read_tasks(root, version)
@@ -336,4 +349,6 @@ def read_dataset(root: Path, state_key: str = "observation.state", action_key: s
         meta_stats=stats,
         data_files=data_files,
         meta_files=[root / "meta" / "info.json", *ep_files, *task_files, *stat_files],
+        obs_parts=[(state_key, vector_feature(info, state_key, root)[0])]
+        + ([(env_key, vector_feature(info, env_key, root)[0])] if env_key else []),
     )

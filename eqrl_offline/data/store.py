@@ -98,6 +98,15 @@ def episodes_table(frames: pa.Table, meta: list[dict], tasks: dict[int, str]) ->
     return agg.with_columns(pl.col("from_row", "to_row", "length").cast(pl.Int64)).to_arrow()
 
 
+def _joined_stats(stats: dict, keys: list[str]) -> dict:
+    """The source's stats of an observation row laid out as ``keys`` side by side (empty if any part has none)."""
+    parts = [stats.get(k) for k in keys]
+    if not all(isinstance(p, dict) for p in parts):
+        return {}
+    common = [n for n in ("mean", "std", "min", "max") if all(n in p for p in parts)]
+    return {n: np.concatenate([np.atleast_1d(np.asarray(p[n], dtype=np.float64)) for p in parts]).tolist() for n in common}
+
+
 def ingest(
     source: Path,
     out: Path,
@@ -115,7 +124,8 @@ def ingest(
     state = np.asarray(frames.column("observation.state").combine_chunks().flatten()).reshape(frames.num_rows, -1)
     action = np.asarray(frames.column("action").combine_chunks().flatten()).reshape(frames.num_rows, -1)
     stats = {"observation.state": vector_stats(state.astype(np.float64)), "action": vector_stats(action.astype(np.float64))}
-    meta_stats = {"observation.state": src.meta_stats.get(state_key, {}), "action": src.meta_stats.get(action_key, {})}
+    meta_stats = {"observation.state": _joined_stats(src.meta_stats, [k for k, _ in src.obs_parts]),
+                  "action": src.meta_stats.get(action_key, {})}
     ep_table = episodes_table(frames, meta, src.tasks)
     manifest = {
         "format": STORE_FORMAT,
@@ -126,6 +136,7 @@ def ingest(
         "fps": float(src.info.get("fps", 0)),
         "robot_type": src.info.get("robot_type"),
         "state_key": state_key,
+        "obs_parts": [[k, d] for k, d in src.obs_parts],
         "action_key": action_key,
         "features": {
             "observation.state": {"dtype": "float32", "shape": [state.shape[1]], "names": src.info["features"][state_key].get("names")},

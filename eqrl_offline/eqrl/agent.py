@@ -51,9 +51,10 @@ class EQRLAgent:
         self.critic = CriticEnsemble(obs_dim, self.u_dim, cfg.hidden, cfg.num_qs)
         self.critic_targ = copy.deepcopy(self.critic).requires_grad_(False)
         self.log_alpha = torch.tensor(float(np.log(cfg.init_temperature)), requires_grad=True)
-        self.opt_actor = torch.optim.Adam(self.actor.parameters(), lr=cfg.lr_actor)
-        self.opt_critic = torch.optim.Adam(self.critic.parameters(), lr=cfg.lr_critic)
-        self.opt_alpha = torch.optim.Adam([self.log_alpha], lr=cfg.lr_temp)
+        # foreach: one multi-tensor Adam step per optimizer, bitwise the same numbers as the per-parameter loop
+        self.opt_actor = torch.optim.Adam(self.actor.parameters(), lr=cfg.lr_actor, foreach=True)
+        self.opt_critic = torch.optim.Adam(self.critic.parameters(), lr=cfg.lr_critic, foreach=True)
+        self.opt_alpha = torch.optim.Adam([self.log_alpha], lr=cfg.lr_temp, foreach=True)
         active = w_dim + int(cfg.elastic_k) + int(cfg.elastic_c)
         self.target_entropy = cfg.resolved_target_entropy(active)
         self.running = S.RunningStats(cfg.running_momentum)
@@ -64,17 +65,18 @@ class EQRLAgent:
     def norm_obs(self, obs: torch.Tensor) -> torch.Tensor:
         return (obs - self.obs_mean) / self.obs_std
 
-    def q_std(self, obs_n: torch.Tensor) -> torch.Tensor:
-        """q_std(o) = Std_i Q^(i)(o, [w_π(o), K̄0, C̄0]), the ensemble's disagreement at the base schedule."""
+    def q_std(self, obs_n: torch.Tensor, h: torch.Tensor | None = None) -> torch.Tensor:
+        """q_std(o) = Std_i Q^(i)(o, [w_π(o), K̄0, C̄0]), the ensemble's disagreement at the base schedule
+        (``h``: the actor's encoder features of ``obs_n`` when already computed)."""
         with torch.no_grad():
-            w = self.actor.mode_w(obs_n) / self.cfg.action_magnitude
+            w = self.actor.mode_w(obs_n, None if h is None else h.detach()) / self.cfg.action_magnitude
             b = obs_n.shape[0]
             u0 = torch.cat([w, self.k0_bar.expand(b, 1), self.c0_bar.expand(b, 1)], dim=-1)
             return self.critic(obs_n, u0).std(0)
 
-    def difficulty_batch(self, obs_n: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+    def difficulty_batch(self, obs_n: torch.Tensor, h: torch.Tensor | None = None) -> tuple[torch.Tensor, torch.Tensor]:
         """s(o) with batch statistics (during updates): d standardized within the batch, r_c its centered rank."""
-        q = self.q_std(obs_n)
+        q = self.q_std(obs_n, h)
         d = (q - q.mean()) / (q.std() + 1e-8) if q.numel() > 1 else torch.zeros_like(q)
         return S.signed_difficulty(d, self.cfg), q
 
@@ -90,9 +92,9 @@ class EQRLAgent:
 
     # ---- acting -------------------------------------------------------------------------------------
     def decide(self, obs_n: torch.Tensor, s: torch.Tensor, q: torch.Tensor, deterministic: bool = False,
-               deterministic_z: bool | None = None) -> Decision:
+               deterministic_z: bool | None = None, h: torch.Tensor | None = None) -> Decision:
         cfg = self.cfg
-        w, z_k, z_c, logp = self.actor(obs_n, deterministic, cfg.elastic_k, cfg.elastic_c, deterministic_z)
+        w, z_k, z_c, logp = self.actor(obs_n, deterministic, cfg.elastic_k, cfg.elastic_c, deterministic_z, h=h)
         k_hat, c_hat = S.continuous_schedule(s, z_k, z_c, cfg)
         k, c = S.execute(k_hat, c_hat, cfg)
         u = torch.cat([w / cfg.action_magnitude, S.normalize_k(k_hat, cfg)[:, None], S.normalize_c(c_hat, cfg)[:, None]], -1)
@@ -110,16 +112,19 @@ class EQRLAgent:
         return self.log_alpha.exp()
 
     # ---- learning -----------------------------------------------------------------------------------
-    def critic_loss(self, b: dict[str, torch.Tensor]) -> tuple[torch.Tensor, dict]:
+    def critic_loss(self, b: dict[str, torch.Tensor], shared: bool = True) -> tuple[torch.Tensor, dict]:
         """Mean-squared Bellman error of every member against the paper's macro-step target
 
             y = R + γ^L (1 − d) · (1/M) Σ_i Q_targ^(i)(o′, ũ′),   ũ′ ~ π(·|o′)
 
-        ``cfg.backup_entropy`` (default False, as in the paper) adds SAC's soft backup −α log π(ũ′|o′) to the target."""
+        ``cfg.backup_entropy`` (default False, as in the paper) adds SAC's soft backup −α log π(ũ′|o′) to the target.
+        ``shared`` runs the actor's encoder once for o′ (q_std and ũ′ read the same features); False recomputes it, as
+        the reference update does (the same numbers, more work)."""
         obs_n, next_n = self.norm_obs(b["obs"]), self.norm_obs(b["next_obs"])
         with torch.no_grad():
-            s_next, q_next = self.difficulty_batch(next_n)
-            nxt = self.decide(next_n, s_next, q_next)
+            h_next = self.actor.encode(next_n) if shared else None
+            s_next, q_next = self.difficulty_batch(next_n, h_next)
+            nxt = self.decide(next_n, s_next, q_next, h=h_next)
             q_targ = self.critic_targ(next_n, nxt.u).mean(0)
             if self.cfg.backup_entropy:
                 q_targ = q_targ - self.alpha * nxt.logp
@@ -128,12 +133,22 @@ class EQRLAgent:
         loss = ((q - y[None]) ** 2).mean(1).sum()
         return loss, {"critic_loss": float(loss.detach()), "q_mean": float(q.mean().detach()), "y_mean": float(y.mean())}
 
-    def actor_loss(self, b: dict[str, torch.Tensor]) -> tuple[torch.Tensor, torch.Tensor, dict]:
-        """L_sac = E[α log π − Q̄(o, ũ)] plus λ_align · L_align(a_alloc, s); returns log π for the α loss."""
+    def actor_loss(self, b: dict[str, torch.Tensor], shared: bool = True) -> tuple[torch.Tensor, torch.Tensor, dict]:
+        """L_sac = E[α log π − Q̄(o, ũ)] plus λ_align · L_align(a_alloc, s); returns log π for the α loss.
+
+        ``shared``: the actor's encoder runs once for o (q_std reads its features detached), and Q̄ is taken through the
+        critic's detached weights, so the backward pass computes no critic weight gradients (the critic optimizer
+        would discard them: it zeroes them before its own step). False is the reference: the same loss and actor
+        gradients, with the encoder run twice and the unused critic gradients computed."""
         obs_n = self.norm_obs(b["obs"])
-        s, q_std = self.difficulty_batch(obs_n)
-        d = self.decide(obs_n, s, q_std)
-        q_bar = self.critic(obs_n, d.u).mean(0)
+        h = self.actor.encode(obs_n) if shared else None
+        s, q_std = self.difficulty_batch(obs_n, h)
+        d = self.decide(obs_n, s, q_std, h=h)
+        if shared:
+            frozen = {k: v.detach() for k, v in self.critic.named_parameters()}
+            q_bar = torch.func.functional_call(self.critic, frozen, (obs_n, d.u)).mean(0)
+        else:
+            q_bar = self.critic(obs_n, d.u).mean(0)
         sac = (self.alpha.detach() * d.logp - q_bar).mean()
         loss = sac
         align = torch.zeros(())

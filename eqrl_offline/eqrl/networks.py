@@ -42,12 +42,17 @@ class Actor(nn.Module):
         self.k_head = nn.Linear(hidden, 2)
         self.c_head = nn.Linear(hidden, 2)
 
+    def encode(self, obs_n: torch.Tensor) -> torch.Tensor:
+        """The shared encoder's features h(o); every head reads them."""
+        return torch.nn.functional.silu(self.encoder(obs_n))
+
     def forward(self, obs_n: torch.Tensor, deterministic: bool = False, use_k: bool = True, use_c: bool = True,
-                deterministic_z: bool | None = None):
+                deterministic_z: bool | None = None, h: torch.Tensor | None = None):
         """Returns w, z^K, z^C (each (B, ·)) and log π(u|o) over the active heads.
 
-        ``deterministic`` takes the mode of w; ``deterministic_z`` (default: the same) that of z^K, z^C."""
-        h = torch.nn.functional.silu(self.encoder(obs_n))
+        ``deterministic`` takes the mode of w; ``deterministic_z`` (default: the same) that of z^K, z^C; ``h`` reuses
+        encoder features already computed for ``obs_n``."""
+        h = self.encode(obs_n) if h is None else h
         out, logps = [], []
         det_z = deterministic if deterministic_z is None else deterministic_z
         for head, active, det in ((self.w_head, True, deterministic), (self.k_head, use_k, det_z), (self.c_head, use_c, det_z)):
@@ -61,9 +66,9 @@ class Actor(nn.Module):
         logp = torch.stack(logps, 0).sum(0) - self.w_dim * math.log(self.magnitude)
         return w, out[1].squeeze(-1), out[2].squeeze(-1), logp
 
-    def mode_w(self, obs_n: torch.Tensor) -> torch.Tensor:
+    def mode_w(self, obs_n: torch.Tensor, h: torch.Tensor | None = None) -> torch.Tensor:
         """w_π(o) = mode(π_w(·|o)) = m·tanh(mean)."""
-        h = torch.nn.functional.silu(self.encoder(obs_n))
+        h = self.encode(obs_n) if h is None else h
         mean, _ = self.w_head(h).chunk(2, dim=-1)
         return torch.tanh(mean) * self.magnitude
 

@@ -23,6 +23,7 @@ from eqrl_offline.eqrl.config import EQRLConfig
 from eqrl_offline.eqrl.offline_mdp import EpisodeStats, OfflineMDP
 from eqrl_offline.eqrl.replay import Replay
 from eqrl_offline.eqrl.resume import save_run
+from eqrl_offline.errors import EqrlError
 
 
 @dataclass
@@ -50,7 +51,11 @@ class Run:
 
 
 def new_run(cfg: EQRLConfig, store: Store, sampler) -> Run:
-    """Seed every RNG from ``cfg.seed`` and build the agent, the replay and the MDP."""
+    """Seed every RNG from ``cfg.seed`` and build the agent, the replay and the MDP (a sampler whose observation or
+    action size is not the store's is refused first)."""
+    for what, mine, theirs in (("observation", sampler.obs_dim, store.state_dim), ("action", sampler.action_dim, store.action_dim)):
+        if mine != theirs:
+            raise EqrlError("--sampler", f"sampler {sampler.sampler_id} has {what} dim {mine}, store {store.path} has {theirs}")
     torch.manual_seed(cfg.seed)
     rng = np.random.default_rng(cfg.seed)
     st = store.stats("observation.state")
@@ -61,16 +66,19 @@ def new_run(cfg: EQRLConfig, store: Store, sampler) -> Run:
     return Run(cfg, store, sampler, agent, replay, mdp, rng)
 
 
-def sac_update(agent: EQRLAgent, b: dict[str, torch.Tensor]) -> dict:
-    """One SAC update of the critic ensemble, the actor, the temperature and the target critics (paper §3.4)."""
+def sac_update(agent: EQRLAgent, b: dict[str, torch.Tensor], shared: bool = True) -> dict:
+    """One SAC update of the critic ensemble, the actor, the temperature and the target critics (paper §3.4).
+
+    ``shared`` (default) shares the actor's encoder pass between q_std and the schedule and skips the critic weight
+    gradients of the actor loss; ``shared=False`` is the reference update (the same numbers; ``make bench`` times both)."""
     # critic: L = Σ_i mean (Q^(i)(o, ũ) − y)²,  y = R + γ^L (1 − d) · (1/M) Σ_i Q_targ^(i)(o′, ũ′),  ũ′ ~ π(·|o′)
     #         (cfg.backup_entropy False, the paper's target: no −α log π(ũ′|o′) in y; see EQRLAgent.critic_loss)
-    critic_loss, info = agent.critic_loss(b)
+    critic_loss, info = agent.critic_loss(b, shared)
     agent.opt_critic.zero_grad(set_to_none=True)
     critic_loss.backward()
     agent.opt_critic.step()
     # actor: L = E[α log π(u|o) − Q̄(o, ũ)] + λ_align · L_align(a_alloc, s),  a_alloc = K̄01 − C̄01
-    actor_loss, logp, actor_info = agent.actor_loss(b)
+    actor_loss, logp, actor_info = agent.actor_loss(b, shared)
     agent.opt_actor.zero_grad(set_to_none=True)
     actor_loss.backward()
     agent.opt_actor.step()

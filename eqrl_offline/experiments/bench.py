@@ -153,8 +153,18 @@ def bench_train(quick: bool, out_dir: Path) -> None:
     loop.critic_targ = copy.deepcopy(loop.critic).requires_grad_(False)
     loop.opt_critic = torch.optim.Adam(loop.critic.parameters(), lr=cfg.lr_critic)
     v, lp = rate(vec, steps), rate(loop, steps)
+    from eqrl_offline.experiments.train_bench import measure
+
+    lat = {latent: measure(latent, quick) for latent in ("full", "tiled")}
+    full = lat["full"]
     doc = {"steps_per_s": v, "loop_steps_per_s": lp, "ratio": v / lp, "projected_hours_500k": 500_000 / v / 3600,
-           "batch": 256, "num_qs": 10, "threads": torch.get_num_threads(), "w_dim": w_dim}
+           "batch": 256, "num_qs": 10, "threads": torch.get_num_threads(), "w_dim": w_dim,
+           **{k: full[k] for k in ("gflop_per_update", "update_gflop_per_s", "bmm_gflop_per_s", "fraction_of_bmm",
+                                   "speedup_vs_reference")}, "latents": lat}
+    rows = [f"| {name} ({m['w_dim']}) | {m['updates_per_s']:.1f} | {m['reference_updates_per_s']:.1f} | "
+            f"**{m['speedup_vs_reference']:.2f}x** | {m['gflop_per_update']:.2f} ({m['reference_gflop_per_update']:.2f}) | "
+            f"{m['update_gflop_per_s']:.0f} | {m['bmm_gflop_per_s']:.0f} | {m['fraction_of_bmm']:.2f} |" for name, m in lat.items()]
+    parts = ", ".join(f"{k} {100 * f:.0f} %" for k, f in sorted(full["breakdown"].items(), key=lambda kv: -kv[1]))
     _write(out_dir, "train-bench", doc, ["# Train-offline update throughput", "",
                                 f"One SAC update (critic, actor with alignment loss, temperature, Polyak) at batch 256, "
                                 f"M = 10, w of width {w_dim}, {doc['threads']} CPU threads, measured in one run.", "",
@@ -162,7 +172,16 @@ def bench_train(quick: bool, out_dir: Path) -> None:
                                 f"| vectorized (stacked weights, batched matmul) | {v:.1f} |",
                                 f"| loop of 10 modules | {lp:.1f} |", "",
                                 f"Ratio **{v / lp:.2f}x**; 500k steps (the paper's budget) would take "
-                                f"**{doc['projected_hours_500k']:.1f} h** here (collection excluded)."])
+                                f"**{doc['projected_hours_500k']:.1f} h** here (collection excluded).", "",
+                                "## Against its limit (paper-table settings: batch 256, M = 10, hidden 128, "
+                                f"{doc['threads']} threads)", "",
+                                "The current update shares the actor's encoder pass between q_std and the schedule and "
+                                "takes Q̄ in the actor loss through the critic's detached weights (no critic weight "
+                                "gradients that the optimizer would discard); the reference recomputes and computes "
+                                "them. Bitwise the same numbers (tests/test_eqrl_agent.py); timed interleaved in one run.", "",
+                                "| latent (w dim) | updates/s | reference updates/s | speed-up | GFLOP/update (reference) | "
+                                "update GFLOP/s | bmm GFLOP/s (critic shapes) | fraction of bmm |", "|---|---|---|---|---|---|---|---|",
+                                *rows, "", f"Where the full-latent update's time goes (torch.profiler, self CPU time): {parts}."])
 
 
 def bench_eval(quick: bool, out_dir: Path) -> None:

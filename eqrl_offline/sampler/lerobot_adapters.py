@@ -42,7 +42,7 @@ class LeRobotChunkSampler(FrozenSampler):
     def __init__(self, policy, state_key: str = "observation.state", latent: str = "tiled",
                  extra_inputs: Callable[[torch.Tensor], dict] | None = None,
                  postprocess: Callable[[torch.Tensor], torch.Tensor] | None = None, device: str = "cpu",
-                 sampler_id: str = ""):
+                 sampler_id: str = "", preprocessor=None, postprocessor=None):
         super().__init__()
         self.kind = policy_kind(policy)
         cfg = policy.config
@@ -57,6 +57,7 @@ class LeRobotChunkSampler(FrozenSampler):
         self.latent = latent
         self.extra_inputs = extra_inputs
         self.postprocess = postprocess
+        self.preprocessor, self.postprocessor = preprocessor, postprocessor  # LeRobot's own pipelines (normalization)
         self.action_dim = int(cfg.output_features["action"].shape[0])
         self.state_dim = int(cfg.input_features[state_key].shape[0])
         env = cfg.input_features.get(ENV_KEY)
@@ -76,9 +77,13 @@ class LeRobotChunkSampler(FrozenSampler):
         return tile_latent(w, self.noise_len).contiguous() if self.latent == "tiled" else w
 
     def _batch(self, obs: torch.Tensor) -> dict:
+        """The policy's inputs for a batch of observation rows [state, environment state], through its preprocessor
+        (LeRobot's normalization) when it has one, so the policy sees what it saw in training."""
         parts = {self.state_key: obs[:, : self.state_dim]}
         if self.env_dim:
             parts[ENV_KEY] = obs[:, self.state_dim:]
+        if self.preprocessor is not None:
+            parts = {k: v for k, v in self.preprocessor(parts).items() if k in parts}
         if self.kind == "diffusion":
             n = int(self.policy.config.n_obs_steps)
             batch = {k: v[:, None].expand(-1, n, -1) for k, v in parts.items()}
@@ -101,22 +106,45 @@ class LeRobotChunkSampler(FrozenSampler):
             self.policy.reset()  # empty the select_action queues: predict from this batch alone
             out = self.policy.predict_action_chunk(batch, noise=noise)
         out = out[:, : self.horizon, : self.action_dim]
+        if self.postprocessor is not None:  # back to dataset units (LeRobot's unnormalizer)
+            out = self.postprocessor(out)
         return self.postprocess(out) if self.postprocess is not None else out
 
 
-def load_lerobot_sampler(path: Path, device: str = "cpu", latent: str = "tiled") -> LeRobotChunkSampler:
-    """Load a LeRobot policy saved with ``save_pretrained`` from a local folder (no hub access)."""
+PROCESSOR_FILES = ("policy_preprocessor.json", "policy_postprocessor.json")
+
+
+def load_lerobot_sampler(path: Path, device: str = "cpu", latent: str = "tiled", raw_units: bool = False) -> LeRobotChunkSampler:
+    """Load a LeRobot policy saved with ``save_pretrained`` (a ``pretrained_model/`` folder of ``lerobot-train``) from a
+    local folder, no hub access, with its pre- and post-processor pipelines (LeRobot's own loader): inputs and outputs
+    are then in dataset units. A folder without them is refused unless ``raw_units`` says the policy takes and returns
+    dataset units as they are."""
     path = Path(path)
     if not (path / "config.json").is_file():
         raise EqrlError(path, "not a sampler checkpoint: config.json is missing")
+    has_processors = all((path / f).is_file() for f in PROCESSOR_FILES)
+    if not has_processors and not raw_units:
+        raise EqrlError(path, "has no policy_preprocessor.json / policy_postprocessor.json (LeRobot >= 0.4 keeps the "
+                              "normalization there); pass --raw-units if the policy takes and returns dataset units as they are")
     try:
         from lerobot.configs.policies import PreTrainedConfig
-        from lerobot.policies.factory import get_policy_class
+        from lerobot.policies.factory import get_policy_class, make_pre_post_processors
 
         cfg = PreTrainedConfig.from_pretrained(path, local_files_only=True)
+        cfg.device = device
         policy = get_policy_class(cfg.type).from_pretrained(path, config=cfg, local_files_only=True)
+        pre = post = None
+        if has_processors:
+            over = {"device_processor": {"device": device}}
+            pre, post = make_pre_post_processors(cfg, pretrained_path=str(path), preprocessor_overrides=over,
+                                                 postprocessor_overrides=over)
     except EqrlError:
         raise
     except Exception as e:  # noqa: BLE001 - LeRobot raises many types for an unusable folder
         raise EqrlError(path, f"could not load a LeRobot policy ({type(e).__name__}: {str(e).splitlines()[0][:160]})") from None
-    return LeRobotChunkSampler(policy, latent=latent, device=device, sampler_id=f"lerobot-{cfg.type}:{path.name}")
+    import hashlib
+
+    digest = hashlib.sha256((path / "model.safetensors").read_bytes()).hexdigest()[:16] if (path / "model.safetensors").is_file() else path.name
+    units = "" if has_processors else "+raw"
+    return LeRobotChunkSampler(policy, latent=latent, device=device, sampler_id=f"lerobot-{cfg.type}:{digest}{units}",
+                               preprocessor=pre, postprocessor=post)

@@ -49,7 +49,8 @@ def shard_rows(rows: np.ndarray, per_block: int, blocks_per_shard: int) -> list[
 class ScoreActor:
     """Loads the store and sampler once; scores one shard per call and writes its part file atomically."""
 
-    def __init__(self, store: str, sampler: str, cfg: dict, out_dir: str, device: str = "cpu", threads: int = 1):
+    def __init__(self, store: str, sampler: str, cfg: dict, out_dir: str, device: str = "cpu", threads: int = 1,
+                 raw_units: bool = False):
         import torch
 
         from eqrl_offline.data.store import Store
@@ -59,7 +60,7 @@ class ScoreActor:
 
         torch.set_num_threads(threads)
         self.store = Store(store)
-        self.sampler = load_sampler(sampler, device=device)
+        self.sampler = load_sampler(sampler, device=device, raw_units=raw_units)
         self.cfg = ScoreConfig(**cfg)
         self.out_dir = Path(out_dir)
         self.latents = LatentSource(self.cfg.latent, self.sampler, self.cfg.seed, self.store.states(),
@@ -138,7 +139,7 @@ def prepare_out(out: Path, identity: dict, force: bool) -> None:
 
 def score_ray(store, sampler, out: Path, cfg, store_path: str, sampler_path: str, address: str | None = None,
               workers: int = 2, num_cpus_per_actor: float = 1.0, num_gpus_per_actor: float = 0.0,
-              blocks_per_shard: int = 2, device: str = "cpu", force: bool = False) -> dict:
+              blocks_per_shard: int = 2, device: str = "cpu", force: bool = False, raw_units: bool = False) -> dict:
     """Score with Ray Data; ``out`` becomes a folder of part files (identical rows to the local engine)."""
     import ray
 
@@ -159,7 +160,7 @@ def score_ray(store, sampler, out: Path, cfg, store_path: str, sampler_path: str
         res = ds.map_batches(
             ScoreActor, batch_size=1, concurrency=workers, num_cpus=num_cpus_per_actor, num_gpus=num_gpus_per_actor,
             fn_constructor_kwargs={"store": store_path, "sampler": sampler_path, "cfg": asdict(cfg), "out_dir": str(out),
-                                   "device": device},
+                                   "device": device, "raw_units": raw_units},
             max_restarts=3, max_task_retries=3, runtime_env={"env_vars": env} if env else None,
         ).take_all()
         done = {int(r["shard"]) for r in res}

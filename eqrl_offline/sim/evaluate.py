@@ -41,6 +41,7 @@ class EvalSpec:
     device: str = "cpu"
     log_steps: bool = True
     allow_partial: bool = False
+    raw_units: bool = False
 
     @property
     def waves(self) -> list[list[Episode]]:
@@ -120,7 +121,7 @@ def prepare(spec: EvalSpec) -> tuple[EvalSpec, dict]:
         raise EqrlError("--method", "no method given; pass --method base (repeatable) or --fixed-grid")
     profile = sim_profile(spec.sim, spec.task)
     spec = replace(spec, max_steps=min(spec.max_steps, profile.max_steps))
-    sampler = load_sampler(spec.sampler_dir, device=spec.device)
+    sampler = load_sampler(spec.sampler_dir, device=spec.device, raw_units=spec.raw_units)
     for what, mine, env in (("action", sampler.action_dim, profile.action_dim), ("state", sampler.obs_dim, profile.obs_dim)):
         if env is not None and mine != env:
             raise EqrlError("--sampler", f"{spec.sampler_dir}: sampler {sampler.sampler_id} has {what} dim {mine}; "
@@ -142,7 +143,7 @@ def run_job(job: EvalJob, on_done: OnDone | None = None) -> dict[str, list[Episo
 
     spec = job.spec
     torch.set_num_threads(job.torch_threads)
-    sampler = load_sampler(spec.sampler_dir, device=spec.device)
+    sampler = load_sampler(spec.sampler_dir, device=spec.device, raw_units=spec.raw_units)
     a, b = job.latency
     profile = sim_profile(spec.sim, spec.task)
     out: dict[str, list[EpisodeResult]] = {}

@@ -156,7 +156,7 @@ def traces_from_eval(path: Path, episode: int, methods: list[str] | None) -> lis
 
 
 def trace_from_store(store_path: Path, episode: int, adaptor: Path | None, sampler_path: Path | None,
-                     source_name: str | None = None) -> Trace:
+                     source_name: str | None = None, raw_units: bool = False) -> Trace:
     """The adaptor's choices along an expert episode (no sim): the elastic loop on an env that replays the expert's
     states (``sim.elastic_loop.ExpertReplayEnv``), querying at t_j and jumping by L."""
     from eqrl_offline.data.store import Store
@@ -178,7 +178,7 @@ def trace_from_store(store_path: Path, episode: int, adaptor: Path | None, sampl
     from eqrl_offline.sampler import load_sampler
     from eqrl_offline.sim.elastic_loop import ExpertReplayEnv, run_episodes
 
-    sampler = load_sampler(sampler_path)
+    sampler = load_sampler(sampler_path, raw_units=raw_units)
     sched = load_adaptor_scheduler(adaptor, sampler, name=Path(adaptor).name)
     (res,) = run_episodes(lambda: ExpertReplayEnv(states), lambda env, seed: env.reset(), sampler, sched,
                           [[(episode, episode)]], max_steps=len(states))

@@ -1,0 +1,111 @@
+"""The SAC update against its limit (``make bench`` → ``reports/train-bench.md/.json``), measured in one run.
+
+For the full (w ∈ R^{H×A}, 200 wide) and the tiled latent (w ∈ R^A) at the paper table's settings (batch 256, M = 10,
+hidden 128): FLOP per update (``torch.utils.flop_counter.FlopCounterMode``), update rate and FLOP/s, the FLOP/s of a
+``torch.bmm`` with the critic's own shapes (the matmul ceiling here), their ratio, and a ``torch.profiler`` breakdown of
+the rest. The reference update (``sac_update(shared=False)``: the encoder run twice, the critic's weight gradients of
+the actor loss computed and discarded) is timed interleaved with the current one, on the same agent state, so
+``speedup_vs_reference`` is a ratio from one run; both give bitwise the same numbers (``tests/test_eqrl_agent.py``).
+"""
+
+from __future__ import annotations
+
+import copy
+import statistics
+import time
+
+import numpy as np
+import torch
+
+OBS_DIM = 39
+
+
+def make_agent(w_dim: int):
+    from eqrl_offline.eqrl.agent import EQRLAgent
+    from eqrl_offline.eqrl.config import build_config
+
+    cfg = build_config("metaworld", overrides=["num_qs=10", "batch=256"])
+    torch.manual_seed(0)
+    return cfg, EQRLAgent(cfg, OBS_DIM, w_dim, np.zeros(OBS_DIM), np.ones(OBS_DIM))
+
+
+def fixed_batch(w_dim: int, n: int = 256) -> dict[str, torch.Tensor]:
+    g = torch.Generator().manual_seed(1)
+    return {"obs": torch.randn(n, OBS_DIM, generator=g), "u": torch.rand(n, w_dim + 2, generator=g) * 2 - 1,
+            "reward": torch.randn(n, generator=g), "next_obs": torch.randn(n, OBS_DIM, generator=g),
+            "length": torch.full((n,), 20.0), "done": torch.zeros(n)}
+
+
+def update_gflop(agent, b, shared: bool) -> float:
+    from torch.utils.flop_counter import FlopCounterMode
+
+    from eqrl_offline.eqrl.train import sac_update
+
+    a = copy.deepcopy(agent)
+    with FlopCounterMode(display=False) as fc:
+        sac_update(a, b, shared=shared)
+    return fc.get_total_flops() / 1e9
+
+
+def bmm_gflop_per_s(members: int, n: int, d_in: int, hidden: int, seconds: float) -> float:
+    """FLOP/s of one batched matmul with the critic's first-layer shapes: (M, B, d_in) @ (M, d_in, hidden)."""
+    x, w = torch.randn(members, n, d_in), torch.randn(members, d_in, hidden)
+    torch.bmm(x, w)
+    k, t0 = 0, time.perf_counter()
+    while time.perf_counter() - t0 < seconds:
+        torch.bmm(x, w)
+        k += 1
+    return 2 * members * n * d_in * hidden * k / (time.perf_counter() - t0) / 1e9
+
+
+def rates(agent, b, steps: int, rounds: int) -> dict[bool, float]:
+    """Updates/s of the current (shared) and the reference update, interleaved over ``rounds``; medians."""
+    from eqrl_offline.eqrl.train import sac_update
+
+    out: dict[bool, list[float]] = {True: [], False: []}
+    sac_update(agent, b)
+    for _ in range(rounds):
+        for shared in (False, True):
+            t0 = time.perf_counter()
+            for _ in range(steps):
+                sac_update(agent, b, shared=shared)
+            out[shared].append(steps / (time.perf_counter() - t0))
+    return {k: statistics.median(v) for k, v in out.items()}
+
+
+def breakdown(agent, b, steps: int) -> dict[str, float]:
+    """Share of the update's wall time per kind of work (torch.profiler self CPU time; the rest is Python)."""
+    from torch.profiler import ProfilerActivity, profile
+
+    from eqrl_offline.eqrl.train import sac_update
+
+    kinds = {"matmul": ("mm", "bmm", "addmm", "baddbmm", "matmul", "linear"), "layer_norm": ("layer_norm",),
+             "activations": ("silu", "tanh", "softplus", "exp", "log", "clamp"), "adam": ("_foreach", "adam", "lerp", "addcdiv"),
+             "reductions": ("sum", "mean", "std", "var", "sort", "argsort")}
+    t0 = time.perf_counter()
+    with profile(activities=[ProfilerActivity.CPU]) as prof:
+        for _ in range(steps):
+            sac_update(agent, b)
+    wall_us = (time.perf_counter() - t0) * 1e6
+    acc = dict.fromkeys(kinds, 0.0) | {"other ops": 0.0}
+    for ev in prof.key_averages():
+        name = ev.key.lower().removeprefix("aten::")
+        if ev.key.startswith("aten::") is False:
+            continue
+        kind = next((k for k, pats in kinds.items() if any(name == p or name.startswith(p) for p in pats)), "other ops")
+        acc[kind] += ev.self_cpu_time_total
+    acc["python and dispatch"] = max(wall_us - sum(acc.values()), 0.0)
+    return {k: v / wall_us for k, v in acc.items()}
+
+
+def measure(latent: str, quick: bool) -> dict:
+    w_dim = {"full": 200, "tiled": 4}[latent]
+    cfg, agent = make_agent(w_dim)
+    b = fixed_batch(w_dim)
+    r = rates(agent, b, steps=5 if quick else 15, rounds=2 if quick else 4)
+    flop, flop_ref = update_gflop(agent, b, True), update_gflop(agent, b, False)
+    bmm = bmm_gflop_per_s(cfg.num_qs, cfg.batch, OBS_DIM + w_dim + 2, cfg.hidden, 0.5 if quick else 2.0)
+    return {"w_dim": w_dim, "updates_per_s": r[True], "reference_updates_per_s": r[False],
+            "speedup_vs_reference": r[True] / r[False], "gflop_per_update": flop, "reference_gflop_per_update": flop_ref,
+            "update_gflop_per_s": flop * r[True], "bmm_gflop_per_s": bmm, "fraction_of_bmm": flop * r[True] / bmm,
+            "breakdown": breakdown(agent, b, 3 if quick else 8)}
