@@ -110,7 +110,7 @@ def _read_parquet(path: Path, columns: list[str], schema: pa.Schema | None = Non
     if missing:
         raise EqrlError(path, f"column(s) {', '.join(missing)} missing; columns are: {', '.join(schema.names)}")
     try:
-        return pq.read_table(path, columns=columns)
+        return pq.read_table(path, columns=columns, use_threads=False)  # row groups are per episode: threads cost more
     except (pa.ArrowInvalid, OSError) as e:
         raise EqrlError(path, f"corrupt or truncated parquet file ({_short(e)})") from None
 

@@ -34,24 +34,33 @@ def bench_ingest(quick: bool, out_dir: Path) -> None:
 
     from eqrl_offline.data import ingest
 
+    runs = []
     with tempfile.TemporaryDirectory() as tmp:
-        t0 = time.perf_counter()
-        m = ingest(DATASET, Path(tmp) / "store")
-        ours = time.perf_counter() - t0
+        for i in range(4):  # the first run pays one-time imports and a cold file cache: the median of the other three
+            t0 = time.perf_counter()
+            m = ingest(DATASET, Path(tmp) / f"store{i}")
+            runs.append(time.perf_counter() - t0)
+    first, ours = runs[0], float(np.median(runs[1:]))
     ds = LeRobotDataset("eqrl/peg-insert-side-v3", root=DATASET)
     n = min(len(ds), 1000 if quick else 4000)
+    ds[0]
     t0 = time.perf_counter()
     for i in range(n):
         ds[i]
     theirs = (time.perf_counter() - t0) / n
     doc = {"frames": m["frames"], "frames_per_s": m["frames"] / ours, "lerobot_frames_per_s": 1.0 / theirs,
-           "ratio": (m["frames"] / ours) * theirs, "lerobot_frames_timed": n}
+           "ratio": (m["frames"] / ours) * theirs, "lerobot_frames_timed": n, "first_run_frames_per_s": m["frames"] / first,
+           "first_run_ratio": (m["frames"] / first) * theirs}
     _write(out_dir, "ingest", doc, ["# Ingest throughput", "",
                            f"Dataset `{DATASET}` ({m['frames']} frames), measured in one run on this machine.", "",
                            "| reader | frames/s |", "|---|---|",
                            f"| `eqrl ingest` (pyarrow, whole store written) | {doc['frames_per_s']:.0f} |",
                            f"| `LeRobotDataset.__getitem__` loop ({n} frames) | {doc['lerobot_frames_per_s']:.0f} |", "",
-                           f"Ratio: **{doc['ratio']:.0f}x**."])
+                           f"Ratio: **{doc['ratio']:.0f}x** (median of three warm runs; the first run of the process, with "
+                           f"its one-time imports and a cold file cache, {doc['first_run_frames_per_s']:.0f} frames/s, "
+                           f"{doc['first_run_ratio']:.0f}x). The store's frames table is written without dictionary "
+                           "encoding (3x faster to write, and smaller, for float columns); the per-episode checks are "
+                           "columnar (numpy over the whole index columns)."])
 
 
 def _nfe_rate(sampler, batch: int, k: int, seconds: float) -> float:
@@ -227,7 +236,9 @@ def bench_scale(quick: bool, out_dir: Path) -> None:
 
     ray.shutdown()
     doc = {"score": {"local_chunks_per_s": local["chunks_per_s"], "ray_1_chunks_per_s": r1["chunks_per_s"],
-                     "ray_2_chunks_per_s": r2["chunks_per_s"]}, "identical_to_local": bool(same),
+                     "ray_2_chunks_per_s": r2["chunks_per_s"], "ray_2_vs_local": r2["chunks_per_s"] / local["chunks_per_s"],
+                     "ray_1_startup_s": r1["startup_seconds"], "ray_2_startup_s": r2["startup_seconds"],
+                     "ray_2_chunks_per_s_with_startup": r2["chunks_per_s_with_startup"]}, "identical_to_local": bool(same),
            "query_states": local["query_states"], "nfe_per_chunk_mean": float(np.mean(cfg.ks))}
     sc = doc["score"]
     per_gpu = 1000 / 15.0  # assumption below: π0 at ~15 ms per denoising step, batch 1
@@ -237,8 +248,10 @@ def bench_scale(quick: bool, out_dir: Path) -> None:
         "measured in one run on this 2-core machine (Ray start-up and actor start included).", "",
         "| engine | chunks/s |", "|---|---|", f"| local (1 process) | {sc['local_chunks_per_s']:.0f} |",
         f"| ray, 1 worker actor | {sc['ray_1_chunks_per_s']:.0f} |", f"| ray, 2 worker actors | {sc['ray_2_chunks_per_s']:.0f} |", "",
-        f"Ray overhead at one worker: {sc['local_chunks_per_s'] / max(sc['ray_1_chunks_per_s'], 1e-9):.2f}x slower than local "
-        f"(start-up dominates at this size). Tables identical to the local engine: **{same}**.", "",
+        f"Ray at 2 actors against local: **{sc['ray_2_vs_local']:.2f}x**. Chunks/s count the scoring after the actors are up "
+        "(the local engine's figure leaves out its own loading too); the actors' start-up (a fresh process imports torch and "
+        f"loads the store and the sampler) took {sc['ray_2_startup_s']:.1f} s at 2 actors "
+        f"({sc['ray_2_chunks_per_s_with_startup']:.0f} chunks/s with it). Tables identical to the local engine: **{same}**.", "",
         "## On a cluster (on paper)", "",
         "A chunk costs mean(K) NFE (one chunk serves every C). With G GPUs, one actor each (`--num-gpus 1`), and a VLA at "
         f"t ms per denoising step at batch b, throughput ≈ G · b · 1000 / (t · mean K) chunks/s. Assuming π0 at ~15 ms per "

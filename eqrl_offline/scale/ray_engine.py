@@ -1,8 +1,9 @@
 """Ray engines for ``eqrl score`` and ``eqrl eval --sim`` (``--engine ray``, ``--address`` for a cluster).
 
 Score: the query states are cut into shards of whole sampler blocks (the same blocks the local engine
-uses, so every sampler call sees the same batch and the numbers are identical). Shards feed Ray Data
-``map_batches`` with a stateful actor class, so the store and the sampler load once per worker. Each shard
+uses, so every sampler call sees the same batch and the numbers are identical). Shards go to a pool of stateful
+actors (``ray.util.ActorPool``), so the store and the sampler load once per worker; the actors' start-up is timed
+apart from the scoring (``startup_seconds``), as the local engine's chunks/s leaves out its own loading. Each shard
 is written as ``<out>/part-XXXXX.parquet`` through a temporary sibling and a rename; a re-run skips the
 parts that exist, and a failed or killed worker's shard is retried by Ray (``max_restarts`` /
 ``max_task_retries``) and rewritten whole, so the table ends complete and duplicate-free.
@@ -68,6 +69,14 @@ class ScoreActor:
         discrete = set(self.cfg.discrete_dims)
         self.discrete = np.asarray(sorted(discrete), dtype=np.int64)
         self.continuous = np.asarray([d for d in range(self.store.action_dim) if d not in discrete], dtype=np.int64)
+
+    def ready(self) -> bool:
+        return True
+
+    def score_shard(self, shard: int, rows: list[int]) -> tuple[int, int]:
+        """Score one shard (whole sampler blocks) into ``part-XXXXX.parquet``; returns (shard, rows written)."""
+        out = self({"shard": [shard], "rows": [rows]})
+        return int(out["shard"][0]), int(out["rows"][0])
 
     def __call__(self, batch: dict) -> dict:
         from eqrl_offline.proxy.score import _to_table, score_block
@@ -140,7 +149,7 @@ def prepare_out(out: Path, identity: dict, force: bool) -> None:
 def score_ray(store, sampler, out: Path, cfg, store_path: str, sampler_path: str, address: str | None = None,
               workers: int = 2, num_cpus_per_actor: float = 1.0, num_gpus_per_actor: float = 0.0,
               blocks_per_shard: int = 2, device: str = "cpu", force: bool = False, raw_units: bool = False) -> dict:
-    """Score with Ray Data; ``out`` becomes a folder of part files (identical rows to the local engine)."""
+    """Score on a pool of Ray actors; ``out`` becomes a folder of part files (identical rows to the local engine)."""
     import ray
 
     from eqrl_offline.proxy.score import METRIC_DOC, meta_path, query_rows, validate_inputs
@@ -153,26 +162,37 @@ def score_ray(store, sampler, out: Path, cfg, store_path: str, sampler_path: str
     shards = shard_rows(rows, per_block, blocks_per_shard)
     todo = [{"shard": i, "rows": r} for i, r in enumerate(shards) if not (out / f"part-{i:05d}.parquet").exists()]
     init_ray(address, num_cpus=workers)
-    t0 = time.perf_counter()
+    t_start = time.perf_counter()
+    startup = 0.0
     if todo:
+        from ray.util import ActorPool
+
         env = {FAULT_ENV: os.environ[FAULT_ENV]} if FAULT_ENV in os.environ else {}
-        ds = ray.data.from_items(todo, override_num_blocks=len(todo))
-        res = ds.map_batches(
-            ScoreActor, batch_size=1, concurrency=workers, num_cpus=num_cpus_per_actor, num_gpus=num_gpus_per_actor,
-            fn_constructor_kwargs={"store": store_path, "sampler": sampler_path, "cfg": asdict(cfg), "out_dir": str(out),
-                                   "device": device, "raw_units": raw_units},
-            max_restarts=3, max_task_retries=3, runtime_env={"env_vars": env} if env else None,
-        ).take_all()
-        done = {int(r["shard"]) for r in res}
+        remote = ray.remote(ScoreActor).options(num_cpus=num_cpus_per_actor, num_gpus=num_gpus_per_actor, max_restarts=3,
+                                                max_task_retries=3, runtime_env={"env_vars": env} if env else None)
+        kwargs = {"store": store_path, "sampler": sampler_path, "cfg": asdict(cfg), "out_dir": str(out), "device": device,
+                  "raw_units": raw_units}
+        actors = [remote.remote(**kwargs) for _ in range(min(workers, len(todo)))]
+        ray.get([a.ready.remote() for a in actors])  # start-up (imports, store and sampler load) timed apart
+        startup = time.perf_counter() - t_start
+        t0 = time.perf_counter()
+        pool = ActorPool(actors)
+        done = {shard for shard, _ in pool.map_unordered(lambda a, t: a.score_shard.remote(t["shard"], t["rows"]), todo)}
+        seconds = time.perf_counter() - t0
+        for a in actors:
+            ray.kill(a)
         missing = {t["shard"] for t in todo} - done
         if missing:
             raise EqrlError(out, f"shards {sorted(missing)[:5]} did not finish")
-    seconds = time.perf_counter() - t0
+    else:
+        seconds = 0.0
     n_rows = sum(pq.read_metadata(p).num_rows for p in sorted(out.glob("part-*.parquet")))
     meta = {"grid": {"K": cfg.ks, "C": cfg.cs}, "config": asdict(cfg), "metrics": METRIC_DOC, "sampler_id": sampler.sampler_id,
             "horizon": sampler.horizon, "store": str(store.path), "store_fingerprint": store.fingerprint,
             "query_states": int(len(rows)), "rows": n_rows, "nfe": int(len(rows) * cfg.seeds * sum(cfg.ks)), "seconds": seconds,
-            "chunks_per_s": len(rows) * cfg.seeds * len(cfg.ks) / max(seconds, 1e-9), "engine": "ray", "shards": len(shards),
+            "startup_seconds": startup, "chunks_per_s": len(rows) * cfg.seeds * len(cfg.ks) / max(seconds, 1e-9),
+            "chunks_per_s_with_startup": len(rows) * cfg.seeds * len(cfg.ks) / max(seconds + startup, 1e-9),
+            "engine": "ray", "shards": len(shards),
             "shards_run": len(todo), "continuous_dims": [d for d in range(store.action_dim) if d not in cfg.discrete_dims],
             "discrete_dims": sorted(cfg.discrete_dims)}
     write_json_atomic(meta_path(out), meta)
