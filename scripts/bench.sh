@@ -42,7 +42,7 @@ $E viz trajectory $W/eval-methods --episode 0 --method dsrl --method eqrl --out 
 [ "$MODE" = quick ] || $PY scripts/render_viz_frame.py $W/eval-methods --method eqrl --episode 0 --out docs/viz-frame.png
 echo "== the paper's comparison on ${TASKS// /, }"
 $PY -m eqrl_offline.experiments.paper_table "${PAPER_TASKS[@]}" --seeds $PSEEDS --steps $((STEPS * 2 / 3)) \
-  --episodes $PEP --ckpt-episodes $CKEP --work $W/paper --report-dir $R
+  --episodes $PEP --ckpt-episodes $CKEP --work $W/paper --report-dir $R --fresh
 for t in $TASKS; do  # offline schedule diagnostics of every task's seed-0 EQRL adaptor; closed loop for the other two
   P=$W/paper/$t-v3/seed${PSEEDS%%,*}
   $E report schedule $W/store-$t --adaptor $P/eqrl --sampler models/$t-v3-base --scores $W/scores-$t.parquet --report-dir $R

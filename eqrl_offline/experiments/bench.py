@@ -232,6 +232,7 @@ def bench_scale(quick: bool, out_dir: Path) -> None:
         r2 = score_ray(st, s, Path(tmp) / "r2.parquet", cfg, str(Path(tmp) / "store"), str(BASE), workers=2)
         keys = ["row", "K", "C", "seed"]
         same = read_scores(Path(tmp) / "local.parquet").sort(keys).equals(read_scores(Path(tmp) / "r2.parquet").sort(keys))
+        runs = bench_runs(Path(tmp), quick)
     import ray
 
     ray.shutdown()
@@ -239,7 +240,7 @@ def bench_scale(quick: bool, out_dir: Path) -> None:
                      "ray_2_chunks_per_s": r2["chunks_per_s"], "ray_2_vs_local": r2["chunks_per_s"] / local["chunks_per_s"],
                      "ray_1_startup_s": r1["startup_seconds"], "ray_2_startup_s": r2["startup_seconds"],
                      "ray_2_chunks_per_s_with_startup": r2["chunks_per_s_with_startup"]}, "identical_to_local": bool(same),
-           "query_states": local["query_states"], "nfe_per_chunk_mean": float(np.mean(cfg.ks))}
+           "query_states": local["query_states"], "nfe_per_chunk_mean": float(np.mean(cfg.ks)), "runs": runs}
     sc = doc["score"]
     per_gpu = 1000 / 15.0  # assumption below: π0 at ~15 ms per denoising step, batch 1
     _write(out_dir, "scale", doc, [
@@ -252,6 +253,15 @@ def bench_scale(quick: bool, out_dir: Path) -> None:
         "(the local engine's figure leaves out its own loading too); the actors' start-up (a fresh process imports torch and "
         f"loads the store and the sampler) took {sc['ray_2_startup_s']:.1f} s at 2 actors "
         f"({sc['ray_2_chunks_per_s_with_startup']:.0f} chunks/s with it). Tables identical to the local engine: **{same}**.", "",
+        "## Experiment runs (the paper table's unit: one train-offline run)", "",
+        f"{runs['runs']} short `train-offline` runs ({runs['steps']} gradient steps each, the whole CLI process), dispatched "
+        "by `experiments/runner.py` two at a time as local processes and as tasks on a local Ray of 2 CPUs, in one run:", "",
+        "| dispatch | runs/h |", "|---|---|", f"| local | {runs['local_runs_per_h']:.0f} |", f"| ray | {runs['ray_runs_per_h']:.0f} |",
+        *[f"| ray, {n} nodes x 2 CPUs (projected) | {v:.0f} |" for n, v in runs["projected_runs_per_h"].items()], "",
+        f"Projection: 3600 · CPUs / (c + o) with the measured mean run cost c = {runs['run_seconds_mean']:.1f} s and dispatch "
+        f"overhead o = {runs['overhead_seconds_per_run']:.2f} s per run; it assumes the work folder on shared storage and "
+        "ignores the store's read from it. A paper-table run of 2000 steps costs about 100 s here, so the projection "
+        "scales by that cost.", "",
         "## On a cluster (on paper)", "",
         "A chunk costs mean(K) NFE (one chunk serves every C). With G GPUs, one actor each (`--num-gpus 1`), and a VLA at "
         f"t ms per denoising step at batch b, throughput ≈ G · b · 1000 / (t · mean K) chunks/s. Assuming π0 at ~15 ms per "
@@ -259,6 +269,34 @@ def bench_scale(quick: bool, out_dir: Path) -> None:
         f"~{per_gpu / np.mean(cfg.ks):.1f} chunks/s per GPU at batch 1, so 8 GPUs score 10k episodes x 30 states x 4 draws x 6 K "
         f"(7.2 M chunks) in about {7.2e6 / (8 * per_gpu / np.mean(cfg.ks)) / 3600:.0f} h; batching b > 1 divides that by "
         "close to b until the GPU saturates. Assumes the store is on shared storage every node reads."])
+
+
+def bench_runs(tmp: Path, quick: bool) -> dict:
+    """Runs per hour of short train-offline runs, local processes against Ray tasks, and the projection to more nodes."""
+    import sys
+
+    from eqrl_offline.data import ingest
+    from eqrl_offline.experiments.runner import Dispatcher, project_runs_per_h
+
+    store = tmp / "runs-store"
+    ingest(DATASET, store)
+    n, steps = (4, 40) if quick else (8, 100)
+    eqrl = str(Path(sys.executable).with_name("eqrl"))
+
+    def cmds(tag: str) -> list[list[str]]:
+        return [[eqrl, "train-offline", str(store), "--sampler", str(BASE), "--steps", str(steps), "--seed", str(i),
+                 "--out", str(tmp / f"run-{tag}-{i}"), "--force", "--set", "warmup_queries=64"] for i in range(n)]
+
+    out = {}
+    for engine in ("local", "ray"):
+        d = Dispatcher(engine, None, 2)
+        d(cmds(engine))
+        out[engine] = d
+    ray_d = out["ray"]
+    cost = sum(r.seconds for r in ray_d.records) / n
+    return {"runs": n, "steps": steps, "local_runs_per_h": out["local"].runs_per_h(), "ray_runs_per_h": ray_d.runs_per_h(),
+            "run_seconds_mean": cost, "overhead_seconds_per_run": max(ray_d.wall * 2 - cost * n, 0.0) / n,
+            "projected_runs_per_h": {str(k): project_runs_per_h(ray_d.records, ray_d.wall, 2, k, 2) for k in (4, 16)}}
 
 
 BENCHES = {"ingest": bench_ingest, "sampler": bench_sampler, "score": bench_score, "train": bench_train, "eval": bench_eval,

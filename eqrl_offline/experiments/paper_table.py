@@ -13,13 +13,13 @@ from __future__ import annotations
 
 import argparse
 import json
-import subprocess
 import sys
 from pathlib import Path
 
 import numpy as np
 
 from eqrl_offline.eqrl.policy_io import adaptor_digest
+from eqrl_offline.experiments.runner import Dispatcher, RunFailed
 from eqrl_offline.report.eval_report import base_schedule_name
 from eqrl_offline.report.paper_table import ABLATIONS, write_report
 from eqrl_offline.stats import wilson_interval
@@ -30,23 +30,6 @@ PRESET = {"eqrl": "metaworld"}
 
 def eqrl_cmd(*args: str) -> list[str]:
     return [str(Path(sys.executable).with_name("eqrl")), *args]
-
-
-def run(cmd: list[str]) -> None:
-    print("+", " ".join(cmd), flush=True)
-    subprocess.run(cmd, check=True)
-
-
-def run_parallel(cmds: list[list[str]], width: int = 2) -> None:
-    """Run commands two at a time (one per core; each trainer uses one thread)."""
-    for i in range(0, len(cmds), width):
-        procs = []
-        for c in cmds[i:i + width]:
-            print("+", " ".join(c), flush=True)
-            procs.append(subprocess.Popen(c, stdout=subprocess.DEVNULL))
-        for p in procs:
-            if p.wait() != 0:
-                raise SystemExit(f"failed: {' '.join(p.args)}")
 
 
 def trained_nfe(adaptor: Path) -> float:
@@ -70,17 +53,23 @@ def evaluated(out: Path, methods: dict[str, str | None], episodes: int, seed: in
     return doc["methods"] if same and recorded == current else None
 
 
-def evaluate(task: str, sampler: str, methods: dict[str, str | None], episodes: int, seed: int, out: Path,
-             reuse: bool = False) -> dict:
-    if reuse and (done := evaluated(out, methods, episodes, seed)) is not None:
-        print(f"= reusing {out / 'summary.json'}", flush=True)
-        return done
+def eval_cmd(task: str, sampler: str, methods: dict[str, str | None], episodes: int, seed: int, out: Path) -> list[str]:
     args = ["eval", "--sim", f"metaworld:{task}", "--sampler", sampler, "--episodes", str(episodes), "--seeds", str(seed),
-            "--workers", "2", "--out", str(out), "--no-steps", "--reference", "none", "--force"]
+            "--workers", "2", "--out", str(out), "--no-steps", "--reference", "none", "--force", "--allow-partial"]
     for name, path in methods.items():
         args += ["--method", name if path is None else f"{name}={path}"]
-    run(eqrl_cmd(*args))
-    return json.loads((out / "summary.json").read_text())["methods"]
+    return eqrl_cmd(*args)
+
+
+def evaluate_all(jobs: list[tuple], dispatch: Dispatcher, reuse: bool) -> list[dict]:
+    """Run the eval jobs ``(task, sampler, methods, episodes, seed, out)`` not already in their folder (each an
+    ``eqrl eval --workers 2``, so 2 CPUs a run); returns every job's methods summary, in order."""
+    todo = [j for j in jobs if not (reuse and evaluated(j[5], j[2], j[3], j[4]) is not None)]
+    for j in jobs:
+        if j not in todo:
+            print(f"= reusing {j[5] / 'summary.json'}", flush=True)
+    dispatch([eval_cmd(*j) for j in todo], num_cpus=2)
+    return [json.loads((j[5] / "summary.json").read_text())["methods"] for j in jobs]
 
 
 def train_cmd(store: str, sampler: str, method: str, seed: int, steps: int, out: Path, extra: list[str]) -> list[str]:
@@ -123,34 +112,39 @@ def proxy_fixed_cell(scores: str, max_nfe: float, variant: str = "best_of_draws_
 
 
 def task_table(task: str, store: str, sampler: str, seeds: list[int], steps: int, episodes: int, ck_episodes: int,
-               work: Path, reuse: bool = False, scores: str | None = None) -> dict:
+               work: Path, dispatch: Dispatcher, reuse: bool = True, scores: str | None = None) -> dict:
+    """One task's rows. The runs go out in waves of independent runs (``dispatch``): every seed's adaptors; then
+    matched-NFE DSRL, which needs EQRL's training NFE; then the evals of every seed; then proxy-fixed, which needs
+    EQRL's closed-loop NFE. Runs already done (adaptors trained to ``steps``, evals of the same adaptors) are skipped."""
+    sdirs = {seed: work / task / f"seed{seed}" for seed in seeds}
+    dispatch([train_cmd(store, sampler, m, seed, steps, sdirs[seed] / m, []) for seed in seeds for m in METHODS
+              if m != "matched-nfe-dsrl" and not (reuse and trained(sdirs[seed] / m, steps))])
+    dispatch([train_cmd(store, sampler, "matched-nfe-dsrl", seed, steps, sdirs[seed] / "matched-nfe-dsrl",
+                        ["--set", f"matched_nfe={trained_nfe(sdirs[seed] / 'eqrl'):.4f}"])
+              for seed in seeds if not (reuse and trained(sdirs[seed] / "matched-nfe-dsrl", steps))])
+    jobs, ck_names = [], {}
+    for seed in seeds:
+        ckpts = {f"{m}@{ck.name}": str(ck) for m in METHODS for ck in sorted((sdirs[seed] / m / "checkpoints").glob("step-*"))[:-1]}
+        ck_names[seed] = bool(ckpts)
+        if ckpts:
+            jobs.append((task, sampler, ckpts, ck_episodes, seed, sdirs[seed] / "eval-ckpt"))
+        jobs.append((task, sampler, {"base": None, **{m: str(sdirs[seed] / m) for m in METHODS}}, episodes, seed,
+                     sdirs[seed] / "eval"))
+    results = iter(evaluate_all(jobs, dispatch, reuse))
     per_seed: dict[str, list[dict]] = {m: [] for m in ("base", *METHODS)}
     for seed in seeds:
-        sdir = work / task / f"seed{seed}"
-        todo = [m for m in METHODS if m != "matched-nfe-dsrl" and not (reuse and trained(sdir / m, steps))]
-        run_parallel([train_cmd(store, sampler, m, seed, steps, sdir / m, []) for m in todo])
-        if not (reuse and trained(sdir / "matched-nfe-dsrl", steps)):
-            nfe = trained_nfe(sdir / "eqrl")
-            run(train_cmd(store, sampler, "matched-nfe-dsrl", seed, steps, sdir / "matched-nfe-dsrl",
-                          ["--set", f"matched_nfe={nfe:.4f}"]))
-        ckpts = {}
-        for m in METHODS:
-            for ck in sorted((sdir / m / "checkpoints").glob("step-*"))[:-1]:
-                ckpts[f"{m}@{ck.name}"] = str(ck)
-        ck_res = evaluate(task, sampler, ckpts, ck_episodes, seed, sdir / "eval-ckpt", reuse) if ckpts else {}
-        final = evaluate(task, sampler, {"base": None, **{m: str(sdir / m) for m in METHODS}}, episodes, seed, sdir / "eval",
-                         reuse)
+        ck_res = next(results) if ck_names[seed] else {}
+        final = next(results)
         for m in ("base", *METHODS):
             f = final[m]
             curve = [ck_res[k]["success"] for k in sorted(ck_res) if k.startswith(f"{m}@")] + [f["success"]]
-            per_seed[m].append(seed_row(f, curve, training_nfe_curve(sdir / m) if m != "base" else []))
+            per_seed[m].append(seed_row(f, curve, training_nfe_curve(sdirs[seed] / m) if m != "base" else []))
     cell = proxy_fixed_cell(scores, float(np.mean([r["rel_nfe"] for r in per_seed["eqrl"]]))) if scores else None
     if cell is not None:  # the offline proxy's fixed pick at EQRL's closed-loop NFE, on the same held-out episodes
         name = f"fixed:{cell[0]},{cell[1]}"
-        per_seed["proxy-fixed"] = []
-        for seed in seeds:
-            f = evaluate(task, sampler, {name: None}, episodes, seed, work / task / f"seed{seed}" / "eval-proxy-fixed", reuse)[name]
-            per_seed["proxy-fixed"].append(seed_row(f, [f["success"]], []))
+        fixed = evaluate_all([(task, sampler, {name: None}, episodes, seed, sdirs[seed] / "eval-proxy-fixed") for seed in seeds],
+                             dispatch, reuse)
+        per_seed["proxy-fixed"] = [seed_row(f[name], [f[name]["success"]], []) for f in fixed]
     out = {}
     for m, rows in per_seed.items():
         succ = int(round(sum(r["success"] * r["n"] for r in rows)))
@@ -194,8 +188,17 @@ def main() -> None:
     ap.add_argument("--ckpt-episodes", type=int, default=20)
     ap.add_argument("--work", default="runs/paper")
     ap.add_argument("--report-dir", default="reports")
-    ap.add_argument("--reuse", action="store_true", help="keep adaptors already trained to --steps and eval logs of the same methods, episodes and seed")
+    ap.add_argument("--fresh", action="store_true", help="redo every run (default: skip adaptors already trained to --steps "
+                                                          "and eval logs of the same adaptors, methods, episodes and seed)")
+    ap.add_argument("--reuse", action="store_true", help=argparse.SUPPRESS)  # the default now; kept for old scripts
+    ap.add_argument("--engine", choices=("local", "ray"), default="local", help="runs as local processes or as Ray tasks")
+    ap.add_argument("--address", default=None, help="ray: an existing cluster (the work folder on shared storage)")
+    ap.add_argument("--width", type=int, default=2, help="local: runs at a time; ray without --address: CPUs of the local Ray")
     a = ap.parse_args()
+    if a.width < 1:
+        ap.error(f"--width {a.width}: expected >= 1")
+    if a.address and a.engine != "ray":
+        ap.error("--address is for --engine ray")
     try:
         seeds = [int(s) for s in a.seeds.split(",")]
     except ValueError:
@@ -207,9 +210,14 @@ def main() -> None:
             ap.error(f"--task {spec!r}: expected TASK=STORE=SAMPLER or TASK=STORE=SAMPLER=SCORES")
         specs.append(parts)
     tasks = {}
+    dispatch = Dispatcher(a.engine, a.address, a.width)
     for task, store, sampler, *scores in specs:
-        tasks[task] = task_table(task, store, sampler, seeds, a.steps, a.episodes, a.ckpt_episodes, Path(a.work), a.reuse,
-                                 scores[0] if scores else None)
+        try:
+            tasks[task] = task_table(task, store, sampler, seeds, a.steps, a.episodes, a.ckpt_episodes, Path(a.work), dispatch,
+                                     not a.fresh, scores[0] if scores else None)
+        except RunFailed as e:
+            raise SystemExit(f"paper_table: {e}") from None
+        print(f"{task}: {len(dispatch.records)} runs so far, {dispatch.runs_per_h():.0f} runs/h ({a.engine})", flush=True)
         note = (f"Training seeds {seeds}, {a.steps} gradient steps per adaptor, {a.episodes} held-out episodes per seed "
                 f"(eval seed index = training seed), checkpoints at {a.steps // 2} and {a.steps} steps "
                 f"({a.ckpt_episodes} episodes each for the AUC). Differences in parentheses are against DSRL.")
@@ -217,10 +225,6 @@ def main() -> None:
         verdicts = {t: verdict(d["methods"]) for t, d in tasks.items()}
         best = {t: best_fixed_cell(out_dir, t, d["methods"]["eqrl"]["rel_nfe"]) for t, d in tasks.items()}
         write_report(tasks, verdicts, mean_over_tasks(tasks), best, out_dir, note)
-
-
-if __name__ == "__main__":
-    main()
 
 
 if __name__ == "__main__":
