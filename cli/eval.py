@@ -63,7 +63,7 @@ def eval_cmd(
     kind, task = parse_sim(sim)
     grid = fixed_grid_methods(parse_grid(grid_k, "--grid-k"), parse_grid(grid_c, "--grid-c")) if fixed_grid else []
     seed_list = int_set(seeds, "--seeds", min_value=0)
-    check_out(out_dir, force)
+    check_out(out_dir, force, kind="dir")
     spec = EvalSpec(task, str(sampler), [parse_method(m) for m in method] + grid, episode_list(episodes, seed_list), sim=kind,
                     workers=workers, batch_envs=batch_envs, max_steps=max_steps, device=device, log_steps=not no_steps,
                     allow_partial=allow_partial, raw_units=raw_units)

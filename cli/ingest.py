@@ -39,10 +39,13 @@ def ingest_cmd(
     state_key: str = typer.Option("observation.state", "--state-key"),
     action_key: str = typer.Option("action", "--action-key"),
     force: bool = typer.Option(False, "--force", help="replace an existing store"),
+    env_state: bool = typer.Option(True, "--env-state/--no-env-state",
+                                   help="append observation.environment_state to the observation row when the dataset has it"),
     as_json: bool = typer.Option(False, "--json", help="print the summary as JSON"),
 ) -> None:
     """Read a LeRobot dataset into an analysis store (frames, episodes, manifest)."""
-    m = ingest(source, store, episodes=episode_ids, state_key=state_key, action_key=action_key, force=force)
+    m = ingest(source, store, episodes=episode_ids, state_key=state_key, action_key=action_key, force=force,
+               env_state=env_state)
     if as_json:
         keys = ("episodes", "frames", "fps", "codebase_version", "tasks", "images", "stats_vs_source", "source_fingerprint")
         doc = {k: m[k] for k in keys} | {

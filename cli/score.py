@@ -66,7 +66,7 @@ def score_cmd(
     if engine is Engine.local and address:
         raise EqrlError("--address", "is for --engine ray")
     if engine is Engine.local:
-        check_out(out_path, force)  # the ray engine resumes a matching folder, checked in score_ray
+        check_out(out_path, force, kind="file")  # the ray engine resumes a matching folder, checked in score_ray
     st = Store(store)
     smp = load_sampler(sampler, device=device, raw_units=raw_units)
     validate_inputs(st, smp, cfg)
@@ -83,7 +83,8 @@ def score_cmd(
             meta = run_score(st, smp, out_path, cfg, on_block=lambda d, n: bar.update(job, completed=d, total=n, info="states"),
                              policy=policy, force=force)
     out.print(f"{meta['rows']} rows, {meta['query_states']} states x {cfg.seeds} draws x {len(cfg.ks)} K, "
-              f"{meta['chunks_per_s']:.0f} chunks/s -> {out_path}")
+              + (f"{meta['chunks_per_s']:.0f} chunks/s" if meta.get("chunks_per_s") else "nothing left to score")
+              + f" -> {out_path}")
     if report_dir is not None:
         from eqrl_offline.analysis.scores import scores_report
 

@@ -37,7 +37,7 @@ def train_offline_cmd(
     from eqrl_offline.eqrl.resume import check_resumable, resume_run
     from eqrl_offline.eqrl.train import new_run, train
     from eqrl_offline.errors import EqrlError
-    from eqrl_offline.fsutil import check_out, publish
+    from eqrl_offline.fsutil import check_out, clean_stale, publish, tmp_sibling
     from eqrl_offline.sampler import load_sampler
     from eqrl_offline.sampler.flow import check_store_matches
 
@@ -49,7 +49,7 @@ def train_offline_cmd(
     if resume and not out_dir.is_dir():
         raise EqrlError(out_dir, "does not exist; nothing to --resume")
     if not resume:
-        check_out(out_dir, force, resume_hint=True)
+        check_out(out_dir, force, resume_hint=True, kind="dir")
     st = Store(store)
     smp = load_sampler(sampler, device=device, raw_units=raw_units)
     if hasattr(smp, "cfg"):
@@ -67,8 +67,9 @@ def train_offline_cmd(
                 f"K {m['mean_K']:.1f} C {m['mean_C']:.1f} NFE {m['episode_nfe']:.3f} | q_std {m['q_std']:.3f}"))
 
         # --force over an existing adaptor: train beside it and swap it in whole at the end, so a killed run
-        # leaves the old adaptor as it was (and its own progress in .NAME.replacing)
-        target = out_dir.parent / f".{out_dir.name}.replacing" if force and not resume and out_dir.exists() else out_dir
+        # leaves the old adaptor as it was (its own progress is in .NAME.replacing.tmp-PID, removed by the next run)
+        clean_stale(out_dir)  # staging folders of killed --force runs
+        target = tmp_sibling(out_dir, "replacing.tmp") if force and not resume and out_dir.exists() else out_dir
         if target != out_dir and target.exists():
             shutil.rmtree(target)
         last = train(run, target, on_progress=on_progress)

@@ -55,7 +55,7 @@ def trajectory_cmd(
         raise EqrlError(source, "no such file or directory")
     if out_file.suffix != ".rrd":
         raise EqrlError("--out", f"{out_file}: expected a .rrd file name")
-    check_out(out_file, force)
+    check_out(out_file, force, kind="file")
     if episode < 0:
         raise EqrlError("--episode", f"{episode}: expected an episode index >= 0")
     if (source / "summary.json").is_file():

@@ -60,18 +60,23 @@ def tmp_sibling(out: Path, tag: str = "tmp") -> Path:
 
 
 def clean_stale(out: Path) -> list[Path]:
-    """Remove ``.NAME.tmp-PID`` / ``.NAME.old-PID`` siblings of ``out`` left by killed runs (their PID is gone)."""
+    """Tidy the ``.NAME.tmp-PID`` / ``.NAME.old-PID`` siblings of ``out`` that killed runs left (their PID is gone):
+    a temporary is removed; an ``.old`` one (the previous artifact of a two-rename fallback) is put back at ``out`` when
+    ``out`` is missing, else removed. Returns the paths tidied."""
     out = Path(out)
     removed = []
     if not out.parent.is_dir():
         return removed
-    for p in out.parent.glob(f".{out.name}.*-*"):
+    for p in sorted(out.parent.glob(f".{out.name}.*-*"), key=lambda q: not q.name.rpartition("-")[0].endswith(".old")):
         tag, _, pid = p.name.rpartition("-")
         if not pid.isdigit() or not (tag.endswith(".tmp") or tag.endswith(".old")):
             continue
         if int(pid) == os.getpid() or _alive(int(pid)):
             continue
-        _remove(p)
+        if tag.endswith(".old") and not out.exists() and not out.is_symlink():
+            os.rename(p, out)  # a kill between the fallback's two renames: the old artifact comes back
+        else:
+            _remove(p)
         removed.append(p)
     return removed
 
@@ -104,29 +109,47 @@ def publish(tmp: Path, out: Path, replace: bool, flag: str = "--out") -> None:
                 os.rename(tmp, out)  # no renameat2 here
                 return
     if not replace:
-        _remove(tmp)
-        raise EqrlError(out, f"already exists (another run wrote it meanwhile?); pass --force to replace it (from {flag})")
+        kept = _keep_rejected(tmp, out)
+        raise EqrlError(out, f"already exists (another run wrote it meanwhile?); this run's result is kept at {kept} "
+                             f"(pass --force to replace; from {flag})")
     if out.is_dir() != tmp.is_dir():
-        _remove(tmp)
-        raise EqrlError(out, f"exists as a {'folder' if out.is_dir() else 'file'}; remove it or choose another {flag}")
+        kept = _keep_rejected(tmp, out)
+        raise EqrlError(out, f"exists as a {'folder' if out.is_dir() else 'file'}; this run's result is kept at {kept}")
+    if tmp.is_file():
+        os.replace(tmp, out)  # one atomic rename for a file, on every filesystem
+        return
     if _renameat2(tmp, out, _RENAME_EXCHANGE):
         _remove(tmp)  # tmp now holds the old artifact
         return
-    old = tmp_sibling(out, "old")
+    old = tmp_sibling(out, "old")  # no exchange here: two renames; clean_stale puts `old` back if a kill falls between
     os.rename(out, old)
     os.rename(tmp, out)
     _remove(old)
 
 
-def check_out(out: Path, force: bool, flag: str = "--out", resume_hint: bool = False) -> None:
-    """Refuse before any work: an existing ``out`` without ``force``; a parent that cannot be written; ``out`` a file
-    where a folder goes (or the other way round is the caller's business)."""
+def _keep_rejected(tmp: Path, out: Path) -> Path:
+    """A finished result that could not be published goes to a visible ``NAME.rejected-PID`` beside ``out``."""
+    kept = out.parent / f"{out.name}.rejected-{os.getpid()}"
+    _remove(kept)
+    os.rename(tmp, kept)
+    return kept
+
+
+def check_out(out: Path, force: bool, flag: str = "--out", resume_hint: bool = False, kind: str | None = None) -> None:
+    """Refuse before any work: the current folder, one of its parents, or ``/``; with ``kind`` ("dir" or "file"), an
+    existing ``out`` of the other kind; an existing ``out`` without ``force``; a parent that cannot be written."""
     out = Path(out)
-    if (out.exists() or out.is_symlink()) and not force:
+    cwd = Path.cwd().resolve()
+    if out.resolve() == Path("/") or out.resolve() == cwd or out.resolve() in cwd.parents:
+        raise EqrlError(out, f"is the current or root folder, or holds it; give a new folder (from {flag})")
+    exists = out.exists() or out.is_symlink()
+    if kind is not None and exists and out.is_dir() != (kind == "dir"):
+        raise EqrlError(out, f"exists as a {'folder' if out.is_dir() else 'file'}; a {'folder' if kind == 'dir' else 'file'} "
+                             f"goes there: remove it or choose another {flag}")
+    if exists and not force:
         hint = "pass --resume to continue it or --force to replace it" if resume_hint else "pass --force to replace it"
         raise EqrlError(out, f"already exists; {hint} (from {flag})")
-    parent = out.parent
-    probe = parent
+    probe = out.parent
     while not probe.exists():
         probe = probe.parent
     if not probe.is_dir():
@@ -137,8 +160,6 @@ def check_out(out: Path, force: bool, flag: str = "--out", resume_hint: bool = F
         os.unlink(name)
     except OSError as e:
         raise EqrlError(out, f"cannot be written: {probe} refuses new files ({e.strerror}) (from {flag})") from None
-    if out.resolve() == Path.cwd().resolve() or out.resolve() == Path("/"):
-        raise EqrlError(out, f"is the current or root folder; give a new folder (from {flag})")
 
 
 @contextlib.contextmanager
@@ -148,7 +169,7 @@ def atomic_dir(out: Path, force: bool = False, flag: str = "--out") -> Iterator[
     An exception (or Ctrl-C) inside the block removes the temporary folder and leaves ``out`` as it was.
     """
     out = Path(out)
-    check_out(out, force, flag)
+    check_out(out, force, flag, kind="dir")
     out.parent.mkdir(parents=True, exist_ok=True)
     clean_stale(out)
     tmp = tmp_sibling(out)

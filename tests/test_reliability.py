@@ -119,7 +119,7 @@ def test_killed_force_run_leaves_the_old_adaptor_whole(store3, smp, adaptor, tmp
            "100000", "--out", str(target), "--force", *TINY, "--set", "checkpoint_every=5"]
     p = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
                          env={**os.environ, "HF_HUB_OFFLINE": "1"})
-    staging = tmp_path / ".ad.replacing"
+    staging = tmp_path / f".ad.replacing.tmp-{p.pid}"
     t0 = time.time()
     while not (staging / "checkpoints").is_dir() and time.time() - t0 < 120:
         time.sleep(0.2)
@@ -264,7 +264,7 @@ def test_a_corrupt_adaptor_is_one_line(smp, adaptor, tmp_path):
 @pytest.mark.parametrize("out", [".", "/proc/eqrl-test/out"])
 def test_an_unwritable_out_is_refused_before_work(store3, smp, v30, tmp_path, out, monkeypatch):
     monkeypatch.chdir(tmp_path)
-    needle = "refuses new files" if out.startswith("/proc") else "current or root folder"
+    needle = "refuses new files" if out.startswith("/proc") else "current or root folder, or holds it"
     one_line_error(run("score", store3, "--sampler", smp, "--out", out, "--k", 1, "--c", 4, "--force"), needle)
     one_line_error(run("ingest", v30, "--out", out, "--force"), needle)
 
@@ -328,3 +328,36 @@ def test_two_concurrent_ingests_to_one_out_exactly_one_wins(recorded3, tmp_path)
         assert codes == [0, 2], codes
         assert json.loads((out / "manifest.json").read_text())["episodes"] == 3
         assert not list(tmp_path.glob(f".store{trial}.*"))
+
+
+def test_a_kill_between_the_fallback_renames_gives_the_old_artifact_back(tmp_path):
+    """Where renameat2 is missing, publish moves the old artifact aside first; if a kill falls between the two renames,
+    the next run puts it back instead of removing it."""
+    dead = subprocess.Popen(["true"])
+    dead.wait()
+    old = tmp_path / f".store.old-{dead.pid}"
+    old.mkdir()
+    (old / "keep").write_text("mine")
+    (tmp_path / f".store.tmp-{dead.pid}").mkdir()
+    clean_stale(tmp_path / "store")
+    assert (tmp_path / "store" / "keep").read_text() == "mine" and sorted(os.listdir(tmp_path)) == ["store"]
+
+
+def test_force_onto_a_file_where_a_folder_goes_is_refused_before_work(store3, smp, tmp_path):
+    (tmp_path / "ev").write_text("a file")
+    r = run("eval", "--sim", "metaworld:peg-insert-side", "--sampler", smp, "--method", "fixed:2,4", "--episodes", 1,
+            "--max-steps", 5, "--out", tmp_path / "ev", "--force")
+    assert r.exit_code == 2, r.output
+    assert (tmp_path / "ev").read_text() == "a file"
+
+
+def test_a_writer_that_loses_the_race_keeps_its_result(tmp_path):
+    a, b = tmp_path / "a", tmp_path / "b"
+    for d in (a, b):
+        d.mkdir()
+        (d / "who").write_text(d.name)
+    publish(a, tmp_path / "out", replace=False)
+    with pytest.raises(EqrlError, match="this run's result is kept at"):
+        publish(b, tmp_path / "out", replace=False)
+    kept = next(tmp_path.glob("out.rejected-*"))
+    assert (kept / "who").read_text() == "b" and (tmp_path / "out" / "who").read_text() == "a"

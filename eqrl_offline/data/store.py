@@ -114,12 +114,13 @@ def ingest(
     state_key: str = "observation.state",
     action_key: str = "action",
     force: bool = False,
+    env_state: bool = True,
 ) -> dict:
     """Read a LeRobot dataset root and write the store at ``out``; returns the manifest."""
     out = Path(out)
-    check_out(out, force)
+    check_out(out, force, kind="dir")
     selection = parse_episode_selection(episodes)
-    src = read_dataset(Path(source), state_key=state_key, action_key=action_key)
+    src = read_dataset(Path(source), state_key=state_key, action_key=action_key, env_state=env_state)
     frames, meta = _select(src, selection)
     state = np.asarray(frames.column("observation.state").combine_chunks().flatten()).reshape(frames.num_rows, -1)
     action = np.asarray(frames.column("action").combine_chunks().flatten()).reshape(frames.num_rows, -1)

@@ -55,7 +55,7 @@ def _link_tree(src: Path, dst: Path) -> None:
 def save_run(run: Run, out: Path, checkpoint: bool) -> None:
     """Publish the adaptor and everything ``--resume`` needs (and, with ``checkpoint``, ``checkpoints/step-N``)."""
     out = Path(out)
-    with atomic_dir(out, force=True) as tmp:
+    with atomic_dir(out, force=run.replace_out) as tmp:
         if (out / "checkpoints").is_dir():
             _link_tree(out / "checkpoints", tmp / "checkpoints")
         agent, meta = run.agent, run.meta()
@@ -80,6 +80,7 @@ def save_run(run: Run, out: Path, checkpoint: bool) -> None:
             ck.mkdir(parents=True)
             save_adaptor(ck, agent, {k: v for k, v in meta.items() if k != "final"} | {"checkpoint": True})
             (ck / STATE_J).write_text(json.dumps({"running": agent.running.state(), "step": run.step}))
+    run.replace_out = True  # from now on the folder is this run's own
 
 
 def check_resumable(run: Run, out: Path) -> None:
@@ -122,5 +123,6 @@ def resume_run(run: Run, out: Path) -> None:
     run.step, run.rounds = state["step"], state["rounds"]
     run.recent = [EpisodeStats(**e) for e in state["recent"]]
     run.last_update = state["last_update"]
+    run.replace_out = True
     mp = out / "metrics.parquet"
     run.metrics = pl.read_parquet(mp).to_dicts() if mp.is_file() else []

@@ -42,6 +42,7 @@ class Run:
     metrics: list[dict] = field(default_factory=list)
     recent: list[EpisodeStats] = field(default_factory=list)
     last_update: dict = field(default_factory=dict)
+    replace_out: bool = False  # False until this run published its folder (or resumed one): a first save never replaces
 
     def meta(self) -> dict:
         return {"sampler_id": self.sampler.sampler_id, "latent_shape": list(self.sampler.latent_shape),

@@ -168,7 +168,7 @@ def score(store: Store, sampler, out: Path, cfg: ScoreConfig, on_block: Callable
     latents = LatentSource(cfg.latent, sampler, cfg.seed, store.states(), policy)
     per_block = max(1, cfg.batch // cfg.seeds)
     out = Path(out)
-    check_out(out, force)
+    check_out(out, force, kind="file")
     if out.is_dir():
         raise EqrlError(out, "is a folder (a ray scores folder?); give a .parquet file path or remove it")
     out.parent.mkdir(parents=True, exist_ok=True)

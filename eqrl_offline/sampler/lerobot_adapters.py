@@ -134,6 +134,10 @@ def load_lerobot_sampler(path: Path, device: str = "cpu", latent: str = "tiled",
         cfg.device = device
         policy = get_policy_class(cfg.type).from_pretrained(path, config=cfg, local_files_only=True)
         pre = post = None
+        if has_processors and str(cfg.type).lower() in ("pi0", "pi05", "smolvla"):
+            raise EqrlError(path, f"a {cfg.type} folder with processors needs the task string (its tokenizer step) and "
+                                  "camera frames, which do not reach the policy yet; only diffusion policies run through "
+                                  "their processors so far")
         if has_processors:
             over = {"device_processor": {"device": device}}
             pre, post = make_pre_post_processors(cfg, pretrained_path=str(path), preprocessor_overrides=over,

@@ -54,7 +54,7 @@ def train_base(store: Store, out: Path, tc: TrainBaseConfig, force: bool = False
             raise EqrlError(flag, f"must be >= 1, got {v}")
     if not tc.lr > 0:
         raise EqrlError("--lr", f"must be > 0, got {tc.lr}")
-    check_out(Path(out), force)  # before two minutes of training, not after
+    check_out(Path(out), force, kind="dir")  # before two minutes of training, not after
     set_seed(tc.seed)
     rng = np.random.default_rng(tc.seed)
     device = torch.device(tc.device)

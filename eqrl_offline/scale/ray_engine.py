@@ -116,10 +116,14 @@ def _maybe_die(shard: int) -> None:
 RUN_FILE = "_run.json"
 
 
-def _run_identity(store, sampler, cfg, blocks_per_shard: int) -> dict:
-    """What a part file depends on: a re-run reuses finished parts only when all of it matches."""
+def _run_identity(store, sampler, cfg, blocks_per_shard: int, device: str) -> dict:
+    """What a part file depends on: a re-run reuses finished parts only when all of it matches (the adaptor's weights
+    too, for ``--latent adaptor:DIR``)."""
+    from eqrl_offline.eqrl.policy_io import adaptor_digest
+
+    latent = adaptor_digest(cfg.latent.split(":", 1)[1]) if cfg.latent.startswith("adaptor:") else None
     return {"config": asdict(cfg), "sampler_id": sampler.sampler_id, "store_fingerprint": store.fingerprint,
-            "blocks_per_shard": blocks_per_shard}
+            "blocks_per_shard": blocks_per_shard, "device": device, "latent_adaptor": latent}
 
 
 def prepare_out(out: Path, identity: dict, force: bool) -> None:
@@ -152,15 +156,17 @@ def score_ray(store, sampler, out: Path, cfg, store_path: str, sampler_path: str
     """Score on a pool of Ray actors; ``out`` becomes a folder of part files (identical rows to the local engine)."""
     import ray
 
-    from eqrl_offline.proxy.score import METRIC_DOC, meta_path, query_rows, validate_inputs
+    from eqrl_offline.proxy.score import METRIC_DOC, meta_path, query_rows, read_meta, validate_inputs
 
     validate_inputs(store, sampler, cfg)
     out = Path(out)
-    prepare_out(out, _run_identity(store, sampler, cfg, blocks_per_shard), force)
+    prepare_out(out, _run_identity(store, sampler, cfg, blocks_per_shard, device), force)
     rows = query_rows(store, cfg.stride)
     per_block = max(1, cfg.batch // cfg.seeds)
     shards = shard_rows(rows, per_block, blocks_per_shard)
     todo = [{"shard": i, "rows": r} for i, r in enumerate(shards) if not (out / f"part-{i:05d}.parquet").exists()]
+    if not todo and meta_path(out).is_file():
+        return read_meta(out)  # complete already: its meta (and its throughput) stay as measured
     init_ray(address, num_cpus=workers)
     t_start = time.perf_counter()
     startup = 0.0
@@ -186,12 +192,13 @@ def score_ray(store, sampler, out: Path, cfg, store_path: str, sampler_path: str
             raise EqrlError(out, f"shards {sorted(missing)[:5]} did not finish")
     else:
         seconds = 0.0
+    chunks_run = sum(len(t["rows"]) for t in todo) * cfg.seeds * len(cfg.ks)  # throughput of what ran this time
     n_rows = sum(pq.read_metadata(p).num_rows for p in sorted(out.glob("part-*.parquet")))
     meta = {"grid": {"K": cfg.ks, "C": cfg.cs}, "config": asdict(cfg), "metrics": METRIC_DOC, "sampler_id": sampler.sampler_id,
             "horizon": sampler.horizon, "store": str(store.path), "store_fingerprint": store.fingerprint,
             "query_states": int(len(rows)), "rows": n_rows, "nfe": int(len(rows) * cfg.seeds * sum(cfg.ks)), "seconds": seconds,
-            "startup_seconds": startup, "chunks_per_s": len(rows) * cfg.seeds * len(cfg.ks) / max(seconds, 1e-9),
-            "chunks_per_s_with_startup": len(rows) * cfg.seeds * len(cfg.ks) / max(seconds + startup, 1e-9),
+            "startup_seconds": startup, "chunks_per_s": chunks_run / seconds if seconds > 0 else None,
+            "chunks_per_s_with_startup": chunks_run / (seconds + startup) if seconds > 0 else None,
             "engine": "ray", "shards": len(shards),
             "shards_run": len(todo), "continuous_dims": [d for d in range(store.action_dim) if d not in cfg.discrete_dims],
             "discrete_dims": sorted(cfg.discrete_dims)}

@@ -63,6 +63,8 @@ class _EnvSlot:
         self.result.failure = reason
         self.result.success = False
         self.done = True
+        if self.result.queries:  # the last query executed what the env took before it failed
+            self.result.queries[-1]["L"] = self.cursor
 
     @property
     def needs_query(self) -> bool:
@@ -73,8 +75,6 @@ class _EnvSlot:
         t = self.result.length
         if not np.isfinite(action).all():
             self._fail(f"step {t}: the sampler returned a non-finite action (query {len(self.result.queries) - 1})")
-            if self.result.queries:
-                self.result.queries[-1]["L"] = self.cursor
             return
         try:
             obs, _, terminated, truncated, info = self.env.step(action)

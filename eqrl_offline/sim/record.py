@@ -125,7 +125,7 @@ def record(cfg: RecordConfig, on_episode: Callable[[int, bool], None] | None = N
     expert = NoisyExpert(cfg.task, cfg.noise, np.random.default_rng(cfg.seed))
     state_dim = env.observation_space.shape[0]
     action_dim = env.action_space.shape[0]
-    check_out(out, force=cfg.force)
+    check_out(out, force=cfg.force, kind="dir")
     out.parent.mkdir(parents=True, exist_ok=True)
     clean_stale(out)
     tmp = tmp_sibling(out)
