@@ -34,7 +34,7 @@ def train_offline_cmd(
 
     from eqrl_offline.data import Store
     from eqrl_offline.eqrl.config import build_config
-    from eqrl_offline.eqrl.resume import check_resumable, resume_run
+    from eqrl_offline.eqrl.resume import resume_run
     from eqrl_offline.eqrl.train import new_run, train
     from eqrl_offline.errors import EqrlError
     from eqrl_offline.fsutil import check_out, clean_stale, publish, tmp_sibling
@@ -56,8 +56,7 @@ def train_offline_cmd(
         check_store_matches(smp.cfg, st, sampler)
     run = new_run(cfg, st, smp)
     if resume:
-        check_resumable(run, out_dir)
-        resume_run(run, out_dir)
+        resume_run(run, out_dir)  # checks config, sampler, store and state files first
     with progress() as bar:
         job = bar.add_task(f"train-offline [{cfg.preset}]", total=cfg.train_steps, completed=run.step, info="")
 

@@ -175,12 +175,8 @@ def atomic_dir(out: Path, force: bool = False, flag: str = "--out") -> Iterator[
     tmp = tmp_sibling(out)
     _remove(tmp)
     tmp.mkdir()
-    try:
+    with _staged(tmp, out, force, flag):
         yield tmp
-    except BaseException:
-        _remove(tmp)
-        raise
-    publish(tmp, out, replace=force, flag=flag)
 
 
 @contextlib.contextmanager
@@ -189,8 +185,15 @@ def atomic_file(out: Path, force: bool = True, flag: str = "--out") -> Iterator[
     out = Path(out)
     out.parent.mkdir(parents=True, exist_ok=True)
     tmp = tmp_sibling(out)
-    try:
+    with _staged(tmp, out, force, flag):
         yield tmp
+
+
+@contextlib.contextmanager
+def _staged(tmp: Path, out: Path, force: bool, flag: str) -> Iterator[None]:
+    """The block writes ``tmp``; an exception removes it, success publishes it at ``out``."""
+    try:
+        yield
     except BaseException:
         _remove(tmp)
         raise

@@ -247,13 +247,7 @@ def read_meta_stats(root: Path, version: str) -> tuple[dict, list[Path]]:
         path = root / "meta" / "stats.json"
         if not path.is_file():
             return {}, []
-        try:
-            stats = json.loads(path.read_text())
-        except (json.JSONDecodeError, UnicodeDecodeError) as e:
-            raise EqrlError(path, f"not valid JSON ({_short(e)})") from None
-        if not isinstance(stats, dict):
-            raise EqrlError(path, f"expected a JSON object of feature -> stats, got {type(stats).__name__}")
-        return stats, [path]
+        return read_json_object(path, "a JSON object of feature -> stats"), [path]
     path = root / "meta" / "episodes_stats.jsonl"
     if not path.is_file():
         return {}, []
