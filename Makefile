@@ -7,7 +7,7 @@ export HF_HUB_OFFLINE := 1
 export MUJOCO_GL ?= egl
 export PYTHONUNBUFFERED := 1
 
-.PHONY: setup test test-fast lint demo bench bench-quick clean
+.PHONY: setup test test-fast lint demo bench bench-quick testbed clean
 
 $(STAMP): pyproject.toml
 	@set -e; \
@@ -39,6 +39,9 @@ bench: $(STAMP)
 
 bench-quick: $(STAMP)
 	bash scripts/bench.sh quick
+
+testbed: $(STAMP)
+	bash scripts/testbed.sh full
 
 clean:
 	rm -rf demo-out .pytest_cache .ruff_cache

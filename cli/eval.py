@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import os
+import re
 import sys
 from pathlib import Path
 from typing import Annotated
@@ -34,6 +35,7 @@ def eval_cmd(
     fixed_grid: Annotated[bool, typer.Option("--fixed-grid", help="evaluate the whole fixed-schedule table")] = False,
     grid_k: Annotated[str, typer.Option("--grid-k", help="--fixed-grid: the K values of the table (list or inclusive a:b range)")] = "1,2,3,5,10,15",
     grid_c: Annotated[str, typer.Option("--grid-c", help="--fixed-grid: the C values of the table")] = "5,10,20,40",
+    grid_cross: Annotated[str, typer.Option("--grid-cross", help="--fixed-grid: only the row C = C0 and column K = K0, given as K0,C0")] = None,
     episodes: Episodes = 50,
     seeds: Annotated[str, typer.Option("--seeds", help="eval seed indices, e.g. 0 or 0,1,2 (held out from training)")] = "0",
     workers: Workers = 1,
@@ -42,6 +44,7 @@ def eval_cmd(
     max_steps: Annotated[int, typer.Option("--max-steps", min=1)] = 500,
     reference: Annotated[str, typer.Option("--reference", help="method the differences are taken against")] = "dsrl",
     report_dir: ReportDir = None,
+    label: Annotated[str, typer.Option("--label", help="--fixed-grid: names the table base-schedule-<task>-<label> (one per sampler)")] = None,
     no_steps: Annotated[bool, typer.Option("--no-steps", help="do not write steps.parquet rows")] = False,
     engine: EngineOpt = Engine.local,
     address: Address = None,
@@ -51,6 +54,7 @@ def eval_cmd(
 ) -> None:
     """Closed-loop MuJoCo evaluation: success, amortized NFE and time side by side."""
     from eqrl_offline.analysis.eval import seeds_note, write_eval_reports
+    from eqrl_offline.errors import EqrlError
     from eqrl_offline.fsutil import check_out
     from eqrl_offline.proxy.score import parse_grid
     from eqrl_offline.scale.ray_engine import eval_ray
@@ -61,7 +65,15 @@ def eval_cmd(
     from eqrl_offline.sim.summary import summarize_methods
 
     kind, task = parse_sim(sim)
-    grid = fixed_grid_methods(parse_grid(grid_k, "--grid-k"), parse_grid(grid_c, "--grid-c")) if fixed_grid else []
+    if label is not None and not re.fullmatch(r"[A-Za-z0-9][A-Za-z0-9_.-]*", label):
+        raise EqrlError("--label", f"{label!r} is not a file-name label (letters, digits, '_', '.', '-')")
+    cross = None
+    if grid_cross is not None:
+        parts = grid_cross.split(",")
+        if len(parts) != 2 or not all(p.strip().isdigit() and int(p) > 0 for p in parts) or not fixed_grid:
+            raise EqrlError("--grid-cross", f"{grid_cross!r}: expected K0,C0 (two positive integers) together with --fixed-grid")
+        cross = (int(parts[0]), int(parts[1]))
+    grid = fixed_grid_methods(parse_grid(grid_k, "--grid-k"), parse_grid(grid_c, "--grid-c"), cross) if fixed_grid else []
     seed_list = int_set(seeds, "--seeds", min_value=0)
     check_out(out_dir, force, kind="dir")
     spec = EvalSpec(task, str(sampler), [parse_method(m) for m in method] + grid, episode_list(episodes, seed_list), sim=kind,
@@ -88,7 +100,7 @@ def eval_cmd(
            "env_seeds": [s for _, s in spec.episodes], "info": info, "methods": summary, "reference": ref}
     write_eval_log(out_dir, results, doc, force=force)
     if report_dir is not None and not info["interrupted"]:
-        for path in write_eval_reports(report_dir, task, summary, info, results, fixed_grid, ref, note):
+        for path in write_eval_reports(report_dir, task, summary, info, results, fixed_grid, ref, note, label, str(sampler)):
             out.print(f"report -> {path}")
     for n, m in summary.items():
         out.print(f"{n:>20}: success {m['success']:.2f} [{m['ci'][0]:.2f}, {m['ci'][1]:.2f}]  rel NFE {m['rel_nfe']:.3f}"

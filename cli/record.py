@@ -21,13 +21,15 @@ def record_cmd(
     via_offset: float = typer.Option(0.0, "--via-offset", min=0.0, help="half-width of the per-episode random via-point detour"),
     cameras: str = typer.Option("", "--cameras", help="comma-separated camera names to record, e.g. corner,topview"),
     image_size: int = typer.Option(64, "--image-size", min=8, help="square image size in pixels"),
+    modes: str = typer.Option(None, "--modes", help="discrete expert strategies whose average fails: wall-side (reach-wall, push-wall, pick-place-wall)"),
+    state_dims: int = typer.Option(None, "--state-dims", min=1, help="split the observation: its first N dims are observation.state (Meta-World: 4, hand and gripper), the rest observation.environment_state"),
     keep_failures: bool = typer.Option(False, "--keep-failures", help="keep episodes where the expert failed"),
     max_steps: int = typer.Option(500, "--max-steps", min=1, help="step limit per episode"),
     force: bool = typer.Option(False, "--force", help="replace an existing --out (the old one stays until the new one is whole)"),
 ) -> None:
     """Record scripted Meta-World experts into a LeRobot v3.0 dataset (LeRobot's own writer)."""
     from eqrl_offline.sim.metaworld_env import ExpertNoise, parse_sim
-    from eqrl_offline.sim.record import RecordConfig, record
+    from eqrl_offline.sim.record import RecordConfig, record, validate
 
     kind, task = parse_sim(sim)
     if kind != "metaworld":
@@ -35,7 +37,8 @@ def record_cmd(
     cams = tuple(c for c in cameras.split(",") if c)
     cfg = RecordConfig(task=task, episodes=episodes, out=out_dir, seed=seed, noise=ExpertNoise(action_noise, via_offset),
                        cameras=cams, image_size=image_size, keep_failures=keep_failures, max_steps=max_steps,
-                       force=force)
+                       strategy=modes, state_dims=state_dims, force=force)
+    validate(cfg)
     stats = {"ok": 0, "n": 0}
     with progress() as bar:
         job = bar.add_task("record", total=None, info="")
@@ -48,3 +51,6 @@ def record_cmd(
         result = record(cfg, on_episode=on_episode)
     out.print(f"recorded {result.kept} episodes, {result.frames} frames -> {out_dir}")
     out.print(f"expert success rate: {result.success_rate:.1%} ({result.successes}/{result.attempts} attempts)")
+    if result.modes:
+        counts = {m: result.modes.count(m) for m in sorted(set(result.modes))}
+        out.print("episode modes: " + ", ".join(f"{m} {n}" for m, n in counts.items()) + " (meta/eqrl_record.json)")

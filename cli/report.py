@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import re
 from pathlib import Path
 
 import typer
@@ -59,3 +60,55 @@ def scores_cmd(
 
         doc = write_fidelity_report(scores, fidelity, out_dir)
         out.print(f"proxy fidelity default: {doc['default']} ({doc['variants'][doc['default']]:+.2f})")
+
+
+@report_app.command("testbed")
+@handles_errors
+def testbed_cmd(
+    tables: list[Path] = typer.Argument(..., help="fixed-schedule tables (base-schedule-*.json from 'eqrl eval --fixed-grid')"),
+    out_dir: Path = typer.Option(Path("reports"), "--report-dir", help="where testbed.md/.json go"),
+    preset: str = typer.Option("metaworld", "--preset", help="the EQRL preset whose base schedule (K0, C0) is judged"),
+) -> None:
+    """The testbed criteria (a)-(d) of each table: is cutting compute costly on this task and sampler?"""
+    from eqrl_offline.analysis.testbed import judge_tables, passing_tasks
+    from eqrl_offline.eqrl.config import build_config
+    from eqrl_offline.report.testbed_report import write_testbed_report
+
+    cfg = build_config(preset)
+    doc = judge_tables(tables, cfg.k0, cfg.c0)
+    path = write_testbed_report(out_dir, doc)
+    for task, rows in doc["tasks"].items():
+        for sampler, r in rows.items():
+            marks = " ".join(f"({k}) {v['value']:.2f}{'' if v['pass'] else '✗'}" for k, v in r["criteria"].items())
+            out.print(f"{task:>22} {sampler:>10}: {'pass' if r['pass'] else 'FAIL'}  {marks}")
+    out.print(f"{len(passing_tasks(doc))} task(s) pass all four; report -> {path}")
+
+
+@report_app.command("steps")
+@handles_errors
+def steps_cmd(
+    scores: Path = typer.Argument(..., help="scores.parquet written by 'eqrl score' (with K_few and K0 at C0)"),
+    out_dir: Path = typer.Option(Path("reports"), "--report-dir", help="where step-preference-<name>.md/.json go"),
+    name: str = typer.Option(..., "--name", help="report name suffix, e.g. reach-wall-strict-full"),
+    k_few: int = typer.Option(2, "--k-few", min=1, help="the few-step K compared with K0"),
+    preset: str = typer.Option("metaworld", "--preset", help="the EQRL preset: (K0, C0) and the proxy reward's weights"),
+) -> None:
+    """Where the offline training reward prefers K0 over few steps, and whether that tracks the proxy hardness."""
+    from eqrl_offline.analysis.step_preference import step_preference
+    from eqrl_offline.eqrl.config import build_config
+    from eqrl_offline.errors import EqrlError
+    from eqrl_offline.proxy.metrics import ProxyConfig
+    from eqrl_offline.proxy.score import read_meta, read_scores
+    from eqrl_offline.report.step_preference_report import write_step_preference
+
+    if not re.fullmatch(r"[A-Za-z0-9][A-Za-z0-9_.-]*", name):
+        raise EqrlError("--name", f"{name!r} is not a file-name label (letters, digits, '_', '.', '-')")
+    cfg = build_config(preset)
+    meta = read_meta(scores)
+    proxy = ProxyConfig(cfg.proxy_reward_scale, cfg.proxy_success_threshold, cfg.proxy_drift_weight)
+    doc = step_preference(read_scores(scores), k_few, cfg.k0, cfg.c0, int(meta["horizon"]), proxy)
+    doc.update(scores=str(scores), store=meta.get("store"), sampler_id=meta.get("sampler_id"), task=name)
+    path = write_step_preference(out_dir, f"step-preference-{name}", doc)
+    out.print(f"K0 beats K={k_few} in {doc['frac_more_steps_better']:.1%} of {doc['states']} states "
+              f"({doc['frac_more_steps_better_best_draw']:.1%} with the best draw); Spearman with proxy hardness "
+              f"{doc['spearman_gain_vs_proxy_hardness']:+.2f}; report -> {path}")

@@ -48,6 +48,8 @@ for t in $TASKS; do  # offline schedule diagnostics of every task's seed-0 EQRL 
   $E report schedule $W/store-$t --adaptor $P/eqrl --sampler models/$t-v3-base --scores $W/scores-$t.parquet --report-dir $R
   [ $t = peg-insert-side ] || $E report schedule $P/eval --report-dir $R
 done
+echo "== the testbed in the paper's regime (reports/testbed.md; scripts/testbed.sh)"
+if [ "$MODE" = quick ]; then bash scripts/testbed.sh quick; else bash scripts/testbed.sh full; fi
 echo "== make demo (reports/demo.md)"
 DEMO_OUT=$W/demo DEMO_STEPS=$((STEPS * 2 / 3)) DEMO_EPISODES=$EP bash scripts/demo.sh
 cp $W/demo/demo.md $R/demo.md

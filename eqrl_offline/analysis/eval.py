@@ -11,9 +11,9 @@ from eqrl_offline.report.eval_report import base_schedule_name, base_schedule_re
 from eqrl_offline.sim.eval_io import queries_frame
 
 
-def prior_fixed_cells(report_dir: Path, task: str) -> list[dict] | None:
-    """The cells of ``base-schedule-<task>.json`` in ``report_dir``, if an earlier run wrote it for this task."""
-    path = Path(report_dir) / f"{base_schedule_name(task)}.json"
+def prior_fixed_cells(report_dir: Path, task: str, label: str | None = None) -> list[dict] | None:
+    """The cells of ``base-schedule-<task>[-<label>].json`` in ``report_dir``, if an earlier run wrote it for this task."""
+    path = Path(report_dir) / f"{base_schedule_name(task, label)}.json"
     if not path.is_file():
         return None
     try:
@@ -28,17 +28,17 @@ def seeds_note(seeds: list[int], episodes: list[tuple[int, int]]) -> str:
 
 
 def write_eval_reports(report_dir: Path, task: str, summary: dict, info: dict, results: dict, fixed_grid: bool,
-                       ref: str | None, note: str) -> list[Path]:
+                       ref: str | None, note: str, label: str | None = None, sampler: str | None = None) -> list[Path]:
     """Write the reports of an eval run into ``report_dir``; returns the markdown files written."""
     report_dir = Path(report_dir)
     report_dir.mkdir(parents=True, exist_ok=True)
     written = []
     fixed = {n: m for n, m in summary.items() if n.startswith("fixed:")}
     if fixed_grid:
-        cells = base_schedule_report(report_dir, task, fixed, info, note)["cells"]
-        written.append(report_dir / f"{base_schedule_name(task)}.md")
+        cells = base_schedule_report(report_dir, task, fixed, info, note, label, sampler)["cells"]
+        written.append(report_dir / f"{base_schedule_name(task, label)}.md")
     else:
-        cells = prior_fixed_cells(report_dir, task)
+        cells = prior_fixed_cells(report_dir, task, label)
     others = {n: m for n, m in summary.items() if not n.startswith("fixed:") or not fixed_grid}
     if others:
         first = next((n for n in others if n != ref), next(iter(others)))

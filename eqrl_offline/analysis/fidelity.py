@@ -21,5 +21,7 @@ def write_fidelity_report(scores_path: Path, base_schedule_path: Path, out_dir: 
         raise EqrlError(bp, "not a fixed-schedule table (no 'cells'); expected base-schedule-<task>.json")
     doc = fidelity(read_scores(scores_path), base)
     doc["task"] = base.get("task")
+    if base.get("label"):
+        doc["label"] = base["label"]
     write_fidelity(doc, bp.name, Path(out_dir))
     return doc

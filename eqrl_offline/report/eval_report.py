@@ -19,14 +19,15 @@ def _pct(x: float) -> str:
     return f"{100 * x:.0f}%"
 
 
-def base_schedule_name(task: str) -> str:
-    """``base-schedule-<task>`` (without the ``-v3`` suffix): one fixed-schedule table per task in reports/."""
-    return f"base-schedule-{task_slug(task)}"
+def base_schedule_name(task: str, label: str | None = None) -> str:
+    """``base-schedule-<task>[-<label>]`` (without the ``-v3`` suffix): one fixed-schedule table per task and sampler."""
+    return f"base-schedule-{task_slug(task)}" + (f"-{label}" if label else "")
 
 
-def base_schedule_report(out_dir: Path, task: str, summary: dict, info: dict, seeds_note: str) -> dict:
-    """``base-schedule-<task>.md`` + ``.json``: success of the base sampler at every fixed (K, C), Gaussian w."""
-    name = base_schedule_name(task)
+def base_schedule_report(out_dir: Path, task: str, summary: dict, info: dict, seeds_note: str,
+                         label: str | None = None, sampler: str | None = None) -> dict:
+    """``base-schedule-<task>[-<label>].md`` + ``.json``: success of the base sampler at every fixed (K, C), Gaussian w."""
+    name = base_schedule_name(task, label)
     cells = []
     for method, m in summary.items():
         k, c = (int(v) for v in method.split(":")[1].split(","))
@@ -35,15 +36,20 @@ def base_schedule_report(out_dir: Path, task: str, summary: dict, info: dict, se
     doc = {"task": task, "cells": cells, "latency_ms_per_nfe": 1000 * info["latency_s_per_nfe"],
            "latency_ms_intercept": 1000 * info["latency_s_intercept"], "sampler_id": info["sampler_id"],
            "seeds": seeds_note}
+    if label:
+        doc["label"] = label
+    if sampler:
+        doc["sampler"] = sampler
     ks = sorted({c["K"] for c in cells})
     cs = sorted({c["C"] for c in cells})
     by = {(c["K"], c["C"]): c for c in cells}
-    lines = [f"# Fixed-schedule table: {task}", "",
+    lines = [f"# Fixed-schedule table: {task}" + (f" ({label}: `{sampler}`)" if label else ""), "",
              f"Closed-loop success of the frozen base sampler with Gaussian w at each fixed (K, C); "
              f"{cells[0]['episodes']} episodes per cell on held-out seeds ({seeds_note}).", "",
              "| K \\ C | " + " | ".join(str(c) for c in cs) + " |", "|---|" + "---|" * len(cs)]
     for k in ks:
-        row = [f"{_pct(by[(k, c)]['success'])} [{_pct(by[(k, c)]['ci'][0])}, {_pct(by[(k, c)]['ci'][1])}]" for c in cs]
+        row = [f"{_pct(by[(k, c)]['success'])} [{_pct(by[(k, c)]['ci'][0])}, {_pct(by[(k, c)]['ci'][1])}]"
+               if (k, c) in by else "—" for c in cs]
         lines.append(f"| **{k}** | " + " | ".join(row) + " |")
     lines += ["", "Amortized NFE of a cell is K / C.", "",
               f"Inference latency at batch 1 on this CPU: {doc['latency_ms_intercept']:.3f} ms + "
@@ -57,7 +63,7 @@ def base_schedule_report(out_dir: Path, task: str, summary: dict, info: dict, se
 def _heatmap(path: Path, ks, cs, by, task) -> None:
     import numpy as np
 
-    grid = np.array([[by[(k, c)]["success"] for c in cs] for k in ks])
+    grid = np.array([[by[(k, c)]["success"] if (k, c) in by else np.nan for c in cs] for k in ks])
     fig, ax = plt.subplots(figsize=(5, 4))
     im = ax.imshow(grid, vmin=0, vmax=1, cmap="viridis", origin="lower")
     ax.set_xticks(range(len(cs)), [str(c) for c in cs])
@@ -66,7 +72,8 @@ def _heatmap(path: Path, ks, cs, by, task) -> None:
     ax.set_ylabel("K (denoising steps)")
     for i in range(len(ks)):
         for j in range(len(cs)):
-            ax.text(j, i, f"{grid[i, j]:.2f}", ha="center", va="center", color="w" if grid[i, j] < 0.6 else "k", fontsize=8)
+            if not np.isnan(grid[i, j]):
+                ax.text(j, i, f"{grid[i, j]:.2f}", ha="center", va="center", color="w" if grid[i, j] < 0.6 else "k", fontsize=8)
     fig.colorbar(im, label="success")
     ax.set_title(f"base sampler success: {task}")
     fig.tight_layout()

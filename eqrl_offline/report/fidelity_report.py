@@ -11,7 +11,7 @@ from eqrl_offline.proxy.fidelity import VARIANTS
 
 def write_fidelity(doc: dict, table_name: str, out_dir: Path) -> None:
     """``proxy-fidelity-<task>.md`` + ``.json``."""
-    name = f"proxy-fidelity-{task_slug(str(doc['task']))}"
+    name = f"proxy-fidelity-{task_slug(str(doc['task']))}" + (f"-{doc['label']}" if doc.get("label") else "")
     lines = [f"# Proxy fidelity: {doc['task']}", "",
              "Spearman rank correlation between each fixed (K, C) cell's proxy score (lower error = better) and that "
              f"cell's closed-loop success in `{table_name}`.", "", "| variant | Spearman |", "|---|---|"]

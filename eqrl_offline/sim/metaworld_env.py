@@ -17,6 +17,7 @@ from eqrl_offline.errors import EqrlError
 
 EVAL_SEED_BASE = 1_000_000  # held-out evaluation seeds start here; recording seeds stay far below
 CONTROL_HZ = 80.0  # Meta-World v3: frame_skip 5 x timestep 0.0025 s
+OBS_DIM = 39  # Meta-World v3 observation: hand (3), gripper (1), two objects (14), the previous frame of those (18), goal (3)
 
 
 def parse_sim(spec: str, flag: str = "--sim") -> tuple[str, str]:
@@ -31,18 +32,71 @@ def parse_sim(spec: str, flag: str = "--sim") -> tuple[str, str]:
     return sim, task
 
 
+STRICT_SUFFIX = "-strict-v3"
+
+
+def base_task(task: str) -> str:
+    """The Meta-World task under a variant: ``"reach-wall-strict-v3"`` -> ``"reach-wall-v3"``."""
+    return task.removesuffix(STRICT_SUFFIX) + "-v3" if task.endswith(STRICT_SUFFIX) else task
+
+
 def make_metaworld(task: str):
-    """A Meta-World v3 MT1 env for ``task`` (39-d state, 4-d action in [-1, 1])."""
+    """A Meta-World v3 MT1 env for ``task`` (39-d state, 4-d action in [-1, 1]).
+
+    ``<wall task>-strict-v3`` (e.g. ``reach-wall-strict-v3``) is the same scene and reward where success also needs
+    a collision-free run: the episode fails and ends the first time the robot or the object touches the wall.
+    """
     os.environ.setdefault("MUJOCO_GL", "egl")
     import gymnasium as gym
     import metaworld  # noqa: F401  (registers the Meta-World/ ids)
     from metaworld.policies import ENV_POLICY_MAP
 
-    if task not in ENV_POLICY_MAP:
+    name = base_task(task)
+    if name not in ENV_POLICY_MAP:
         raise EqrlError("--sim", f"Meta-World task {task!r} has no scripted expert; known tasks include {', '.join(sorted(ENV_POLICY_MAP)[:5])}, ...")
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")
-        return gym.make("Meta-World/MT1", env_name=task, seed=0, disable_env_checker=True)
+        env = gym.make("Meta-World/MT1", env_name=name, seed=0, disable_env_checker=True)
+    if name != task:
+        env = WallContactFails(env)
+    return env
+
+
+class WallContactFails:
+    """A wall task where touching the wall fails: ``info["success"]`` is 0 from the first contact of the wall with
+    any body but the table, and the step returns ``truncated=True`` (the outcome is decided)."""
+
+    def __init__(self, env):
+        model = env.unwrapped.model
+        wall = model.body("wall").id
+        self.env = env
+        self.geom_body = np.asarray(model.geom_bodyid)
+        self.wall = wall
+        self.touched = False
+
+    def __getattr__(self, name):
+        return getattr(self.env, name)
+
+    def reset(self, **kw):
+        self.touched = False
+        return self.env.reset(**kw)
+
+    def _touching(self) -> bool:
+        con = self.env.unwrapped.data.contact
+        b1, b2 = self.geom_body[con.geom1], self.geom_body[con.geom2]
+        other = np.where(b1 == self.wall, b2, np.where(b2 == self.wall, b1, 0))
+        return bool(np.any(other > 0) and np.any((other != 0) & (other != self.wall)))
+
+    def step(self, action):
+        obs, reward, terminated, truncated, info = self.env.step(action)
+        self.touched = self.touched or self._touching()
+        if self.touched:
+            info = {**info, "success": 0.0, "wall_contact": 1.0}
+            truncated = True
+        return obs, reward, terminated, truncated, info
+
+    def close(self):
+        self.env.close()
 
 
 def reset_seeded(env, seed: int) -> np.ndarray:
@@ -68,17 +122,30 @@ class ExpertNoise:
 
 
 class NoisyExpert:
-    """Meta-World's scripted policy for ``task`` with per-episode randomized strategy and action noise."""
+    """Meta-World's scripted policy for ``task`` with per-episode randomized strategy and action noise.
 
-    def __init__(self, task: str, noise: ExpertNoise, rng: np.random.Generator):
+    ``strategy`` (see :mod:`eqrl_offline.sim.strategies`) replaces Meta-World's expert by one with discrete modes;
+    each episode draws its mode uniformly from ``rng`` (after the via-point draws), and ``mode`` names it.
+    """
+
+    def __init__(self, task: str, noise: ExpertNoise, rng: np.random.Generator, strategy: str | None = None):
         from metaworld.policies import ENV_POLICY_MAP
 
-        self.policy = ENV_POLICY_MAP[task]()
         self.noise = noise
         self.rng = rng
         self.offset = np.zeros(3)
         self.duration = 1
         self.t = 0
+        self.strategy = strategy
+        self.mode: str | None = None
+        self.wait = 0
+        if strategy is None:
+            self.policy = ENV_POLICY_MAP[base_task(task)]()
+        else:
+            from eqrl_offline.sim.strategies import STRATEGIES, WallSideExpert
+
+            self.modes = STRATEGIES[strategy]
+            self.policy = WallSideExpert(task)
 
     def start_episode(self) -> None:
         n = self.noise
@@ -86,11 +153,21 @@ class NoisyExpert:
         lo, hi = n.via_steps
         self.duration = int(self.rng.integers(lo, hi + 1))
         self.t = 0
+        if self.strategy is not None:
+            m = int(self.rng.integers(len(self.modes)))
+            self.mode = self.modes[m]
+            self.wait = int(self.rng.integers(0, 21))
+            self.policy.start_episode(m, self.wait)
 
-    def act(self, obs: np.ndarray) -> np.ndarray:
+    def _base_action(self, obs: np.ndarray) -> np.ndarray:
+        if self.strategy is not None:
+            return np.asarray(self.policy.act(obs), dtype=np.float64)
         with warnings.catch_warnings():
             warnings.simplefilter("ignore")
-            a = np.asarray(self.policy.get_action(obs), dtype=np.float64)
+            return np.asarray(self.policy.get_action(obs), dtype=np.float64)
+
+    def act(self, obs: np.ndarray) -> np.ndarray:
+        a = self._base_action(obs)
         if self.t < self.duration:
             a[:3] += self.offset * (1.0 - self.t / self.duration)
         if self.noise.action_noise > 0:

@@ -47,7 +47,14 @@ def parse_method(text: str, base_k: int = 10, base_c: int = 20) -> MethodSpec:
     raise EqrlError("--method", f"{text!r} is not base, base-zero, fixed:K,C or NAME=ADAPTOR_DIR")
 
 
-def fixed_grid_methods(ks=FIXED_GRID_K, cs=FIXED_GRID_C) -> list[MethodSpec]:
+def fixed_grid_methods(ks=FIXED_GRID_K, cs=FIXED_GRID_C, cross: tuple[int, int] | None = None) -> list[MethodSpec]:
+    """The cells K x C; with ``cross=(K0, C0)`` only the row C = C0 and the column K = K0 of it (the cells the testbed
+    criteria read), which must both be in the grid."""
+    if cross is not None:
+        k0, c0 = cross
+        if k0 not in ks or c0 not in cs:
+            raise EqrlError("--grid-cross", f"({k0}, {c0}) is not a cell of the grid K {list(ks)} x C {list(cs)}")
+        return [MethodSpec(f"fixed:{k},{c}", k, c) for k in ks for c in cs if k == k0 or c == c0]
     return [MethodSpec(f"fixed:{k},{c}", k, c) for k in ks for c in cs]
 
 

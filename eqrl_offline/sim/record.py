@@ -11,7 +11,14 @@ import numpy as np
 
 from eqrl_offline.errors import EqrlError
 from eqrl_offline.fsutil import check_out, clean_stale, publish, tmp_sibling, write_json_atomic
-from eqrl_offline.sim.metaworld_env import CONTROL_HZ, ExpertNoise, NoisyExpert, make_metaworld, reset_seeded
+from eqrl_offline.sim.metaworld_env import (
+    CONTROL_HZ,
+    ExpertNoise,
+    NoisyExpert,
+    base_task,
+    make_metaworld,
+    reset_seeded,
+)
 
 
 @dataclass
@@ -27,6 +34,8 @@ class RecordConfig:
     max_steps: int = 500
     post_success_steps: int = 5
     max_attempts_factor: int = 4
+    state_dims: int | None = None  # split: the first N dims -> observation.state, the rest -> observation.environment_state
+    strategy: str | None = None  # discrete expert modes (sim/strategies.py); the mode of every episode is recorded
     force: bool = False  # replace an existing --out (published by one rename once the new dataset is whole)
 
 
@@ -37,20 +46,29 @@ class RecordResult:
     kept: int
     frames: int
     seeds: list[int]
+    modes: list[str] = field(default_factory=list)
+    waits: list[int] = field(default_factory=list)
 
     @property
     def success_rate(self) -> float:
         return self.successes / max(self.attempts, 1)
 
 
-def dataset_features(state_dim: int, action_dim: int, cameras: tuple[str, ...], size: int) -> dict:
+def dataset_features(state_dim: int, action_dim: int, cameras: tuple[str, ...], size: int,
+                     state_dims: int | None = None) -> dict:
+    """LeRobot features; with ``state_dims`` the observation is split into the agent's own state (its first
+    ``state_dims`` entries) and ``observation.environment_state`` (the rest), in that order, so that the two
+    concatenated are the simulator's observation again."""
+    own = state_dim if state_dims is None else state_dims
     feats = {
-        "observation.state": {"dtype": "float32", "shape": (state_dim,), "names": None},
+        "observation.state": {"dtype": "float32", "shape": (own,), "names": None},
         "action": {"dtype": "float32", "shape": (action_dim,), "names": None},
         "next.reward": {"dtype": "float32", "shape": (1,), "names": None},
         "next.success": {"dtype": "bool", "shape": (1,), "names": None},
         "next.done": {"dtype": "bool", "shape": (1,), "names": None},
     }
+    if state_dims is not None:
+        feats["observation.environment_state"] = {"dtype": "float32", "shape": (state_dim - state_dims,), "names": None}
     for cam in cameras:
         feats[f"observation.images.{cam}"] = {"dtype": "image", "shape": (size, size, 3), "names": ["height", "width", "channels"]}
     return feats
@@ -96,8 +114,11 @@ def rollout_expert(env, expert: NoisyExpert, seed: int, cfg: RecordConfig, rig: 
             success_at = t
         stop = terminated or truncated or t == cfg.max_steps - 1
         stop = stop or (success_at is not None and t >= success_at + cfg.post_success_steps)
+        split = cfg.state_dims if cfg.state_dims is not None else len(obs)
+        env_state = {"observation.environment_state": obs[split:].astype(np.float32)} if cfg.state_dims is not None else {}
         frames.append({
-            "observation.state": obs.astype(np.float32),
+            "observation.state": obs[:split].astype(np.float32),
+            **env_state,
             "action": action.astype(np.float32),
             "next.reward": np.array([reward], dtype=np.float32),
             "next.success": np.array([success], dtype=bool),
@@ -110,6 +131,20 @@ def rollout_expert(env, expert: NoisyExpert, seed: int, cfg: RecordConfig, rig: 
     return frames, success_at is not None
 
 
+def validate(cfg: RecordConfig) -> None:
+    """Every option checked before any work (the CLI calls this before it shows progress)."""
+    from eqrl_offline.sim.metaworld_env import OBS_DIM
+
+    if cfg.episodes < 1:
+        raise EqrlError("--episodes", f"{cfg.episodes} episodes requested; expected at least 1")
+    if cfg.state_dims is not None and not 1 <= cfg.state_dims < OBS_DIM:
+        raise EqrlError("--state-dims", f"{cfg.state_dims} is not in 1..{OBS_DIM - 1} (the observation has {OBS_DIM} dims)")
+    if cfg.strategy is not None:
+        from eqrl_offline.sim.strategies import check_strategy
+
+        check_strategy(cfg.strategy, cfg.task)
+
+
 def record(cfg: RecordConfig, on_episode: Callable[[int, bool], None] | None = None) -> RecordResult:
     """Record ``cfg.episodes`` kept episodes (failures dropped unless ``keep_failures``) into ``cfg.out``.
 
@@ -118,14 +153,13 @@ def record(cfg: RecordConfig, on_episode: Callable[[int, bool], None] | None = N
     from lerobot.datasets.lerobot_dataset import LeRobotDataset
 
     out = Path(cfg.out)
-    if cfg.episodes < 1:
-        raise EqrlError("--episodes", f"{cfg.episodes} episodes requested; expected at least 1")
+    validate(cfg)
+    check_out(out, force=cfg.force, kind="dir")
     env = make_metaworld(cfg.task)
     rig = CameraRig(env, cfg.cameras, cfg.image_size) if cfg.cameras else None
-    expert = NoisyExpert(cfg.task, cfg.noise, np.random.default_rng(cfg.seed))
+    expert = NoisyExpert(cfg.task, cfg.noise, np.random.default_rng(cfg.seed), cfg.strategy)
     state_dim = env.observation_space.shape[0]
     action_dim = env.action_space.shape[0]
-    check_out(out, force=cfg.force, kind="dir")
     out.parent.mkdir(parents=True, exist_ok=True)
     clean_stale(out)
     tmp = tmp_sibling(out)
@@ -134,13 +168,13 @@ def record(cfg: RecordConfig, on_episode: Callable[[int, bool], None] | None = N
         ds = LeRobotDataset.create(
             repo_id=f"eqrl/{cfg.task}",
             fps=int(CONTROL_HZ),
-            features=dataset_features(state_dim, action_dim, cfg.cameras, cfg.image_size),
+            features=dataset_features(state_dim, action_dim, cfg.cameras, cfg.image_size, cfg.state_dims),
             root=tmp,
             robot_type="sawyer",
             use_videos=False,
         )
         result = RecordResult(attempts=0, successes=0, kept=0, frames=0, seeds=[])
-        task_text = cfg.task.removesuffix("-v3").replace("-", " ")
+        task_text = base_task(cfg.task).removesuffix("-v3").replace("-", " ")
         while result.kept < cfg.episodes:
             if result.attempts >= cfg.max_attempts_factor * cfg.episodes:
                 raise EqrlError("--episodes", f"only {result.kept} of {cfg.episodes} expert episodes succeeded in {result.attempts} attempts; lower the noise or pass --keep-failures")
@@ -155,6 +189,9 @@ def record(cfg: RecordConfig, on_episode: Callable[[int, bool], None] | None = N
                 result.kept += 1
                 result.frames += len(frames)
                 result.seeds.append(seed)
+                if expert.mode is not None:
+                    result.modes.append(expert.mode)
+                    result.waits.append(expert.wait)
             if on_episode is not None:
                 on_episode(result.attempts, success)
         ds.finalize()
@@ -162,7 +199,9 @@ def record(cfg: RecordConfig, on_episode: Callable[[int, bool], None] | None = N
             "task": cfg.task, "seed": cfg.seed, "episode_seeds": result.seeds, "attempts": result.attempts,
             "expert_successes": result.successes, "noise": asdict(cfg.noise), "cameras": list(cfg.cameras),
             "image_size": cfg.image_size, "keep_failures": cfg.keep_failures, "max_steps": cfg.max_steps,
-            "post_success_steps": cfg.post_success_steps,
+            "post_success_steps": cfg.post_success_steps, "state_dims": cfg.state_dims,
+            **({"strategy": cfg.strategy, "episode_modes": result.modes, "episode_waits": result.waits}
+               if cfg.strategy is not None else {}),
         })
         publish(tmp, out, replace=cfg.force)
     except BaseException:

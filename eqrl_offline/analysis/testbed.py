@@ -1,0 +1,103 @@
+"""The testbed criterion: is a (task, frozen sampler) in the paper's regime, where cutting compute hurts?
+
+Computed from a fixed-schedule table (``base-schedule-*.json``: closed-loop success at each fixed (K, C)), at the
+preset's base schedule (K0, C0). The paper's premise (Section 3) is that the base policy runs at K0 because fewer
+steps lose success, and that C matters; a testbed where K = 1-2 does as well as K0 cannot tell difficulty-aware
+allocation from a uniform cut. One function per criterion, its rule as its docstring.
+"""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+from eqrl_offline.errors import EqrlError
+from eqrl_offline.fsutil import read_json_object
+
+MIN_BASE_SUCCESS = 0.7  # (a)
+MIN_FEW_STEP_DROP = 0.2  # (b)
+MAX_GAP_TO_BEST_K = 0.05  # (c)
+MIN_C_SPREAD = 0.15  # (d)
+FEW_STEPS = (1, 2)
+
+
+def _cell(by: dict, k: int, c: int, where: str) -> float:
+    if (k, c) not in by:
+        have = ", ".join(f"({a}, {b})" for a, b in sorted(by))
+        raise EqrlError(where, f"the table has no cell (K={k}, C={c}); cells: {have}")
+    return float(by[(k, c)]["success"])
+
+
+def criterion_a(by: dict, k0: int, c0: int, where: str = "table") -> dict:
+    """(a) The base schedule works: success(K0, C0) >= 0.7."""
+    v = _cell(by, k0, c0, where)
+    return {"value": v, "pass": v >= MIN_BASE_SUCCESS}
+
+
+def criterion_b(by: dict, k0: int, c0: int, where: str = "table") -> dict:
+    """(b) Fewer steps hurt: success(K0, C0) - success(K, C0) >= 0.2 for K = 1 and K = 2.
+
+    value = success(K0, C0) - max(success(1, C0), success(2, C0)), the smaller of the two drops.
+    """
+    base = _cell(by, k0, c0, where)
+    v = base - max(_cell(by, k, c0, where) for k in FEW_STEPS)
+    return {"value": v, "pass": v >= MIN_FEW_STEP_DROP - 1e-9}
+
+
+def criterion_c(by: dict, k0: int, c0: int, where: str = "table") -> dict:
+    """(c) K0 is a sensible operating point: max_K success(K, C0) - success(K0, C0) <= 0.05 (value = that gap)."""
+    ks = sorted(k for k, c in by if c == c0)
+    v = max(_cell(by, k, c0, where) for k in ks) - _cell(by, k0, c0, where)
+    return {"value": v, "pass": v <= MAX_GAP_TO_BEST_K + 1e-9}
+
+
+def criterion_d(by: dict, k0: int, c0: int, where: str = "table") -> dict:
+    """(d) C matters: max_C success(K0, C) - min_C success(K0, C) >= 0.15 (value = that spread)."""
+    cs = sorted(c for k, c in by if k == k0)
+    if len(cs) < 2:
+        raise EqrlError(where, f"the table has {len(cs)} C value(s) at K0={k0}; criterion (d) needs at least 2")
+    vals = [_cell(by, k0, c, where) for c in cs]
+    v = max(vals) - min(vals)
+    return {"value": v, "pass": v >= MIN_C_SPREAD - 1e-9}
+
+
+CRITERIA = {"a": criterion_a, "b": criterion_b, "c": criterion_c, "d": criterion_d}
+
+
+def judge_table(cells: list[dict], k0: int, c0: int, where: str = "table") -> dict:
+    """All four criteria of one fixed-schedule table; ``pass`` when every one passes."""
+    by = {(int(c["K"]), int(c["C"])): c for c in cells}
+    crit = {name: fn(by, k0, c0, where) for name, fn in CRITERIA.items()}
+    return {"k0": k0, "c0": c0, "criteria": crit, "pass": all(c["pass"] for c in crit.values())}
+
+
+def read_table(path: Path) -> dict:
+    """A ``base-schedule-*.json`` written by ``eqrl eval --fixed-grid --report-dir``; refused in one line otherwise."""
+    doc = read_json_object(Path(path), "a fixed-schedule table")
+    if not isinstance(doc.get("cells"), list) or not doc["cells"] or "task" not in doc:
+        raise EqrlError(path, "not a fixed-schedule table (expected 'task' and a non-empty 'cells' list)")
+    return doc
+
+
+def judge_tables(tables: list[Path], k0: int, c0: int) -> dict:
+    """``{"tasks": {TASK: {SAMPLER: {"table": path, "k0", "c0", "criteria", "pass"}}}}`` over the given tables.
+
+    The sampler's name is the table's ``label`` (``eqrl eval --label``), else its ``sampler`` folder name.
+    """
+    tasks: dict[str, dict] = {}
+    for path in tables:
+        doc = read_table(path)
+        sampler = doc.get("label") or Path(str(doc.get("sampler", "base"))).name
+        row = judge_table(doc["cells"], k0, c0, str(path))
+        tasks.setdefault(doc["task"], {})[sampler] = {"table": str(path), **row}
+    return {"k0": k0, "c0": c0, "thresholds": {"a": MIN_BASE_SUCCESS, "b": MIN_FEW_STEP_DROP, "c": MAX_GAP_TO_BEST_K,
+                                                "d": MIN_C_SPREAD}, "tasks": tasks}
+
+
+def passing_tasks(doc: dict) -> list[str]:
+    """Tasks with at least one sampler that passes all four criteria."""
+    return [t for t, rows in doc["tasks"].items() if any(r["pass"] for r in rows.values())]
+
+
+def dumps(doc: dict) -> str:
+    return json.dumps(doc, indent=2)
