@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import os
-import re
 import sys
 from pathlib import Path
 from typing import Annotated
@@ -22,6 +21,7 @@ from .options import (
     ReportDir,
     SamplerDir,
     Workers,
+    file_label,
     int_set,
 )
 
@@ -65,8 +65,7 @@ def eval_cmd(
     from eqrl_offline.sim.summary import summarize_methods
 
     kind, task = parse_sim(sim)
-    if label is not None and not re.fullmatch(r"[A-Za-z0-9][A-Za-z0-9_.-]*", label):
-        raise EqrlError("--label", f"{label!r} is not a file-name label (letters, digits, '_', '.', '-')")
+    file_label(label, "--label")
     cross = None
     if grid_cross is not None:
         parts = grid_cross.split(",")

@@ -61,6 +61,15 @@ def int_set(text: str | None, flag: str, min_value: int | None = None, allow_emp
     return parse_int_set(text, flag, min_value=min_value, allow_empty=allow_empty)
 
 
+def file_label(text: str | None, flag: str) -> str | None:
+    """A label that becomes part of a report's file name: letters, digits, '_', '.', '-' (no path separators)."""
+    import re
+
+    if text is not None and not re.fullmatch(r"[A-Za-z0-9][A-Za-z0-9_.-]*", text):
+        raise EqrlError(flag, f"{text!r} is not a file-name label (letters, digits, '_', '.', '-')")
+    return text
+
+
 def existing(path: Path, flag: str, what: str = "file or folder") -> Path:
     if not Path(path).exists():
         raise EqrlError(path, f"no such {what} (from {flag})")

@@ -2,12 +2,12 @@
 
 from __future__ import annotations
 
-import re
 from pathlib import Path
 
 import typer
 
 from .common import handles_errors, out
+from .options import file_label
 
 report_app = typer.Typer(no_args_is_help=True, help="Reports from eval logs and score tables.")
 
@@ -96,13 +96,11 @@ def steps_cmd(
     """Where the offline training reward prefers K0 over few steps, and whether that tracks the proxy hardness."""
     from eqrl_offline.analysis.step_preference import step_preference
     from eqrl_offline.eqrl.config import build_config
-    from eqrl_offline.errors import EqrlError
     from eqrl_offline.proxy.metrics import ProxyConfig
     from eqrl_offline.proxy.score import read_meta, read_scores
     from eqrl_offline.report.step_preference_report import write_step_preference
 
-    if not re.fullmatch(r"[A-Za-z0-9][A-Za-z0-9_.-]*", name):
-        raise EqrlError("--name", f"{name!r} is not a file-name label (letters, digits, '_', '.', '-')")
+    file_label(name, "--name")
     cfg = build_config(preset)
     meta = read_meta(scores)
     proxy = ProxyConfig(cfg.proxy_reward_scale, cfg.proxy_success_threshold, cfg.proxy_drift_weight)

@@ -8,7 +8,6 @@ allocation from a uniform cut. One function per criterion, its rule as its docst
 
 from __future__ import annotations
 
-import json
 from pathlib import Path
 
 from eqrl_offline.errors import EqrlError
@@ -97,7 +96,3 @@ def judge_tables(tables: list[Path], k0: int, c0: int) -> dict:
 def passing_tasks(doc: dict) -> list[str]:
     """Tasks with at least one sampler that passes all four criteria."""
     return [t for t, rows in doc["tasks"].items() if any(r["pass"] for r in rows.values())]
-
-
-def dumps(doc: dict) -> str:
-    return json.dumps(doc, indent=2)

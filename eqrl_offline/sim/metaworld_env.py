@@ -58,45 +58,43 @@ def make_metaworld(task: str):
         warnings.simplefilter("ignore")
         env = gym.make("Meta-World/MT1", env_name=name, seed=0, disable_env_checker=True)
     if name != task:
-        env = WallContactFails(env)
+        env = _wall_contact_fails(env)
     return env
 
 
-class WallContactFails:
-    """A wall task where touching the wall fails: ``info["success"]`` is 0 from the first contact of the wall with
-    any body but the table, and the step returns ``truncated=True`` (the outcome is decided)."""
+def _wall_contact_fails(env):
+    import gymnasium as gym
 
-    def __init__(self, env):
-        model = env.unwrapped.model
-        wall = model.body("wall").id
-        self.env = env
-        self.geom_body = np.asarray(model.geom_bodyid)
-        self.wall = wall
-        self.touched = False
+    class WallContactFails(gym.Wrapper):
+        """A wall task where touching the wall fails: ``info["success"]`` is 0 from the first contact of the wall
+        with any body but the table, and the step returns ``truncated=True`` (the outcome is decided)."""
 
-    def __getattr__(self, name):
-        return getattr(self.env, name)
+        def __init__(self, env):
+            super().__init__(env)
+            model = env.unwrapped.model
+            self.geom_body = np.asarray(model.geom_bodyid)
+            self.wall = model.body("wall").id
+            self.touched = False
 
-    def reset(self, **kw):
-        self.touched = False
-        return self.env.reset(**kw)
+        def reset(self, **kw):
+            self.touched = False
+            return self.env.reset(**kw)
 
-    def _touching(self) -> bool:
-        con = self.env.unwrapped.data.contact
-        b1, b2 = self.geom_body[con.geom1], self.geom_body[con.geom2]
-        other = np.where(b1 == self.wall, b2, np.where(b2 == self.wall, b1, 0))
-        return bool(np.any(other > 0) and np.any((other != 0) & (other != self.wall)))
+        def _touching(self) -> bool:
+            con = self.env.unwrapped.data.contact
+            b1, b2 = self.geom_body[con.geom1], self.geom_body[con.geom2]
+            other = np.where(b1 == self.wall, b2, np.where(b2 == self.wall, b1, 0))
+            return bool(np.any((other != 0) & (other != self.wall)))
 
-    def step(self, action):
-        obs, reward, terminated, truncated, info = self.env.step(action)
-        self.touched = self.touched or self._touching()
-        if self.touched:
-            info = {**info, "success": 0.0, "wall_contact": 1.0}
-            truncated = True
-        return obs, reward, terminated, truncated, info
+        def step(self, action):
+            obs, reward, terminated, truncated, info = self.env.step(action)
+            self.touched = self.touched or self._touching()
+            if self.touched:
+                info = {**info, "success": 0.0, "wall_contact": 1.0}
+                truncated = True
+            return obs, reward, terminated, truncated, info
 
-    def close(self):
-        self.env.close()
+    return WallContactFails(env)
 
 
 def reset_seeded(env, seed: int) -> np.ndarray:
