@@ -7,7 +7,7 @@ export HF_HUB_OFFLINE := 1
 export MUJOCO_GL ?= egl
 export PYTHONUNBUFFERED := 1
 
-.PHONY: setup test test-fast lint demo bench bench-quick testbed clean
+.PHONY: setup test test-fast lint demo bench bench-quick testbed lerobot-pipeline clean
 
 $(STAMP): pyproject.toml
 	@set -e; \
@@ -42,6 +42,9 @@ bench-quick: $(STAMP)
 
 testbed: $(STAMP)
 	bash scripts/testbed.sh full
+
+lerobot-pipeline: $(STAMP)
+	bash scripts/lerobot_pipeline.sh
 
 clean:
 	rm -rf demo-out .pytest_cache .ruff_cache

@@ -51,11 +51,14 @@ def eval_cmd(
     allow_partial: Annotated[bool, typer.Option("--allow-partial", help="evaluate adaptors whose training did not finish")] = False,
     force: Force = False,
     raw_units: RawUnits = False,
+    latency_profile: Annotated[str, typer.Option("--latency-profile", help="the modeled time's query latency: measured "
+                                                 "(this sampler, timed), pi0-desktop, pi0-lerobot-4090, or PREFIX_MS,STEP_MS")] = "measured",
 ) -> None:
     """Closed-loop MuJoCo evaluation: success, amortized NFE and time side by side."""
     from eqrl_offline.analysis.eval import seeds_note, write_eval_reports
     from eqrl_offline.errors import EqrlError
     from eqrl_offline.fsutil import check_out
+    from eqrl_offline.latency import LatencyProfile, parse_latency_profile, profiles_for
     from eqrl_offline.proxy.score import parse_grid
     from eqrl_offline.scale.ray_engine import eval_ray
     from eqrl_offline.sim.eval_io import write_eval_log
@@ -66,6 +69,7 @@ def eval_cmd(
 
     kind, task = parse_sim(sim)
     file_label(label, "--label")
+    chosen = parse_latency_profile(latency_profile)
     cross = None
     if grid_cross is not None:
         parts = grid_cross.split(",")
@@ -92,7 +96,12 @@ def eval_cmd(
             bar.update(job, completed=done["n"], info=f"{name} | success so far {done['ok']}/{done['n']}")
 
         results, info = engines[engine](spec, on_done=on_done, address=address)
-    summary, ref = summarize_methods(results, info["control_hz"], reference)
+    measured = LatencyProfile("measured", info["latency_s_intercept"], info["latency_s_per_nfe"], "timed in this run")
+    profiles = profiles_for(measured, chosen)
+    headline = chosen.name if isinstance(chosen, LatencyProfile) else chosen
+    summary, ref = summarize_methods(results, info["control_hz"], reference, profiles, headline)
+    info["latency_profiles"] = {n: {"prefix_ms": 1000 * p.prefix_s, "step_ms": 1000 * p.step_s, "source": p.source}
+                                for n, p in profiles.items()}
     note = seeds_note(seed_list, spec.episodes)
     doc = {"task": task, "sim": kind, "sampler": str(sampler), "episodes": len(spec.episodes),
            "episodes_finished": min(info["episodes_finished"].values(), default=0), "eval_seeds": seed_list,
@@ -103,7 +112,7 @@ def eval_cmd(
             out.print(f"report -> {path}")
     for n, m in summary.items():
         out.print(f"{n:>20}: success {m['success']:.2f} [{m['ci'][0]:.2f}, {m['ci'][1]:.2f}]  rel NFE {m['rel_nfe']:.3f}"
-                  f"  K {m['mean_K']:.1f}  C {m['mean_C']:.1f}  time {m['time_s']:.2f}s")
+                  f"  K {m['mean_K']:.1f}  C {m['mean_C']:.1f}  time {m['time_s']:.2f}s ({headline})")
     out.print(f"eval log -> {out_dir}")
     if info["interrupted"]:
         out.print(f"[yellow]interrupted: wrote the {doc['episodes_finished']} episodes per method finished so far[/]")

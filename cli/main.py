@@ -7,6 +7,7 @@ import typer
 from .common import OneLineErrors
 from .eval import eval_cmd
 from .ingest import ingest_cmd
+from .recommend import recommend_cmd
 from .record import record_cmd
 from .report import report_app
 from .score import score_cmd
@@ -22,6 +23,7 @@ app.command("train-base")(train_base_cmd)
 app.command("eval")(eval_cmd)
 app.command("score")(score_cmd)
 app.command("train-offline")(train_offline_cmd)
+app.command("recommend")(recommend_cmd)
 app.add_typer(viz_app, name="viz")
 app.add_typer(report_app, name="report")
 

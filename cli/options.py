@@ -42,6 +42,13 @@ def _device(text: str) -> str:
     return text
 
 
+def positive(value: float | None) -> float | None:
+    """A float option that must be > 0 (when given)."""
+    if value is not None and not (0 < value < float("inf")):
+        raise typer.BadParameter(f"{value!r}; expected a number > 0")
+    return value
+
+
 Force = Annotated[bool, typer.Option("--force", help="replace an existing --out (the old one stays until the new one is whole)")]
 DeviceOpt = Annotated[str, typer.Option("--device", callback=_device, help="torch device: cpu, cuda, cuda:N or mps")]
 EngineOpt = Annotated[Engine, typer.Option("--engine", help="local, or ray")]

@@ -46,14 +46,17 @@ def schedule_cmd(
 def scores_cmd(
     scores: Path = typer.Argument(..., help="scores.parquet written by 'eqrl score'"),
     store: Path = typer.Option(..., "--store", help="the store that was scored"),
-    out_dir: Path = typer.Option(Path("reports"), "--report-dir", help="where scores-<store>.md goes"),
+    out_dir: Path = typer.Option(Path("reports"), "--report-dir", help="where scores-<name>.md goes"),
+    name: str = typer.Option(None, "--name", help="report name suffix (default: the store folder's name)"),
     fidelity: Path = typer.Option(None, "--fidelity", help="base-schedule-<task>.json: also write proxy-fidelity-<task>.md/.json"),
 ) -> None:
     """The analysis report of a scores table (and the proxy-fidelity report)."""
     from eqrl_offline.analysis.scores import scores_report
     from eqrl_offline.data import Store
 
-    path = scores_report(scores, Store(store), out_dir)
+    if name is not None:
+        file_label(name, "--name")
+    path = scores_report(scores, Store(store), out_dir, name=name)
     out.print(f"report -> {path}")
     if fidelity is not None:
         from eqrl_offline.analysis.fidelity import write_fidelity_report

@@ -65,10 +65,10 @@ def test_sampler_chunk_equals_lerobot_own_path_in_dataset_units(env_store):
 
     st = Store(env_store)
     smp = load_sampler(POLICY)
-    assert (smp.kind, smp.obs_dim, smp.action_dim, smp.horizon, smp.latent_shape) == ("diffusion", 7, 2, 4, (2,))
+    assert (smp.kind, smp.obs_dim, smp.action_dim, smp.horizon, smp.latent_shape) == ("diffusion", 7, 2, 4, (8, 2))
     rng = np.random.default_rng(3)
     for row in (0, 30, 57):
-        w = rng.standard_normal((1, 2)).astype(np.float32)
+        w = rng.standard_normal((1, 8, 2)).astype(np.float32)
         for k in (2, 5):
             ours = smp.sample(st.states()[[row]], w, k)[0]
             theirs = lerobot_chunk(st.states()[row], smp.full_noise(torch.as_tensor(w)), k)
@@ -76,7 +76,7 @@ def test_sampler_chunk_equals_lerobot_own_path_in_dataset_units(env_store):
     # dataset units: the policy was trained on actions in [0.5 + 2 (goal - state)]; its (random-ish) output after the
     # unnormalizer spans the dataset's action range, not [-1, 1] of the normalized space
     lo, hi = st.stats("action")["min"], st.stats("action")["max"]
-    chunk = smp.sample(st.states()[:64], np.zeros((64, 2), np.float32), 5)
+    chunk = smp.sample(st.states()[:64], np.zeros((64, 8, 2), np.float32), 5)
     assert chunk.min() >= lo.min() - (hi - lo).max() and chunk.max() <= hi.max() + (hi - lo).max()
     assert not np.allclose(chunk, np.clip(chunk, -1, 1))
 
@@ -96,7 +96,7 @@ def test_eqrl_score_on_the_lerobot_folder_matches_lerobot_own_chunks(env_store, 
     std = st.stats("action")["std"].clip(1e-6)
     checked = 0
     for row in t["row"].unique().to_list()[:3]:
-        w = np.random.default_rng([4, int(row)]).standard_normal((2, 2)).astype(np.float32)
+        w = np.random.default_rng([4, int(row)]).standard_normal((2, 8, 2)).astype(np.float32)
         win = st.chunk_windows(np.array([row]), smp.horizon)
         for draw in range(2):
             chunk = lerobot_chunk(st.states()[row], smp.full_noise(torch.as_tensor(w[draw:draw + 1])), 3)
@@ -149,4 +149,5 @@ def test_lerobot_train_folder_loads(tmp_path):
     folder = tmp_path / "out" / "checkpoints" / "000002" / "pretrained_model"
     s = load_sampler(folder)
     assert s.preprocessor is not None and s.postprocessor is not None and s.obs_dim == 7
-    assert s.sample(np.zeros((2, 7), np.float32), np.zeros((2, 2), np.float32), 3).shape == (2, 4, 2)
+    assert s.latent_shape == (8, 2)  # its whole initial noise: horizon 8 x A 2
+    assert s.sample(np.zeros((2, 7), np.float32), np.zeros((2, 8, 2), np.float32), 3).shape == (2, 4, 2)

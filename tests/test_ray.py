@@ -96,7 +96,8 @@ def test_eval_ray_equals_local_down_to_the_plans(ray_local, tmp_path, tiny_flow_
                     batch_envs=2, log_steps=False, workers=1)
     local, _ = evaluate_local(spec)
     viaray, _ = eval_ray(spec.__class__(**{**spec.__dict__, "workers": 2}))
-    strip = lambda s: {k: v for k, v in s.items() if k not in ("inference_s", "time_s")}  # noqa: E731  (wall times)
+    wall = ("inference_s", "time_s", "inference_s_by_profile", "time_s_by_profile")  # the measured ones are wall times
+    strip = lambda s: {k: v for k, v in s.items() if k not in wall}  # noqa: E731
     a, b = summarize(local["fixed:2,8"], 80.0), summarize(viaray["fixed:2,8"], 80.0)
     assert json.dumps(strip(a), sort_keys=True) == json.dumps(strip(b), sort_keys=True)
     assert [q["K"] for r in local["fixed:2,8"] for q in r.queries] == [q["K"] for r in viaray["fixed:2,8"] for q in r.queries]

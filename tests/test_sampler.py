@@ -106,10 +106,11 @@ def test_lerobot_diffusion_adapter_through_a_saved_folder(tmp_path):
     with pytest.raises(EqrlError, match="has no policy_preprocessor.json / policy_postprocessor.json"):
         load_sampler(tmp_path / "pol")
     s = load_sampler(tmp_path / "pol", raw_units=True)
-    assert (s.kind, s.horizon, s.action_dim, s.obs_dim, s.latent_shape) == ("diffusion", 8, 4, 9, (4,))
+    # the diffusion policy's own latent: w is its whole initial noise (horizon 16 x A 4), so w ~ N(0, I) is its sampling
+    assert (s.kind, s.horizon, s.action_dim, s.obs_dim, s.latent_shape) == ("diffusion", 8, 4, 9, (16, 4))
     rng = np.random.default_rng(0)
     obs = rng.normal(size=(3, 9)).astype(np.float32)
-    w = rng.normal(size=(3, 4)).astype(np.float32)
+    w = rng.normal(size=(3, 16, 4)).astype(np.float32)
     a = s.sample(obs, w, 5)
     np.testing.assert_array_equal(a, s.sample(obs, w, 5))
     assert a.shape == (3, 8, 4)

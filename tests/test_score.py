@@ -113,3 +113,22 @@ def test_sampler_with_other_action_dim_is_refused_by_name(store3, tmp_path):
     with pytest.raises(EqrlError, match=f"sampler {smp.sampler_id} has action dim 3, store .* has 4"):
         score(Store(store3), smp, tmp_path / "s.parquet", ScoreConfig(ks=[1], cs=[2]))
     assert parse_grid("1:7:3", "--k") == [1, 4, 7]
+
+
+def test_scores_report_takes_its_name_from_name_or_the_store(store3, tiny_sampler_dir, tmp_path):
+    """`report scores --name N` writes scores-N.md (two samplers' reports on one store live side by side)."""
+    sc = tmp_path / "s.parquet"
+    r = CliRunner().invoke(app, ["score", str(store3), "--sampler", str(tiny_sampler_dir), "--out", str(sc), "--k", "1,2",
+                                 "--c", "4,8", "--stride", "30"])
+    assert r.exit_code == 0, r.output
+    rep = tmp_path / "rep"
+    r = CliRunner().invoke(app, ["report", "scores", str(sc), "--store", str(store3), "--name", "peg3-full",
+                                 "--report-dir", str(rep)])
+    assert r.exit_code == 0, r.output
+    assert (rep / "scores-peg3-full.md").is_file() and (rep / "scores-peg3-full-heatmap.png").is_file()
+    assert "# Scores: peg3-full" in (rep / "scores-peg3-full.md").read_text()
+    r = CliRunner().invoke(app, ["report", "scores", str(sc), "--store", str(store3), "--report-dir", str(rep)])
+    assert r.exit_code == 0 and (rep / f"scores-{store3.name}.md").is_file()
+    r = CliRunner().invoke(app, ["report", "scores", str(sc), "--store", str(store3), "--name", "../up",
+                                 "--report-dir", str(rep)])
+    assert r.exit_code == 2 and "--name" in r.output and len(r.output.strip().splitlines()) == 1

@@ -38,13 +38,14 @@ def along_episode(scores: pl.DataFrame, episode: int, k: int, c: int) -> pl.Data
     return d.group_by("frame_index").agg(pl.col("mse").mean().alias("err"), pl.col("mse").std().alias("disagree")).sort("frame_index")
 
 
-def scores_report(scores_path: Path, store: Store, out_dir: Path, sampler=None) -> Path:
-    """``scores-<store>.md`` and its figures (the position figure only when the sampler is given)."""
+def scores_report(scores_path: Path, store: Store, out_dir: Path, sampler=None, name: str | None = None) -> Path:
+    """``scores-<name>.md`` and its figures (the position figure only when the sampler is given); the name is the
+    store folder's unless given."""
     meta = read_meta(scores_path)
     scores = read_scores(scores_path)
     ks, cs = meta["grid"]["K"], meta["grid"]["C"]
     curves = error_by_position(store, sampler, ks, np.unique(scores["row"].to_numpy())[:256]) if sampler is not None else None
     ep = int(scores["episode_index"].min())
     k_mid, c_mid = ks[len(ks) // 2], cs[len(cs) // 2]
-    return write_scores_report(Path(out_dir), Path(meta["store"]).name, meta, cell_means(scores), curves,
+    return write_scores_report(Path(out_dir), name or Path(meta["store"]).name, meta, cell_means(scores), curves,
                                along_episode(scores, ep, k_mid, c_mid), ep, k_mid, c_mid)

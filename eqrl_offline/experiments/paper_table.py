@@ -96,18 +96,16 @@ def seed_row(f: dict, curve: list[float], nfe_curve: list) -> dict:
             "auc": float(np.mean(curve)), "curve": curve, "mean_K": f["mean_K"], "mean_C": f["mean_C"], "nfe_curve": nfe_curve}
 
 
-def proxy_fixed_cell(scores: str, max_nfe: float, variant: str = "best_of_draws_drift") -> tuple[int, int] | None:
-    """The fixed (K, C) with K/C ≤ ``max_nfe`` that the offline proxy ranks best (lowest per-cell score of ``variant``,
-    the training reward's variant): a schedule chosen from the expert data alone, without simulation."""
-    import polars as pl
-
-    from eqrl_offline.proxy.fidelity import cell_scores
+def proxy_fixed_cell(scores: str, max_nfe: float) -> tuple[int, int] | None:
+    """The fixed (K, C) with K/C ≤ ``max_nfe`` that the offline proxy ranks best (``eqrl recommend``'s pick, the
+    training reward's variant): a schedule chosen from the expert data alone, without simulation."""
+    from eqrl_offline.analysis.recommend import ranked
     from eqrl_offline.proxy.score import read_scores
 
-    cells = cell_scores(read_scores(scores)).filter(pl.col("K") / pl.col("C") <= max_nfe)
+    cells = ranked(read_scores(scores), max_nfe=max_nfe)
     if cells.height == 0:
         return None
-    best = cells.sort(variant, "K", "C").row(0, named=True)
+    best = cells.row(0, named=True)
     return int(best["K"]), int(best["C"])
 
 

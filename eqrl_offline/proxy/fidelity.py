@@ -22,15 +22,19 @@ VARIANTS = ("mean_draws_full", "mean_draws", "best_of_draws", "drift", "best_of_
 DRIFT_WEIGHT_FOR = {"drift": 1.0, "best_of_draws_drift": 1.0}
 
 
-def cell_scores(scores: pl.DataFrame) -> pl.DataFrame:
-    """One row per (K, C) with every variant's score."""
-    c_max = scores["C"].max()
+def state_scores(scores: pl.DataFrame) -> pl.DataFrame:
+    """One row per (state, K, C) with the per-state score of every variant but ``mean_draws_full``."""
     d = scores.with_columns((pl.col("mse") + pl.col("drift") / pl.col("C")).alias("mse_drift"))
-    per_state = d.group_by("row", "K", "C").agg(
+    return d.group_by("row", "K", "C").agg(
         pl.col("mse").mean().alias("mean_draws"), pl.col("mse").min().alias("best_of_draws"),
         pl.col("mse_drift").mean().alias("drift"), pl.col("mse_drift").min().alias("best_of_draws_drift"))
-    cells = per_state.group_by("K", "C").agg(pl.col(v).mean() for v in VARIANTS[1:])
-    full = d.filter(pl.col("C") == c_max).group_by("K").agg(pl.col("mse").mean().alias("mean_draws_full"))
+
+
+def cell_scores(scores: pl.DataFrame) -> pl.DataFrame:
+    """One row per (K, C) with every variant's score (the mean over states of the per-state score)."""
+    c_max = scores["C"].max()
+    cells = state_scores(scores).group_by("K", "C").agg(pl.col(v).mean() for v in VARIANTS[1:])
+    full = scores.filter(pl.col("C") == c_max).group_by("K").agg(pl.col("mse").mean().alias("mean_draws_full"))
     return cells.join(full, on="K").sort("K", "C")
 
 

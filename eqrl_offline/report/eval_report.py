@@ -96,6 +96,18 @@ def method_table(methods: dict, ref: str | None) -> list[str]:
     return lines
 
 
+def profile_table(methods: dict) -> list[str]:
+    """Modeled episode time (s) of every method under every latency profile (prefix + K · step per query)."""
+    names = list(next(iter(methods.values())).get("time_s_by_profile", {}))
+    if not names:
+        return []
+    lines = ["Modeled time (s per episode) under each latency profile (`eqrl_offline/latency.py`: prefix + K · step per "
+             "query, synchronous execution):", "", "| method | " + " | ".join(names) + " |", "|---|" + "---|" * len(names)]
+    for name, m in methods.items():
+        lines.append(f"| {name} | " + " | ".join(f"{m['time_s_by_profile'][p]:.2f}" for p in names) + " |")
+    return [*lines, ""]
+
+
 def frontier_plot(path: Path, methods: dict, fixed_cells: list[dict] | None, task: str) -> None:
     fig, ax = plt.subplots(figsize=(5.5, 4))
     if fixed_cells:
@@ -141,7 +153,8 @@ def eval_report(out_dir: Path, task: str, methods: dict, queries: pl.DataFrame, 
     slug = task_slug(task)
     doc = {"task": task, "episodes": max(m["episodes"] for m in methods.values()),
            "methods": {n: {k: m[k] for k in ("success", "ci", "rel_nfe", "mean_K", "mean_C", "time_s", "episodes",
-                                             "inference_s", "mean_length")} for n, m in methods.items()},
+                                             "inference_s", "mean_length", "latency_profile", "time_s_by_profile",
+                                             "inference_s_by_profile") if k in m} for n, m in methods.items()},
            "reference": ref, "seeds": seeds_note}
     frontier_plot(out_dir / f"eval-{slug}-frontier.png", methods, fixed_cells, task)
     ep = int(queries.filter(pl.col("method") == timeline_method)["episode"].min() or 0) if queries.height else 0
@@ -149,8 +162,9 @@ def eval_report(out_dir: Path, task: str, methods: dict, queries: pl.DataFrame, 
     lines = [f"# Closed-loop evaluation: {task}", "",
              f"Held-out seeds: {seeds_note}. Differences in parentheses are against `{ref}`." if ref else f"Held-out seeds: {seeds_note}.",
              "", *method_table(methods, ref), "",
-             "Rel. NFE is ΣK/ΣC per episode, averaged over episodes. Modeled time = steps / 80 Hz + Σ batch-1 query latency.",
-             "", f"![frontier](eval-{slug}-frontier.png)", "", f"![timeline](eval-{slug}-timeline.png)", ""]
+             "Rel. NFE is ΣK/ΣC per episode, averaged over episodes. Modeled time = steps / 80 Hz + Σ query latency "
+             f"(profile `{next(iter(methods.values())).get('latency_profile', 'measured')}`; `measured` is this sampler's "
+             "batch-1 latency, timed).", "", *profile_table(methods), f"![frontier](eval-{slug}-frontier.png)", "", f"![timeline](eval-{slug}-timeline.png)", ""]
     write_text_atomic(out_dir / f"eval-{slug}.md", "\n".join(lines))
     write_json_atomic(out_dir / f"eval-{slug}.json", doc)
     return doc

@@ -1,8 +1,10 @@
 """Adapters from LeRobot ``PreTrainedPolicy`` objects to the frozen sampler interface F(o, w, K).
 
-Each adapter builds the sampler's full noise (B, chunk, noise width) from w — tiled over the chunk by
-default (DSRL-π0: w ∈ R^{noise width}), or w as the whole noise with ``latent="full"`` — passes it with
-the step budget K, and slices the output to the real action dims.
+Each adapter builds the sampler's full noise (B, chunk, noise width) from w, passes it with the step budget K, and
+slices the output to the real action dims. The latent is the policy's own convention unless ``latent`` says otherwise:
+
+  * pi0 / pi05 / SmolVLA: tiled (DSRL-π0: one w ∈ R^{noise width} repeated over the chunk);
+  * diffusion: full (w ∈ R^{horizon × A} is the whole initial noise, so w ~ N(0, I) is the policy's own sampling).
 
   * pi0 / pi05: ``predict_action_chunk(batch, noise=..., num_steps=K)``; noise width = ``max_action_dim`` (32).
   * SmolVLA:    ``predict_action_chunk(batch, noise=...)`` with K set through ``config.num_steps``.
@@ -39,7 +41,7 @@ def policy_kind(policy) -> str:
 class LeRobotChunkSampler(FrozenSampler):
     """A LeRobot pi0 / pi05 / SmolVLA / DDIM-diffusion policy seen as F(o, w, K)."""
 
-    def __init__(self, policy, state_key: str = "observation.state", latent: str = "tiled",
+    def __init__(self, policy, state_key: str = "observation.state", latent: str | None = None,
                  extra_inputs: Callable[[torch.Tensor], dict] | None = None,
                  postprocess: Callable[[torch.Tensor], torch.Tensor] | None = None, device: str = "cpu",
                  sampler_id: str = "", preprocessor=None, postprocessor=None):
@@ -49,6 +51,7 @@ class LeRobotChunkSampler(FrozenSampler):
         if self.kind == "diffusion" and str(cfg.noise_scheduler_type).upper() != "DDIM":
             raise EqrlError("--sampler", f"diffusion policy uses {cfg.noise_scheduler_type}: DDPM adds fresh noise at "
                                          "every step, so the chunk is not deterministic given w; use a DDIM policy")
+        latent = latent or ("full" if self.kind == "diffusion" else "tiled")
         if latent not in ("tiled", "full"):
             raise EqrlError("--latent", f"{latent!r}; expected tiled or full")
         self.policy = policy.to(device).eval()
@@ -114,7 +117,7 @@ class LeRobotChunkSampler(FrozenSampler):
 PROCESSOR_FILES = ("policy_preprocessor.json", "policy_postprocessor.json")
 
 
-def load_lerobot_sampler(path: Path, device: str = "cpu", latent: str = "tiled", raw_units: bool = False) -> LeRobotChunkSampler:
+def load_lerobot_sampler(path: Path, device: str = "cpu", latent: str | None = None, raw_units: bool = False) -> LeRobotChunkSampler:
     """Load a LeRobot policy saved with ``save_pretrained`` (a ``pretrained_model/`` folder of ``lerobot-train``) from a
     local folder, no hub access, with its pre- and post-processor pipelines (LeRobot's own loader): inputs and outputs
     are then in dataset units. A folder without them is refused unless ``raw_units`` says the policy takes and returns
