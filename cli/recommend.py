@@ -52,8 +52,9 @@ def recommend_cmd(
         out.print(f"  runner-up: K = {c['K']:>2}, C = {c['C']:>2}  proxy {c['score']:.4f}  Rel. NFE {c['rel_nfe']:.3f}  "
                   f"{c['ms_per_action']:.2f} ms/action")
     margin = f"{100 * doc['margin']:.1f} %" if doc["margin"] is not None else "n/a (one feasible cell)"
-    out.print(f"proxy {doc['variant']} {r['score']:.4f}; margin to the runner-up {margin}; the pick stays best in "
-              f"{100 * doc['stability']:.0f} % of bootstrap resamples of the {doc['query_states']} scored states")
+    out.print(f"proxy {doc['variant']} {r['score']:.4f}; margin to the runner-up {margin}; the pick stays best of all "
+              f"{doc['feasible_cells']} feasible cells in {100 * doc['stability']:.0f} % of bootstrap resamples of the "
+              f"{doc['query_states']} scored states")
     fid = ", ".join(f"{t} {v:+.2f}" for t, v in doc["fidelity_on_shipped_tasks"].items())
     out.print(f"how far to trust it: on the shipped tasks this proxy ranks the fixed cells like closed-loop success at "
               f"Spearman {fid} (reports/proxy-fidelity-*.md); check the pick with 'eqrl eval --method fixed:K,C'")

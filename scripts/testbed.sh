@@ -3,7 +3,7 @@
 # shipped frozen sampler (full and tiled latent flow samplers, and the LeRobot DDIM policy), the fixed-schedule table, the four criteria, the offline step
 # preference and the proxy fidelity. The tables hold the cells the criteria read: the row C = C0 and the column K = K0
 # through (K0, C0) = (10, 20) (--grid-cross; TESTBED_GRID=full for every cell of K x C). `make testbed` (50 episodes per
-# cell, about 40 min on 2 cores) or `scripts/testbed.sh quick` (10 episodes per cell, into runs/testbed-quick).
+# cell, about 45 min on 2 cores, 4 min of it the DDIM policy's table) or `scripts/testbed.sh quick` (10 episodes per cell, into runs/testbed-quick).
 set -euo pipefail
 cd "$(dirname "$0")/.."
 export HF_HUB_OFFLINE=1 MUJOCO_GL=${MUJOCO_GL:-egl} PYTHONUNBUFFERED=1
@@ -28,6 +28,7 @@ for t in $TASKS; do
   $E ingest datasets/$task-v3 --out "$store" --force >/dev/null
   # every shipped sampler of the task: models/<task>-strict-v3-<label> (full, tiled; ddim where lerobot-train made one)
   for model in models/$task-v3-*/; do
+    [ -d "$model" ] || continue  # no shipped sampler for this task
     model=${model%/}; lab=${model##*-v3-}
     case " $LABELS " in *" $lab "*|" all ") ;; *) continue ;; esac
     echo "== $task / $lab: fixed-schedule table ($EP episodes per cell)"
@@ -49,6 +50,7 @@ done
 TABLES=()
 for t in reach-wall push-wall pick-place-wall; do
   for model in models/$t-strict-v3-*/; do
+    [ -d "$model" ] || continue
     model=${model%/}; f=$R/base-schedule-$t-strict-${model##*-v3-}.json
     [ -f "$f" ] && TABLES+=("$f")
   done

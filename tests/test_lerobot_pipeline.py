@@ -37,6 +37,7 @@ def test_lerobot_policy_runs_the_whole_pipeline(tmp_path):
     assert r.returncode == 0, r.stdout[-3000:] + r.stderr[-3000:]
     meta = json.loads((out / "scores.meta.json").read_text())
     assert meta["sampler_id"].startswith("lerobot-diffusion:") and "+raw" not in meta["sampler_id"]
+    assert meta["sampler_id"].endswith("+full")  # steered in its whole initial noise
     scores = pl.read_parquet(out / "scores.parquet")
     assert set(scores["K"].unique().to_list()) == {1, 3, 10} and scores["mse"].is_finite().all()
     mse = {k: scores.filter(pl.col("K") == k)["mse"].mean() for k in (1, 10)}

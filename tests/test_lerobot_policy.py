@@ -151,3 +151,13 @@ def test_lerobot_train_folder_loads(tmp_path):
     assert s.preprocessor is not None and s.postprocessor is not None and s.obs_dim == 7
     assert s.latent_shape == (8, 2)  # its whole initial noise: horizon 8 x A 2
     assert s.sample(np.zeros((2, 7), np.float32), np.zeros((2, 8, 2), np.float32), 3).shape == (2, 4, 2)
+
+
+def test_the_sampler_id_names_the_latent_convention():
+    """Scores or adaptors made in the tiled latent are not taken for the full one's (the id differs)."""
+    from eqrl_offline.sampler.lerobot_adapters import load_lerobot_sampler
+
+    full, tiled = load_lerobot_sampler(POLICY), load_lerobot_sampler(POLICY, latent="tiled")
+    assert full.sampler_id.endswith("+full") and tiled.sampler_id.endswith("+tiled")
+    assert full.sampler_id.rsplit("+", 1)[0] == tiled.sampler_id.rsplit("+", 1)[0]
+    assert (full.latent_shape, tiled.latent_shape) == ((8, 2), (2,))

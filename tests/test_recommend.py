@@ -58,6 +58,9 @@ def test_budgets_in_nfe_and_in_time():
     assert all(c["ms_per_action"] <= 5.0 for c in doc["runners_up"])
     with pytest.raises(EqrlError, match="no scored \\(K, C\\) cell fits the budget K/C <= 0.01"):
         recommend(_scores(), max_nfe=0.01)
+    # the time budget is checked (and named) on its own: (1, 20) needs (27 + 1.5) / 20 = 1.425 ms per action
+    with pytest.raises(EqrlError, match="--max-ms.*1.425 ms"):
+        recommend(_scores(), max_nfe=1.0, profile=BUILTIN["pi0-desktop"], max_ms=1.0)
 
 
 def test_stability_falls_when_the_states_disagree():
@@ -68,9 +71,12 @@ def test_stability_falls_when_the_states_disagree():
 
 def test_the_paper_tables_proxy_fixed_row_is_the_recommendation(tmp_path):
     _scores().write_parquet(tmp_path / "s.parquet")
-    for nfe in (0.1, 0.2, 0.5, 1.0):
+    want = {0.1: (2, 20), 0.2: (2, 10), 0.5: (5, 10), 1.0: (5, 10)}
+    for nfe, cell in want.items():
+        assert proxy_fixed_cell(str(tmp_path / "s.parquet"), nfe) == cell
         top = ranked(_scores(), max_nfe=nfe).row(0, named=True)
-        assert proxy_fixed_cell(str(tmp_path / "s.parquet"), nfe) == (top["K"], top["C"])
+        assert (top["K"], top["C"]) == cell
+    assert proxy_fixed_cell(str(tmp_path / "s.parquet"), 0.01) is None
 
 
 def test_shipped_fidelity_figures_are_the_committed_reports():
@@ -108,7 +114,8 @@ def test_recommend_refuses_bad_input_in_one_line(store3, tiny_flow_sampler, tmp_
     cases = [(["--scores", str(sc)], "was scored with sampler"),
              (["--max-nfe", "0"], "--max-nfe"),
              (["--latency-profile", "x"], "PREFIX_MS,STEP_MS"),
-             (["--max-nfe", "0.001"], "below the cheapest cell")]
+             (["--max-nfe", "0.001"], "below the cheapest cell"),
+             (["--latency-profile", "pi0-desktop", "--max-ms", "0.01"], "below the cheapest cell of the grid under pi0-desktop")]
     for extra, msg in cases:
         r = CliRunner().invoke(app, ["recommend", str(store3), "--sampler", str(smp), "--stride", "30", *extra])
         assert r.exit_code == 2 and msg in r.output, (extra, r.output)

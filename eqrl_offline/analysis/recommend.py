@@ -25,6 +25,7 @@ VARIANT = "best_of_draws_drift"
 SHIPPED_FIDELITY = {
     "peg-insert-side": 0.892, "assembly": 0.886, "pick-out-of-hole": 0.903,
     "reach-wall-strict-full": 0.865, "push-wall-strict-full": 0.688, "pick-place-wall-strict-full": 0.787,
+    "reach-wall-strict-tiled": 0.639, "push-wall-strict-tiled": 0.756, "pick-place-wall-strict-tiled": 0.894,
 }
 
 
@@ -67,14 +68,18 @@ def pick_stability(scores: pl.DataFrame, cells: list[tuple[int, int]], variant: 
 
 def recommend(scores: pl.DataFrame, max_nfe: float | None = None, profile: LatencyProfile | None = None,
               max_ms: float | None = None, top: int = 3, boot: int = 200, seed: int = 0) -> dict:
-    """The recommended cell, its runners-up, the proxy's margin and the pick's stability over states."""
+    """The recommended cell, its runners-up, the proxy's margin and the pick's stability over states (against every
+    feasible cell)."""
+    cells = feasible_cells(cell_scores(scores), None, profile, None)
+    if max_nfe is not None and cells["rel_nfe"].min() > max_nfe + 1e-12:
+        raise EqrlError("--max-nfe", f"no scored (K, C) cell fits the budget K/C <= {max_nfe:g}; the cheapest scored "
+                                     f"cell has K/C = {cells['rel_nfe'].min():.3f}")
+    if max_ms is not None and cells["ms_per_action"].min() > max_ms + 1e-12:
+        raise EqrlError("--max-ms", f"no scored (K, C) cell fits the budget {max_ms:g} ms per action; the cheapest "
+                                    f"scored cell needs {cells['ms_per_action'].min():.3f} ms")
     rows = ranked(scores, max_nfe, profile, max_ms)
     if rows.height == 0:
-        budget = " and ".join(s for s in (f"K/C <= {max_nfe:g}" if max_nfe is not None else "",
-                                          f"{max_ms:g} ms per action" if max_ms is not None else "") if s)
-        raise EqrlError("--max-nfe" if max_nfe is not None else "--max-ms",
-                        f"no scored (K, C) cell fits the budget {budget}; the cheapest scored cell has "
-                        f"K/C = {cell_scores(scores).select((pl.col('K') / pl.col('C')).min()).item():.3f}")
+        raise EqrlError("--max-nfe", f"no scored (K, C) cell fits K/C <= {max_nfe:g} and {max_ms:g} ms per action at once")
 
     def cell(r: dict) -> dict:
         return {"K": int(r["K"]), "C": int(r["C"]), "score": float(r[VARIANT]), "rel_nfe": float(r["rel_nfe"]),
@@ -84,7 +89,8 @@ def recommend(scores: pl.DataFrame, max_nfe: float | None = None, profile: Laten
     margin = (best[1]["score"] - best[0]["score"]) / best[0]["score"] if len(best) > 1 and best[0]["score"] > 0 else None
     return {
         "recommended": best[0], "runners_up": best[1:], "margin": margin,
-        "stability": pick_stability(scores, [(c["K"], c["C"]) for c in best], boot=boot, seed=seed),
+        "stability": pick_stability(scores, [(int(r["K"]), int(r["C"])) for r in rows.iter_rows(named=True)],
+                                    boot=boot, seed=seed),
         "variant": VARIANT, "feasible_cells": rows.height, "cells": cell_scores(scores).height,
         "budget": {"max_nfe": max_nfe, "max_ms_per_action": max_ms,
                    "latency_profile": profile.name if profile else None},
@@ -124,6 +130,11 @@ def recommend_for_store(store_path, sampler_path, scores_path=None, max_nfe: flo
         cheapest = min(ks) / max(c for c in cs if c <= smp.horizon) if any(c <= smp.horizon for c in cs) else min(ks) / smp.horizon
         if max_nfe is not None and cheapest > max_nfe:
             raise EqrlError("--max-nfe", f"{max_nfe:g} is below the cheapest cell of the grid (K/C = {cheapest:.3f})")
+        c_max = max([c for c in cs if c <= smp.horizon] or [smp.horizon])
+        cheapest_ms = 1000 * profile.query_s(min(ks)) / c_max
+        if max_ms is not None and cheapest_ms > max_ms:
+            raise EqrlError("--max-ms", f"{max_ms:g} ms per action is below the cheapest cell of the grid under "
+                                        f"{profile.name} ({cheapest_ms:.3f} ms: K = {min(ks)}, C = {c_max})")
         cfg = ScoreConfig(ks=list(ks), cs=[c for c in cs if c <= smp.horizon] or [smp.horizon], seeds=draws,
                           stride=stride, seed=seed)
         with tempfile.TemporaryDirectory(prefix="eqrl-recommend-") as tmp:

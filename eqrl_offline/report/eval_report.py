@@ -32,8 +32,11 @@ def base_schedule_report(out_dir: Path, task: str, summary: dict, info: dict, se
     for method, m in summary.items():
         k, c = (int(v) for v in method.split(":")[1].split(","))
         cells.append({"K": k, "C": c, "success": m["success"], "ci": m["ci"], "episodes": m["episodes"],
-                      "rel_nfe": k / c, "mean_length": m["mean_length"], "time_s": m["time_s"]})
-    doc = {"task": task, "cells": cells, "latency_ms_per_nfe": 1000 * info["latency_s_per_nfe"],
+                      "rel_nfe": k / c, "mean_length": m["mean_length"], "time_s": m["time_s"],
+                      **({"time_s_by_profile": m["time_s_by_profile"]} if "time_s_by_profile" in m else {})})
+    first = next(iter(summary.values()), {})
+    doc = {"task": task, "cells": cells, "latency_profile": first.get("latency_profile", "measured"),
+           "latency_ms_per_nfe": 1000 * info["latency_s_per_nfe"],
            "latency_ms_intercept": 1000 * info["latency_s_intercept"], "sampler_id": info["sampler_id"],
            "seeds": seeds_note}
     if label:

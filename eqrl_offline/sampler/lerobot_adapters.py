@@ -153,5 +153,8 @@ def load_lerobot_sampler(path: Path, device: str = "cpu", latent: str | None = N
 
     digest = hashlib.sha256((path / "model.safetensors").read_bytes()).hexdigest()[:16] if (path / "model.safetensors").is_file() else path.name
     units = "" if has_processors else "+raw"
-    return LeRobotChunkSampler(policy, latent=latent, device=device, sampler_id=f"lerobot-{cfg.type}:{digest}{units}",
-                               preprocessor=pre, postprocessor=post)
+    smp = LeRobotChunkSampler(policy, latent=latent, device=device, preprocessor=pre, postprocessor=post)
+    # the id names the weights, the units and the latent convention: scores or adaptors made under another latent
+    # are refused by it
+    smp.sampler_id = f"lerobot-{cfg.type}:{digest}{units}+{smp.latent}"
+    return smp
