@@ -4,13 +4,14 @@ import json
 
 import pytest
 
-from eqrl_offline.experiments.paper_table import best_fixed_cell, mean_over_tasks, verdict
+from eqrl_offline.experiments.paper_table import best_fixed_cell, mean_over_tasks, profile_means, verdict
 from eqrl_offline.report.paper_table import write_report
 
 
 def _method(success, rel_nfe, time_s=2.0):
     row = {"success": success, "ci": [success - 0.05, success + 0.05], "auc": success - 0.02, "rel_nfe": rel_nfe,
-           "time_s": time_s, "seeds": 3, "episodes": 150, "mean_K": 20 * rel_nfe, "mean_C": 20.0}
+           "time_s": time_s, "seeds": 3, "episodes": 150, "mean_K": 20 * rel_nfe, "mean_C": 20.0,
+           "time_s_by_profile": {"measured": time_s, "pi0-desktop": time_s + 0.5}}
     row["per_seed"] = [{"curve": [success - 0.1, success], "nfe_curve": [[0, 0.5], [100, rel_nfe]]}] * 3
     return row
 
@@ -45,6 +46,7 @@ def test_report_of_three_tasks(tmp_path):
     assert set(doc["tasks"]) == {"a-v3", "b-v3", "c-v3"}
     eq = doc["tasks"]["a-v3"]["methods"]["eqrl"]
     assert {"success", "ci", "auc", "rel_nfe", "time_s", "seeds", "episodes"} <= set(eq) and eq["ci"] == pytest.approx([0.85, 0.95])
+    assert eq["time_s_by_profile"] == {"measured": 2.0, "pi0-desktop": 2.5}
     assert [doc["tasks"][t]["target"] for t in ("a-v3", "b-v3", "c-v3")] == [True, False, True]
     assert [doc["tasks"][t]["ablations_below"] for t in ("a-v3", "b-v3", "c-v3")] == [True, True, False]
     md = (tmp_path / "paper-table.md").read_text()
@@ -67,3 +69,10 @@ def test_bad_task_spec_is_refused_in_one_line(spec, monkeypatch, capsys):
     with pytest.raises(SystemExit) as e:
         paper_table.main()
     assert e.value.code == 2 and f"--task {spec!r}: expected TASK=STORE=SAMPLER" in capsys.readouterr().err
+
+
+def test_time_per_latency_profile_is_averaged_over_seeds_for_the_profiles_every_seed_has():
+    rows = [{"time_s_by_profile": {"measured": 1.0, "pi0-desktop": 2.0}},
+            {"time_s_by_profile": {"measured": 3.0, "pi0-desktop": 4.0, "27,1.5": 9.0}}]
+    assert profile_means(rows) == {"measured": 2.0, "pi0-desktop": 3.0}
+    assert profile_means([{}, *rows]) == {} and profile_means([]) == {}

@@ -93,7 +93,15 @@ def trained(adaptor: Path, steps: int) -> bool:
 
 def seed_row(f: dict, curve: list[float], nfe_curve: list) -> dict:
     return {"success": f["success"], "n": f["episodes"], "rel_nfe": f["rel_nfe"], "time_s": f["time_s"],
+            "time_s_by_profile": f.get("time_s_by_profile", {}),
             "auc": float(np.mean(curve)), "curve": curve, "mean_K": f["mean_K"], "mean_C": f["mean_C"], "nfe_curve": nfe_curve}
+
+
+def profile_means(rows: list[dict]) -> dict[str, float]:
+    """Mean modeled time per latency profile over the seeds' rows, for the profiles every row has (an eval log
+    older than the profiles has none)."""
+    common = set.intersection(*(set(r.get("time_s_by_profile", {})) for r in rows)) if rows else set()
+    return {p: float(np.mean([r["time_s_by_profile"][p] for r in rows])) for p in sorted(common)}
 
 
 def proxy_fixed_cell(scores: str, max_nfe: float) -> tuple[int, int] | None:
@@ -149,7 +157,7 @@ def task_table(task: str, store: str, sampler: str, seeds: list[int], steps: int
         n = sum(r["n"] for r in rows)
         out[m] = {"success": succ / n, "ci": list(wilson_interval(succ, n)), "auc": float(np.mean([r["auc"] for r in rows])),
                   "rel_nfe": float(np.mean([r["rel_nfe"] for r in rows])), "time_s": float(np.mean([r["time_s"] for r in rows])),
-                  "seeds": len(rows), "episodes": n, "per_seed": rows,
+                  "time_s_by_profile": profile_means(rows), "seeds": len(rows), "episodes": n, "per_seed": rows,
                   "mean_K": float(np.mean([r["mean_K"] for r in rows])), "mean_C": float(np.mean([r["mean_C"] for r in rows]))}
     return {"methods": out, "train_steps": steps, "proxy_fixed_cell": list(cell) if cell else None}
 

@@ -70,8 +70,10 @@ def method_rows(ms: dict) -> list[str]:
 def write_report(tasks: dict, verdicts: dict, means: dict, best_cells: dict, out_dir: Path, note: str) -> None:
     """``paper-table.md/.json`` and ``paper-learning-curves.png``: per task, the rows with their verdicts and the
     hindsight best fixed cell at EQRL's NFE; the mean over tasks; the paper's own numbers."""
-    doc = {"tasks": {t: {"methods": {m: {k: v[k] for k in ("success", "ci", "auc", "rel_nfe", "time_s", "seeds", "episodes",
-                                                             "mean_K", "mean_C")} for m, v in d["methods"].items()},
+    doc = {"tasks": {t: {"methods": {m: {**{k: v[k] for k in ("success", "ci", "auc", "rel_nfe", "time_s", "seeds",
+                                                                "episodes", "mean_K", "mean_C")},
+                                         "time_s_by_profile": v.get("time_s_by_profile", {})}
+                                     for m, v in d["methods"].items()},
                          "train_steps": d["train_steps"], "proxy_fixed_cell": d.get("proxy_fixed_cell"), **verdicts[t]}
                      for t, d in tasks.items()},
            "mean_over_tasks": means, "paper": PAPER}
