@@ -29,13 +29,28 @@ SHIPPED_FIDELITY = {
 }
 
 
-def feasible_cells(cells: pl.DataFrame, max_nfe: float | None, profile: LatencyProfile | None,
-                   max_ms: float | None) -> pl.DataFrame:
-    """The cells with K / C ≤ ``max_nfe`` and, under ``profile``, (prefix + K · step) / C ≤ ``max_ms`` (ms per
-    executed action); with the columns ``rel_nfe`` and ``ms_per_action``."""
+def with_costs(cells: pl.DataFrame, profile: LatencyProfile | None) -> pl.DataFrame:
+    """Add ``rel_nfe`` = K / C and, under ``profile``, ``ms_per_action`` = (prefix + K · step) / C."""
     prefix_ms, step_ms = (1000 * profile.prefix_s, 1000 * profile.step_s) if profile else (0.0, 0.0)
-    cells = cells.with_columns((pl.col("K") / pl.col("C")).alias("rel_nfe"),
-                               ((prefix_ms + pl.col("K") * step_ms) / pl.col("C")).alias("ms_per_action"))
+    return cells.with_columns((pl.col("K") / pl.col("C")).alias("rel_nfe"),
+                              ((prefix_ms + pl.col("K") * step_ms) / pl.col("C")).alias("ms_per_action"))
+
+
+def check_budget(cells: pl.DataFrame, max_nfe: float | None, max_ms: float | None, profile: LatencyProfile | None,
+                 where: str = "scores") -> None:
+    """Refuse a budget that none of ``cells`` (with their costs) meets, naming the budget that fails."""
+    which = "scored" if where == "scores" else where
+    if max_nfe is not None and cells["rel_nfe"].min() > max_nfe + 1e-12:
+        raise EqrlError("--max-nfe", f"no {which} (K, C) cell fits the budget K/C <= {max_nfe:g}: it is below the cheapest "
+                                     f"cell of the {where} (K/C = {cells['rel_nfe'].min():.3f})")
+    if max_ms is not None and cells["ms_per_action"].min() > max_ms + 1e-12:
+        under = f" under {profile.name}" if profile else ""
+        raise EqrlError("--max-ms", f"no {which} (K, C) cell fits the budget {max_ms:g} ms per action: it is below the cheapest "
+                                    f"cell of the {where}{under} ({cells['ms_per_action'].min():.3f} ms)")
+
+
+def within_budget(cells: pl.DataFrame, max_nfe: float | None, max_ms: float | None) -> pl.DataFrame:
+    """The cells with K / C ≤ ``max_nfe`` and ms per executed action ≤ ``max_ms``."""
     if max_nfe is not None:
         cells = cells.filter(pl.col("rel_nfe") <= max_nfe + 1e-12)
     if max_ms is not None:
@@ -46,7 +61,12 @@ def feasible_cells(cells: pl.DataFrame, max_nfe: float | None, profile: LatencyP
 def ranked(scores: pl.DataFrame, max_nfe: float | None = None, profile: LatencyProfile | None = None,
            max_ms: float | None = None, variant: str = VARIANT) -> pl.DataFrame:
     """The feasible cells, best first (lowest ``variant`` score; ties: fewer steps, then shorter chunks)."""
-    return feasible_cells(cell_scores(scores), max_nfe, profile, max_ms).sort(variant, "K", "C")
+    return rank(with_costs(cell_scores(scores), profile), max_nfe, max_ms, variant)
+
+
+def rank(cells: pl.DataFrame, max_nfe: float | None, max_ms: float | None, variant: str = VARIANT) -> pl.DataFrame:
+    """``cells`` (with their costs) within the budget, best first."""
+    return within_budget(cells, max_nfe, max_ms).sort(variant, "K", "C")
 
 
 def pick_stability(scores: pl.DataFrame, cells: list[tuple[int, int]], variant: str = VARIANT, boot: int = 200,
@@ -70,14 +90,9 @@ def recommend(scores: pl.DataFrame, max_nfe: float | None = None, profile: Laten
               max_ms: float | None = None, top: int = 3, boot: int = 200, seed: int = 0) -> dict:
     """The recommended cell, its runners-up, the proxy's margin and the pick's stability over states (against every
     feasible cell)."""
-    cells = feasible_cells(cell_scores(scores), None, profile, None)
-    if max_nfe is not None and cells["rel_nfe"].min() > max_nfe + 1e-12:
-        raise EqrlError("--max-nfe", f"no scored (K, C) cell fits the budget K/C <= {max_nfe:g}; the cheapest scored "
-                                     f"cell has K/C = {cells['rel_nfe'].min():.3f}")
-    if max_ms is not None and cells["ms_per_action"].min() > max_ms + 1e-12:
-        raise EqrlError("--max-ms", f"no scored (K, C) cell fits the budget {max_ms:g} ms per action; the cheapest "
-                                    f"scored cell needs {cells['ms_per_action'].min():.3f} ms")
-    rows = ranked(scores, max_nfe, profile, max_ms)
+    cells = with_costs(cell_scores(scores), profile)
+    check_budget(cells, max_nfe, max_ms, profile)
+    rows = rank(cells, max_nfe, max_ms)
     if rows.height == 0:
         raise EqrlError("--max-nfe", f"no scored (K, C) cell fits K/C <= {max_nfe:g} and {max_ms:g} ms per action at once")
 
@@ -91,7 +106,7 @@ def recommend(scores: pl.DataFrame, max_nfe: float | None = None, profile: Laten
         "recommended": best[0], "runners_up": best[1:], "margin": margin,
         "stability": pick_stability(scores, [(int(r["K"]), int(r["C"])) for r in rows.iter_rows(named=True)],
                                     boot=boot, seed=seed),
-        "variant": VARIANT, "feasible_cells": rows.height, "cells": cell_scores(scores).height,
+        "variant": VARIANT, "feasible_cells": rows.height, "cells": cells.height,
         "budget": {"max_nfe": max_nfe, "max_ms_per_action": max_ms,
                    "latency_profile": profile.name if profile else None},
         "query_states": int(scores["row"].n_unique()), "draws": int(scores["seed"].n_unique()) if "seed" in scores.columns else None,
@@ -127,16 +142,11 @@ def recommend_for_store(store_path, sampler_path, scores_path=None, max_nfe: flo
         table = read_scores(Path(scores_path))
     else:
         ks, cs = grid
-        cheapest = min(ks) / max(c for c in cs if c <= smp.horizon) if any(c <= smp.horizon for c in cs) else min(ks) / smp.horizon
-        if max_nfe is not None and cheapest > max_nfe:
-            raise EqrlError("--max-nfe", f"{max_nfe:g} is below the cheapest cell of the grid (K/C = {cheapest:.3f})")
-        c_max = max([c for c in cs if c <= smp.horizon] or [smp.horizon])
-        cheapest_ms = 1000 * profile.query_s(min(ks)) / c_max
-        if max_ms is not None and cheapest_ms > max_ms:
-            raise EqrlError("--max-ms", f"{max_ms:g} ms per action is below the cheapest cell of the grid under "
-                                        f"{profile.name} ({cheapest_ms:.3f} ms: K = {min(ks)}, C = {c_max})")
-        cfg = ScoreConfig(ks=list(ks), cs=[c for c in cs if c <= smp.horizon] or [smp.horizon], seeds=draws,
-                          stride=stride, seed=seed)
+        cs = [c for c in cs if c <= smp.horizon] or [smp.horizon]
+        # the budget is checked against the grid before any scoring
+        check_budget(with_costs(pl.DataFrame({"K": [k for k in ks for _ in cs], "C": [c for _ in ks for c in cs]}), profile),
+                     max_nfe, max_ms, profile, where="grid")
+        cfg = ScoreConfig(ks=list(ks), cs=cs, seeds=draws, stride=stride, seed=seed)
         with tempfile.TemporaryDirectory(prefix="eqrl-recommend-") as tmp:
             out = Path(tmp) / "scores.parquet"
             score(st, smp, out, cfg)

@@ -73,7 +73,9 @@ class LeRobotChunkSampler(FrozenSampler):
             self.noise_len, self.noise_width = int(cfg.chunk_size), int(cfg.max_action_dim)
             self.horizon = int(cfg.chunk_size)
         self.latent_shape = (self.noise_width,) if latent == "tiled" else (self.noise_len, self.noise_width)
-        self.sampler_id = sampler_id or f"lerobot-{self.kind}"
+        # the id names the weights, the units and the latent convention: scores or adaptors made under another
+        # latent are refused by it
+        self.sampler_id = f"{sampler_id or f'lerobot-{self.kind}'}+{latent}"
 
     def full_noise(self, w: torch.Tensor) -> torch.Tensor:
         """(B, noise width) tiled to (B, chunk, noise width), or (B, chunk, noise width) as is."""
@@ -153,8 +155,5 @@ def load_lerobot_sampler(path: Path, device: str = "cpu", latent: str | None = N
 
     digest = hashlib.sha256((path / "model.safetensors").read_bytes()).hexdigest()[:16] if (path / "model.safetensors").is_file() else path.name
     units = "" if has_processors else "+raw"
-    smp = LeRobotChunkSampler(policy, latent=latent, device=device, preprocessor=pre, postprocessor=post)
-    # the id names the weights, the units and the latent convention: scores or adaptors made under another latent
-    # are refused by it
-    smp.sampler_id = f"lerobot-{cfg.type}:{digest}{units}+{smp.latent}"
-    return smp
+    return LeRobotChunkSampler(policy, latent=latent, device=device, sampler_id=f"lerobot-{cfg.type}:{digest}{units}",
+                               preprocessor=pre, postprocessor=post)
