@@ -160,38 +160,48 @@ def test_same_seed_same_numbers_and_checkpoint_roundtrip(easy_hard_store, tmp_pa
 
 
 @pytest.mark.parametrize("w_dim", [4, 20])
-def test_shared_update_gives_the_reference_losses_and_gradients_bitwise(w_dim):
-    """sac_update(shared=True) skips a repeated encoder pass and the critic's unused weight gradients; the losses,
-    the actor's gradients and every parameter after three updates are the reference's, to the bit."""
-    import copy
-
+def test_update_gives_the_reference_losses_gradients_and_parameters(w_dim):
+    """The live update (critic in the (M, B, ·) layout, one encoder pass, no critic weight gradients in the actor loss,
+    merged actor heads, fused Adam, a multi-tensor target update) against the first version kept in
+    experiments/reference_update.py: the same critic values, the same losses and actor gradients, and the same
+    parameters after three updates from one state."""
     from eqrl_offline.eqrl.train import sac_update
+    from eqrl_offline.experiments.reference_update import (critic_forward, reference_actor_loss, reference_agent,
+                                                            reference_sac_update)
 
     cfg = small_cfg(num_qs=4, hidden=32)
     torch.manual_seed(0)
     a = EQRLAgent(cfg, 2, w_dim, np.zeros(2), np.ones(2))
-    ref = copy.deepcopy(a)
+    ref = reference_agent(a)
+    assert ref.opt_critic.defaults["foreach"] and a.opt_critic.defaults["fused"]
     g = torch.Generator().manual_seed(3)
     b = {"obs": torch.randn(64, 2, generator=g), "u": torch.rand(64, w_dim + 2, generator=g) * 2 - 1,
          "reward": torch.randn(64, generator=g), "next_obs": torch.randn(64, 2, generator=g),
          "length": torch.randint(1, 20, (64,), generator=g).float(), "done": (torch.rand(64, generator=g) < 0.1).float()}
+    with torch.no_grad():  # the in-place path
+        torch.testing.assert_close(a.critic(b["obs"], b["u"]), critic_forward(a.critic, b["obs"], b["u"]))
+    q = a.critic(b["obs"], b["u"])
+    assert q.shape == (4, 64)
+    torch.testing.assert_close(q, critic_forward(a.critic, b["obs"], b["u"]))
     torch.manual_seed(5)
-    la, _, _ = a.actor_loss(b, shared=True)
+    la, _, _ = a.actor_loss(b)
     la.backward()
     torch.manual_seed(5)
-    lr, _, _ = ref.actor_loss(b, shared=False)
+    lr, _, _ = reference_actor_loss(ref, b)
     lr.backward()
-    assert torch.equal(la, lr)
-    for (n, p), (_, q) in zip(a.actor.named_parameters(), ref.actor.named_parameters(), strict=True):
-        assert torch.equal(p.grad, q.grad), n
-    assert all(p.grad is None for p in a.critic.parameters())  # the work the shared update skips
+    torch.testing.assert_close(la, lr)
+    for (n, p), (_, r) in zip(a.actor.named_parameters(), ref.actor.named_parameters(), strict=True):
+        torch.testing.assert_close(p.grad, r.grad, msg=n)
+    assert all(p.grad is None for p in a.critic.parameters())  # the work the live update skips
     assert all(p.grad is not None for p in ref.critic.parameters())
     for step in range(3):
         torch.manual_seed(10 + step)
-        ia = sac_update(a, b, shared=True)
+        ia = sac_update(a, b)
         torch.manual_seed(10 + step)
-        ir = sac_update(ref, b, shared=False)
-        assert ia == ir
+        ir = reference_sac_update(ref, b)
+        assert ia.keys() == ir.keys()
+        for k in ia:
+            assert ia[k] == pytest.approx(ir[k], rel=1e-5, abs=1e-6), (step, k)
     for m in ("actor", "critic", "critic_targ"):
-        for (n, p), (_, q) in zip(getattr(a, m).named_parameters(), getattr(ref, m).named_parameters(), strict=True):
-            assert torch.equal(p, q), f"{m}.{n}"
+        for (n, p), (_, r) in zip(getattr(a, m).named_parameters(), getattr(ref, m).named_parameters(), strict=True):
+            torch.testing.assert_close(p, r, msg=f"{m}.{n}")

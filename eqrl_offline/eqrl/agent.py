@@ -51,10 +51,10 @@ class EQRLAgent:
         self.critic = CriticEnsemble(obs_dim, self.u_dim, cfg.hidden, cfg.num_qs)
         self.critic_targ = copy.deepcopy(self.critic).requires_grad_(False)
         self.log_alpha = torch.tensor(float(np.log(cfg.init_temperature)), requires_grad=True)
-        # foreach: one multi-tensor Adam step per optimizer, bitwise the same numbers as the per-parameter loop
-        self.opt_actor = torch.optim.Adam(self.actor.parameters(), lr=cfg.lr_actor, foreach=True)
-        self.opt_critic = torch.optim.Adam(self.critic.parameters(), lr=cfg.lr_critic, foreach=True)
-        self.opt_alpha = torch.optim.Adam([self.log_alpha], lr=cfg.lr_temp, foreach=True)
+        # fused: one Adam kernel per optimizer over all its parameters (the same algorithm as the per-parameter loop)
+        self.opt_actor = torch.optim.Adam(self.actor.parameters(), lr=cfg.lr_actor, fused=True)
+        self.opt_critic = torch.optim.Adam(self.critic.parameters(), lr=cfg.lr_critic, fused=True)
+        self.opt_alpha = torch.optim.Adam([self.log_alpha], lr=cfg.lr_temp, fused=True)
         active = w_dim + int(cfg.elastic_k) + int(cfg.elastic_c)
         self.target_entropy = cfg.resolved_target_entropy(active)
         self.running = S.RunningStats(cfg.running_momentum)
@@ -112,17 +112,16 @@ class EQRLAgent:
         return self.log_alpha.exp()
 
     # ---- learning -----------------------------------------------------------------------------------
-    def critic_loss(self, b: dict[str, torch.Tensor], shared: bool = True) -> tuple[torch.Tensor, dict]:
+    def critic_loss(self, b: dict[str, torch.Tensor]) -> tuple[torch.Tensor, dict]:
         """Mean-squared Bellman error of every member against the paper's macro-step target
 
             y = R + γ^L (1 − d) · (1/M) Σ_i Q_targ^(i)(o′, ũ′),   ũ′ ~ π(·|o′)
 
         ``cfg.backup_entropy`` (default False, as in the paper) adds SAC's soft backup −α log π(ũ′|o′) to the target.
-        ``shared`` runs the actor's encoder once for o′ (q_std and ũ′ read the same features); False recomputes it, as
-        the reference update does (the same numbers, more work)."""
+        The actor's encoder runs once for o′: q_std and ũ′ read the same features."""
         obs_n, next_n = self.norm_obs(b["obs"]), self.norm_obs(b["next_obs"])
         with torch.no_grad():
-            h_next = self.actor.encode(next_n) if shared else None
+            h_next = self.actor.encode(next_n)
             s_next, q_next = self.difficulty_batch(next_n, h_next)
             nxt = self.decide(next_n, s_next, q_next, h=h_next)
             q_targ = self.critic_targ(next_n, nxt.u).mean(0)
@@ -133,22 +132,18 @@ class EQRLAgent:
         loss = ((q - y[None]) ** 2).mean(1).sum()
         return loss, {"critic_loss": float(loss.detach()), "q_mean": float(q.mean().detach()), "y_mean": float(y.mean())}
 
-    def actor_loss(self, b: dict[str, torch.Tensor], shared: bool = True) -> tuple[torch.Tensor, torch.Tensor, dict]:
+    def actor_loss(self, b: dict[str, torch.Tensor]) -> tuple[torch.Tensor, torch.Tensor, dict]:
         """L_sac = E[α log π − Q̄(o, ũ)] plus λ_align · L_align(a_alloc, s); returns log π for the α loss.
 
-        ``shared``: the actor's encoder runs once for o (q_std reads its features detached), and Q̄ is taken through the
-        critic's detached weights, so the backward pass computes no critic weight gradients (the critic optimizer
-        would discard them: it zeroes them before its own step). False is the reference: the same loss and actor
-        gradients, with the encoder run twice and the unused critic gradients computed."""
+        The actor's encoder runs once for o (q_std reads its features detached), and Q̄ is taken through the critic's
+        detached weights, so the backward pass computes no critic weight gradients (the critic optimizer would discard
+        them: it zeroes them before its own step)."""
         obs_n = self.norm_obs(b["obs"])
-        h = self.actor.encode(obs_n) if shared else None
+        h = self.actor.encode(obs_n)
         s, q_std = self.difficulty_batch(obs_n, h)
         d = self.decide(obs_n, s, q_std, h=h)
-        if shared:
-            frozen = {k: v.detach() for k, v in self.critic.named_parameters()}
-            q_bar = torch.func.functional_call(self.critic, frozen, (obs_n, d.u)).mean(0)
-        else:
-            q_bar = self.critic(obs_n, d.u).mean(0)
+        frozen = {k: v.detach() for k, v in self.critic.named_parameters()}
+        q_bar = torch.func.functional_call(self.critic, frozen, (obs_n, d.u)).mean(0)
         sac = (self.alpha.detach() * d.logp - q_bar).mean()
         loss = sac
         align = torch.zeros(())
@@ -167,9 +162,11 @@ class EQRLAgent:
 
     @torch.no_grad()
     def polyak(self) -> None:
+        """θ_targ ← (1 − τ) θ_targ + τ θ, as two multi-tensor ops over every parameter."""
         tau = self.cfg.tau_polyak
-        for p, pt in zip(self.critic.parameters(), self.critic_targ.parameters(), strict=True):
-            pt.mul_(1 - tau).add_(p, alpha=tau)
+        targ = list(self.critic_targ.parameters())
+        torch._foreach_mul_(targ, 1 - tau)
+        torch._foreach_add_(targ, list(self.critic.parameters()), alpha=tau)
 
     # ---- state for checkpoints ----------------------------------------------------------------------
     def modules(self) -> dict[str, torch.nn.Module]:

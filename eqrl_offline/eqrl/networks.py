@@ -20,14 +20,17 @@ def mlp(inp: int, hidden: int, out: int, layers: int = 2) -> nn.Sequential:
     return nn.Sequential(*mods)
 
 
-def squashed_gaussian(mean: torch.Tensor, log_std: torch.Tensor, deterministic: bool) -> tuple[torch.Tensor, torch.Tensor]:
-    """y = tanh(x), x ~ N(mean, std); returns (y, log π(y)) summed over the last dim (tanh Jacobian included)."""
-    std = log_std.exp()
-    x = mean if deterministic else mean + std * torch.randn_like(mean)
-    y = torch.tanh(x)
-    logp = (-0.5 * ((x - mean) / std) ** 2 - log_std - 0.5 * math.log(2 * math.pi)).sum(-1)
-    logp = logp - (2 * (math.log(2.0) - x - nn.functional.softplus(-2 * x))).sum(-1)
-    return y, logp
+HALF_LOG_2PI = 0.5 * math.log(2 * math.pi)
+
+
+def squashed_gaussian(mean: torch.Tensor, log_std: torch.Tensor, eps: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+    """y = tanh(x), x = mean + std·ε (ε ~ N(0, I); ε = 0 gives the mode); returns y and log π(y) per dimension:
+
+        log π(y) = log N(x; mean, std) − log(1 − tanh² x) = −ε²/2 − log std − log(2π)/2 − 2(log 2 − x − softplus(−2x))
+    """
+    x = mean + log_std.exp() * eps
+    logp = -0.5 * eps.square() - log_std - HALF_LOG_2PI - 2 * (math.log(2.0) - x - nn.functional.softplus(-2 * x))
+    return torch.tanh(x), logp
 
 
 class Actor(nn.Module):
@@ -51,20 +54,24 @@ class Actor(nn.Module):
         """Returns w, z^K, z^C (each (B, ·)) and log π(u|o) over the active heads.
 
         ``deterministic`` takes the mode of w; ``deterministic_z`` (default: the same) that of z^K, z^C; ``h`` reuses
-        encoder features already computed for ``obs_n``."""
+        encoder features already computed for ``obs_n``. The three heads run as one matmul and one squashed Gaussian
+        over [w, z^K, z^C]; the noise is drawn head by head (w, then z^K, then z^C), as three separate heads would."""
         h = self.encode(obs_n) if h is None else h
-        out, logps = [], []
         det_z = deterministic if deterministic_z is None else deterministic_z
-        for head, active, det in ((self.w_head, True, deterministic), (self.k_head, use_k, det_z), (self.c_head, use_c, det_z)):
-            mean, log_std = head(h).chunk(2, dim=-1)
-            log_std = torch.clamp(log_std, LOG_STD_MIN, LOG_STD_MAX)
-            y, lp = squashed_gaussian(mean, log_std, det)
-            out.append(y)
-            if active:
-                logps.append(lp)
-        w = out[0] * self.magnitude
-        logp = torch.stack(logps, 0).sum(0) - self.w_dim * math.log(self.magnitude)
-        return w, out[1].squeeze(-1), out[2].squeeze(-1), logp
+        n, wd = h.shape[0], self.w_dim
+        heads = (self.w_head, self.k_head, self.c_head)
+        out = nn.functional.linear(h, torch.cat([hd.weight for hd in heads]), torch.cat([hd.bias for hd in heads]))
+        mean = torch.cat([out[:, :wd], out[:, 2 * wd:2 * wd + 1], out[:, 2 * wd + 2:2 * wd + 3]], -1)
+        log_std = torch.cat([out[:, wd:2 * wd], out[:, 2 * wd + 1:2 * wd + 2], out[:, 2 * wd + 3:]], -1)
+        noise = [(wd, deterministic), (1, det_z), (1, det_z)]
+        eps = torch.cat([h.new_zeros(n, d) if det else torch.randn(n, d, dtype=h.dtype) for d, det in noise], -1)
+        y, lp = squashed_gaussian(mean, torch.clamp(log_std, LOG_STD_MIN, LOG_STD_MAX), eps)
+        logp = lp[:, :wd].sum(-1) - wd * math.log(self.magnitude)
+        if use_k:
+            logp = logp + lp[:, wd]
+        if use_c:
+            logp = logp + lp[:, wd + 1]
+        return y[:, :wd] * self.magnitude, y[:, wd], y[:, wd + 1], logp
 
     def mode_w(self, obs_n: torch.Tensor, h: torch.Tensor | None = None) -> torch.Tensor:
         """w_π(o) = mode(π_w(·|o)) = m·tanh(mean)."""
@@ -89,8 +96,10 @@ class EnsembleLinear(nn.Module):
 class CriticEnsemble(nn.Module):
     """{Q^(i)(o, ũ)}_{i=1..M}, ũ = [w/m, K̄, C̄]; vectorized over members (stacked weights, no Python loop).
 
-    The first layer sees the same input in every member, so it runs as ONE matmul against the members'
-    weights laid side by side; the later layers are one batched matmul each."""
+    Every layer is one batched matmul over the members, in the (M, B, ·) layout throughout: the first layer reads the
+    same input in every member through a stride-0 view (no copy), so LayerNorm and SiLU run on contiguous tensors and
+    no layer needs a transpose. (The update's first version ran the first layer as one (B, in) @ (in, M·hidden) matmul
+    and transposed its output; ``experiments/reference_update.py`` keeps it, to time and test against.)"""
 
     def __init__(self, obs_dim: int, u_dim: int, hidden: int, members: int):
         super().__init__()
@@ -105,11 +114,9 @@ class CriticEnsemble(nn.Module):
     def forward(self, obs_n: torch.Tensor, u: torch.Tensor) -> torch.Tensor:
         """(B, obs), (B, u) -> (M, B) Q-values."""
         x = torch.cat([obs_n, u], dim=-1)
-        m, d_in, hid = self.l1.weight.shape
-        w1 = self.l1.weight.permute(1, 0, 2).reshape(d_in, m * hid)
-        h = (x @ w1).reshape(x.shape[0], m, hid).transpose(0, 1) + self.l1.bias
-        h = torch.nn.functional.silu(self.norm1(h))
-        h = torch.nn.functional.silu(self.norm2(self.l2(h)))
+        inplace = not torch.is_grad_enabled()  # no backward pass will read the LayerNorm outputs
+        h = torch.nn.functional.silu(self.norm1(self.l1(x.expand(self.members, *x.shape))), inplace=inplace)
+        h = torch.nn.functional.silu(self.norm2(self.l2(h)), inplace=inplace)
         return self.l3(h).squeeze(-1)
 
 

@@ -67,19 +67,19 @@ def new_run(cfg: EQRLConfig, store: Store, sampler) -> Run:
     return Run(cfg, store, sampler, agent, replay, mdp, rng)
 
 
-def sac_update(agent: EQRLAgent, b: dict[str, torch.Tensor], shared: bool = True) -> dict:
+def sac_update(agent: EQRLAgent, b: dict[str, torch.Tensor]) -> dict:
     """One SAC update of the critic ensemble, the actor, the temperature and the target critics (paper §3.4).
 
-    ``shared`` (default) shares the actor's encoder pass between q_std and the schedule and skips the critic weight
-    gradients of the actor loss; ``shared=False`` is the reference update (the same numbers; ``make bench`` times both)."""
+    ``experiments/reference_update.py`` keeps the first version of this update (the same numbers, more work);
+    ``make bench`` times the two against each other."""
     # critic: L = Σ_i mean (Q^(i)(o, ũ) − y)²,  y = R + γ^L (1 − d) · (1/M) Σ_i Q_targ^(i)(o′, ũ′),  ũ′ ~ π(·|o′)
     #         (cfg.backup_entropy False, the paper's target: no −α log π(ũ′|o′) in y; see EQRLAgent.critic_loss)
-    critic_loss, info = agent.critic_loss(b, shared)
+    critic_loss, info = agent.critic_loss(b)
     agent.opt_critic.zero_grad(set_to_none=True)
     critic_loss.backward()
     agent.opt_critic.step()
     # actor: L = E[α log π(u|o) − Q̄(o, ũ)] + λ_align · L_align(a_alloc, s),  a_alloc = K̄01 − C̄01
-    actor_loss, logp, actor_info = agent.actor_loss(b, shared)
+    actor_loss, logp, actor_info = agent.actor_loss(b)
     agent.opt_actor.zero_grad(set_to_none=True)
     actor_loss.backward()
     agent.opt_actor.step()

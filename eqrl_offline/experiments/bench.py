@@ -184,10 +184,15 @@ def bench_train(quick: bool, out_dir: Path) -> None:
                                 f"**{doc['projected_hours_500k']:.1f} h** here (collection excluded).", "",
                                 "## Against its limit (paper-table settings: batch 256, M = 10, hidden 128, "
                                 f"{doc['threads']} threads)", "",
-                                "The current update shares the actor's encoder pass between q_std and the schedule and "
+                                "The reference is the update's first version (experiments/reference_update.py); the "
+                                "current one keeps the critic in the (M, B, ·) layout throughout (no transposed "
+                                "LayerNorm input), runs the actor's encoder once per batch for q_std and the schedule, "
                                 "takes Q̄ in the actor loss through the critic's detached weights (no critic weight "
-                                "gradients that the optimizer would discard); the reference recomputes and computes "
-                                "them. Bitwise the same numbers (tests/test_eqrl_agent.py); timed interleaved in one run.", "",
+                                "gradients that the optimizer would discard), runs the actor's three heads as one matmul "
+                                "and one squashed Gaussian, SiLU in place where no gradient is taken, fused Adam, and "
+                                "updates the targets in two multi-tensor ops. The same losses, gradients and parameters "
+                                "to float tolerance (tests/test_eqrl_agent.py); timed "
+                                "interleaved in one run, each on its own copy of one agent.", "",
                                 "| latent (w dim) | updates/s | reference updates/s | speed-up | GFLOP/update (reference) | "
                                 "update GFLOP/s | bmm GFLOP/s (critic shapes) | fraction of bmm |", "|---|---|---|---|---|---|---|---|",
                                 *rows, "", f"Where the full-latent update's time goes (torch.profiler, self CPU time): {parts}."])

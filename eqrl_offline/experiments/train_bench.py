@@ -3,9 +3,10 @@
 For the full (w ∈ R^{H×A}, 200 wide) and the tiled latent (w ∈ R^A) at the paper table's settings (batch 256, M = 10,
 hidden 128): FLOP per update (``torch.utils.flop_counter.FlopCounterMode``), update rate and FLOP/s, the FLOP/s of a
 ``torch.bmm`` with the critic's own shapes (the matmul ceiling here), their ratio, and a ``torch.profiler`` breakdown of
-the rest. The reference update (``sac_update(shared=False)``: the encoder run twice, the critic's weight gradients of
-the actor loss computed and discarded) is timed interleaved with the current one, on the same agent state, so
-``speedup_vs_reference`` is a ratio from one run; both give bitwise the same numbers (``tests/test_eqrl_agent.py``).
+the rest. The reference update (``experiments/reference_update.py``, the first version: a transposed critic layout, the
+encoder run twice, the critic's weight gradients of the actor loss computed and discarded, a per-parameter target
+update) is timed interleaved with the current one, on copies of one agent, so ``speedup_vs_reference`` is a ratio from
+one run; both give the same numbers (``tests/test_eqrl_agent.py``).
 """
 
 from __future__ import annotations
@@ -36,14 +37,21 @@ def fixed_batch(w_dim: int, n: int = 256) -> dict[str, torch.Tensor]:
             "length": torch.full((n,), 20.0), "done": torch.zeros(n)}
 
 
-def update_gflop(agent, b, shared: bool) -> float:
+def updates() -> dict[str, object]:
+    from eqrl_offline.eqrl.train import sac_update
+    from eqrl_offline.experiments.reference_update import reference_sac_update
+
+    return {"current": sac_update, "reference": reference_sac_update}
+
+
+def update_gflop(agent, b, which: str) -> float:
     from torch.utils.flop_counter import FlopCounterMode
 
-    from eqrl_offline.eqrl.train import sac_update
+    from eqrl_offline.experiments.reference_update import reference_agent
 
-    a = copy.deepcopy(agent)
+    a = copy.deepcopy(agent) if which == "current" else reference_agent(agent)
     with FlopCounterMode(display=False) as fc:
-        sac_update(a, b, shared=shared)
+        updates()[which](a, b)
     return fc.get_total_flops() / 1e9
 
 
@@ -58,18 +66,22 @@ def bmm_gflop_per_s(members: int, n: int, d_in: int, hidden: int, seconds: float
     return 2 * members * n * d_in * hidden * k / (time.perf_counter() - t0) / 1e9
 
 
-def rates(agent, b, steps: int, rounds: int) -> dict[bool, float]:
-    """Updates/s of the current (shared) and the reference update, interleaved over ``rounds``; medians."""
-    from eqrl_offline.eqrl.train import sac_update
+def rates(agent, b, steps: int, rounds: int) -> dict[str, float]:
+    """Updates/s of the current and the reference update, each on its own copy of ``agent``, interleaved over
+    ``rounds``; medians."""
+    from eqrl_offline.experiments.reference_update import reference_agent
 
-    out: dict[bool, list[float]] = {True: [], False: []}
-    sac_update(agent, b)
+    fns = updates()
+    agents = {"current": copy.deepcopy(agent), "reference": reference_agent(agent)}
+    out: dict[str, list[float]] = {k: [] for k in fns}
+    for k, f in fns.items():
+        f(agents[k], b)
     for _ in range(rounds):
-        for shared in (False, True):
+        for k, f in fns.items():
             t0 = time.perf_counter()
             for _ in range(steps):
-                sac_update(agent, b, shared=shared)
-            out[shared].append(steps / (time.perf_counter() - t0))
+                f(agents[k], b)
+            out[k].append(steps / (time.perf_counter() - t0))
     return {k: statistics.median(v) for k, v in out.items()}
 
 
@@ -79,8 +91,9 @@ def breakdown(agent, b, steps: int) -> dict[str, float]:
 
     from eqrl_offline.eqrl.train import sac_update
 
-    kinds = {"matmul": ("mm", "bmm", "addmm", "baddbmm", "matmul", "linear"), "layer_norm": ("layer_norm",),
-             "activations": ("silu", "tanh", "softplus", "exp", "log", "clamp"), "adam": ("_foreach", "adam", "lerp", "addcdiv"),
+    kinds = {"matmul": ("mm", "bmm", "addmm", "baddbmm", "matmul", "linear"), "layer_norm": ("layer_norm", "native_layer_norm"),
+             "activations": ("silu", "tanh", "softplus", "exp", "log", "clamp"),
+             "adam": ("_foreach", "_fused_adam", "adam", "lerp", "addcdiv"),
              "reductions": ("sum", "mean", "std", "var", "sort", "argsort")}
     t0 = time.perf_counter()
     with profile(activities=[ProfilerActivity.CPU]) as prof:
@@ -102,10 +115,10 @@ def measure(latent: str, quick: bool) -> dict:
     w_dim = {"full": 200, "tiled": 4}[latent]
     cfg, agent = make_agent(w_dim)
     b = fixed_batch(w_dim)
-    r = rates(agent, b, steps=5 if quick else 15, rounds=2 if quick else 4)
-    flop, flop_ref = update_gflop(agent, b, True), update_gflop(agent, b, False)
+    r = rates(agent, b, steps=5 if quick else 15, rounds=2 if quick else 6)
+    flop, flop_ref = update_gflop(agent, b, "current"), update_gflop(agent, b, "reference")
     bmm = bmm_gflop_per_s(cfg.num_qs, cfg.batch, OBS_DIM + w_dim + 2, cfg.hidden, 0.5 if quick else 2.0)
-    return {"w_dim": w_dim, "updates_per_s": r[True], "reference_updates_per_s": r[False],
-            "speedup_vs_reference": r[True] / r[False], "gflop_per_update": flop, "reference_gflop_per_update": flop_ref,
-            "update_gflop_per_s": flop * r[True], "bmm_gflop_per_s": bmm, "fraction_of_bmm": flop * r[True] / bmm,
+    return {"w_dim": w_dim, "updates_per_s": r["current"], "reference_updates_per_s": r["reference"],
+            "speedup_vs_reference": r["current"] / r["reference"], "gflop_per_update": flop, "reference_gflop_per_update": flop_ref,
+            "update_gflop_per_s": flop * r["current"], "bmm_gflop_per_s": bmm, "fraction_of_bmm": flop * r["current"] / bmm,
             "breakdown": breakdown(agent, b, 3 if quick else 8)}
