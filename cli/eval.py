@@ -31,7 +31,7 @@ def eval_cmd(
     sim: Annotated[str, typer.Option("--sim", help="SIM:TASK, e.g. metaworld:peg-insert-side-v3")],
     sampler: SamplerDir,
     out_dir: Annotated[Path, typer.Option("--out", help="eval output folder (summary.json, queries/steps parquet)")],
-    method: Annotated[list[str], typer.Option("--method", help="base | base-zero | fixed:K,C | NAME=ADAPTOR_DIR (repeatable)")] = [],  # noqa: B006
+    method: Annotated[list[str], typer.Option("--method", help="base | base-zero | fixed:K,C | NAME=ADAPTOR_DIR (schedule heads sampled) | NAME=mode:ADAPTOR_DIR (their mode) (repeatable)")] = [],  # noqa: B006
     fixed_grid: Annotated[bool, typer.Option("--fixed-grid", help="evaluate the whole fixed-schedule table")] = False,
     grid_k: Annotated[str, typer.Option("--grid-k", help="--fixed-grid: the K values of the table (list or inclusive a:b range)")] = "1,2,3,5,10,15",
     grid_c: Annotated[str, typer.Option("--grid-c", help="--fixed-grid: the C values of the table")] = "5,10,20,40",

@@ -11,6 +11,7 @@ from .recommend import recommend_cmd
 from .record import record_cmd
 from .report import report_app
 from .score import score_cmd
+from .sensitivity import sensitivity_cmd
 from .train_base import train_base_cmd
 from .train_offline import train_offline_cmd
 from .viz import viz_app
@@ -24,6 +25,7 @@ app.command("eval")(eval_cmd)
 app.command("score")(score_cmd)
 app.command("train-offline")(train_offline_cmd)
 app.command("recommend")(recommend_cmd)
+app.command("sensitivity")(sensitivity_cmd)
 app.add_typer(viz_app, name="viz")
 app.add_typer(report_app, name="report")
 

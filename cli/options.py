@@ -68,6 +68,14 @@ def int_set(text: str | None, flag: str, min_value: int | None = None, allow_emp
     return parse_int_set(text, flag, min_value=min_value, allow_empty=allow_empty)
 
 
+def int_tuple(text: str, flag: str, names: tuple[str, ...]) -> tuple[int, ...]:
+    """Exactly ``len(names)`` positive integers, comma-separated, in that order (e.g. ``K0,C0``)."""
+    parts = [p.strip() for p in text.split(",")]
+    if len(parts) != len(names) or not all(p.isdigit() and int(p) >= 1 for p in parts):
+        raise EqrlError(flag, f"{text!r}: expected {','.join(names)}, {len(names)} integers >= 1")
+    return tuple(int(p) for p in parts)
+
+
 def file_label(text: str | None, flag: str) -> str | None:
     """A label that becomes part of a report's file name: letters, digits, '_', '.', '-' (no path separators)."""
     import re

@@ -44,6 +44,20 @@ for t in $TASKS; do
     $E report steps "$W/scores-$task-$lab.parquet" --name "$task-$lab" --report-dir "$R"
   done
 done
+# ground-truth compute sensitivity (reports/compute-sensitivity-<task>.md): an EQRL adaptor (metaworld preset, seed 0)
+# per task on the full-latent sampler, then every query of 20 held-out base episodes (eval seed 3) branched at
+# (2, 20), (10, 20), (15, 20), (10, 5), (10, 40), 8 rollouts each; about 6 min per task here
+SENS=${TESTBED_SENS_TASKS:-"reach-wall pick-place-wall"}
+if [ "$MODE" = quick ]; then SEP=3; SRO=2; SSTEPS=200; else SEP=20; SRO=8; SSTEPS=3000; fi
+for t in $SENS; do
+  task=$t-strict; store=$W/store-$task; model=models/$task-v3-full
+  [ -d "$model" ] || continue
+  [ -f "$store/manifest.json" ] || $E ingest datasets/$task-v3 --out "$store" --force >/dev/null
+  echo "== $task / full: EQRL adaptor ($SSTEPS steps) and compute sensitivity ($SEP episodes, $SRO rollouts per branch)"
+  $E train-offline "$store" --sampler "$model" --out "$W/eqrl-$task-full" --steps $SSTEPS --seed 0 --force >/dev/null
+  $E sensitivity --sim metaworld:$task-v3 --sampler "$model" --adaptor "$W/eqrl-$task-full" --episodes $SEP \
+    --rollouts $SRO --workers 2 --report-dir "$R" | tail -1
+done
 # the report judges the table of every shipped sampler of every wall task found in the report folder (so a partial
 # re-run, e.g. TESTBED_TASKS=push-wall, keeps the other rows); today's iid-noise tasks stay in it too: their rows show
 # the other regime (fewer steps are better)

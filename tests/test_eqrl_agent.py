@@ -166,8 +166,12 @@ def test_update_gives_the_reference_losses_gradients_and_parameters(w_dim):
     experiments/reference_update.py: the same critic values, the same losses and actor gradients, and the same
     parameters after three updates from one state."""
     from eqrl_offline.eqrl.train import sac_update
-    from eqrl_offline.experiments.reference_update import (critic_forward, reference_actor_loss, reference_agent,
-                                                            reference_sac_update)
+    from eqrl_offline.experiments.reference_update import (
+        critic_forward,
+        reference_actor_loss,
+        reference_agent,
+        reference_sac_update,
+    )
 
     cfg = small_cfg(num_qs=4, hidden=32)
     torch.manual_seed(0)

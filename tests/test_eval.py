@@ -140,6 +140,33 @@ def test_method_parsing():
         parse_method("fixed:3")
     with pytest.raises(EqrlError, match="does not exist"):
         parse_method("eqrl=/no/such/dir")
+    with pytest.raises(EqrlError, match="does not exist"):
+        parse_method("eqrl=mode:/no/such/dir")
+
+
+def test_an_adaptor_method_takes_its_schedule_heads_sampled_or_their_mode(tmp_path):
+    """``NAME=DIR`` samples z^K, z^C (as in training); ``NAME=mode:DIR`` takes their mode: the same (K, C) whatever the
+    rollout's rng, while sampling moves them."""
+    from eqrl_offline.eqrl.agent import EQRLAgent
+    from eqrl_offline.eqrl.config import build_config
+    from eqrl_offline.eqrl.policy import AdaptorScheduler
+
+    assert parse_method(f"e={tmp_path}").schedule == "sample"
+    m = parse_method(f"e=mode:{tmp_path}")
+    assert (m.name, m.adaptor, m.schedule) == ("e", str(tmp_path), "mode")
+    torch.manual_seed(0)
+    agent = EQRLAgent(build_config("metaworld"), 3, 4, np.zeros(3), np.ones(3))
+    obs = np.random.default_rng(0).normal(size=(64, 3))
+
+    scheds = {s: AdaptorScheduler(agent, (4,), schedule=s) for s in ("mode", "sample")}
+
+    def ks(schedule, seed):
+        scheds[schedule].reset()  # the running q_std statistics as saved (every wave starts so)
+        d = scheds[schedule].decide(obs, np.random.default_rng(seed))
+        return np.concatenate([d.K, d.C])
+
+    np.testing.assert_array_equal(ks("mode", 1), ks("mode", 2))
+    assert not np.array_equal(ks("sample", 1), ks("sample", 2))
 
 
 @pytest.fixture(scope="module")

@@ -76,3 +76,36 @@ def test_time_per_latency_profile_is_averaged_over_seeds_for_the_profiles_every_
             {"time_s_by_profile": {"measured": 3.0, "pi0-desktop": 4.0, "27,1.5": 9.0}}]
     assert profile_means(rows) == {"measured": 2.0, "pi0-desktop": 3.0}
     assert profile_means([{}, *rows]) == {} and profile_means([]) == {}
+
+
+def _seeded(successes: list[int], n: int = 50) -> dict:
+    rows = [{"success": s / n, "n": n, "curve": [s / n], "nfe_curve": []} for s in successes]
+    return {**_method(sum(successes) / (n * len(successes)), 0.3), "per_seed": rows}
+
+
+def test_every_row_gets_fisher_p_seed_ci_and_a_verdict_against_eqrl(tmp_path):
+    from scipy.stats import fisher_exact
+
+    from eqrl_offline.experiments.paper_table import add_significance, significance_over_tasks
+
+    ms = {"eqrl": _seeded([45, 44, 46]), "dsrl": _seeded([30, 33, 27]), "base": _seeded([44, 45, 45]),
+          "steps-only": _seeded([42, 42, 42]), "chunks-only": _seeded([45, 44, 46]), "budget-only": _seeded([45, 44, 46]),
+          "matched-nfe-dsrl": _seeded([45, 44, 46])}
+    add_significance(ms)
+    assert "p_value" not in ms["eqrl"]
+    d = ms["dsrl"]
+    assert d["p_value"] == pytest.approx(fisher_exact([[90, 60], [135, 15]]).pvalue) and d["vs_eqrl"] == "worse"
+    assert d["diff_vs_eqrl"] == pytest.approx(-0.3) and d["diff_ci_vs_eqrl"][0] < -0.3 < d["diff_ci_vs_eqrl"][1] < 0
+    assert ms["base"]["vs_eqrl"] == "within noise" and ms["steps-only"]["vs_eqrl"] == "within noise"
+    # over tasks, the same small deficit of steps-only on three tasks becomes significant
+    tasks = {t: {"methods": {k: dict(v) for k, v in ms.items()}, "train_steps": 100} for t in ("a-v3", "b-v3", "c-v3")}
+    over = significance_over_tasks(tasks)
+    assert over["steps-only"]["vs_eqrl"] == "worse" and over["steps-only"]["tasks"] == 3
+    assert over["base"]["vs_eqrl"] == "within noise" and "eqrl" not in over
+    write_report(tasks, {t: verdict(v["methods"]) for t, v in tasks.items()}, mean_over_tasks(tasks), {}, tmp_path, "n",
+                 over)
+    doc = json.loads((tmp_path / "paper-table.json").read_text())
+    assert doc["tasks"]["a-v3"]["methods"]["dsrl"]["vs_eqrl"] == "worse" and "p_value" in doc["tasks"]["a-v3"]["methods"]["base"]
+    assert doc["significance_over_tasks"]["steps-only"]["p_value"] < 0.05
+    md = (tmp_path / "paper-table.md").read_text()
+    assert "p = " in md and "Cochran–Mantel–Haenszel" in md and "| steps-only | -0.060 |" in md

@@ -120,3 +120,24 @@ def test_recommend_refuses_bad_input_in_one_line(store3, tiny_flow_sampler, tmp_
         r = CliRunner().invoke(app, ["recommend", str(store3), "--sampler", str(smp), "--stride", "30", *extra])
         assert r.exit_code == 2 and msg in r.output, (extra, r.output)
         assert len(r.output.strip().splitlines()) == 1, r.output
+
+
+def test_matched_nfe_dsrl_takes_the_proxys_best_cell_at_the_nearest_nfe(tmp_path):
+    from eqrl_offline.eqrl.config import build_config
+    from eqrl_offline.experiments.paper_table import cell_overrides, matched_cell
+
+    _scores().write_parquet(tmp_path / "s.parquet")
+    s = str(tmp_path / "s.parquet")
+    assert matched_cell(s, 0.5) == (5, 10)  # (5, 10) and (10, 20) sit at 0.5; the proxy prefers (5, 10)
+    assert matched_cell(s, 0.1) == (2, 20)  # over (1, 10)
+    assert matched_cell(s, 0.26) == (5, 20)  # the only cell at 0.25, though (2, 10) at 0.2 scores better
+    # DSRL runs at the cell: it becomes (K0, C0), the bounds widened to hold it, and the config validates
+    sets = cell_overrides(1, 45)
+    cfg = build_config("dsrl", overrides=[sets[i + 1] for i in range(0, len(sets), 2)])
+    assert (cfg.k0, cfg.c0, cfg.k_min, cfg.c_max) == (1, 45, 1, 45)
+    import numpy as np
+
+    from eqrl_offline.eqrl.agent import EQRLAgent
+
+    d = EQRLAgent(cfg, 3, 4, np.zeros(3), np.ones(3)).act(np.random.default_rng(0).normal(size=(16, 3)))
+    assert set(d.K.tolist()) == {1} and set(d.C.tolist()) == {45}

@@ -82,11 +82,12 @@ class AdaptorScheduler:
         return w.numpy().reshape(len(obs), *self.latent_shape)
 
 
-def load_adaptor_scheduler(path, sampler, name: str = "adaptor", allow_partial: bool = False) -> AdaptorScheduler:
+def load_adaptor_scheduler(path, sampler, name: str = "adaptor", allow_partial: bool = False,
+                           schedule: str = "sample") -> AdaptorScheduler:
     from eqrl_offline.eqrl.policy_io import load_agent
 
     agent, meta = load_agent(Path(path), sampler, allow_partial=allow_partial)
-    return AdaptorScheduler(agent, tuple(meta["latent_shape"]), name=name)
+    return AdaptorScheduler(agent, tuple(meta["latent_shape"]), name=name, schedule=schedule)
 
 
 def latent_policy(mode: str, sampler) -> AdaptorScheduler | None:

@@ -1,12 +1,17 @@
 """The paper's comparison (Table 1, Figure 6) on our simulator: ``python -m eqrl_offline.experiments.paper_table``.
 
-For each task and training seed: train DSRL, EQRL and the ablations (same command, other presets) with
-checkpoints along training; evaluate every checkpoint closed loop (success AUC = mean success over
-checkpoints, as the area under the learning curve normalized by its length) and the final adaptor on 50
-held-out episodes of eval seed index = training seed. matched-NFE DSRL takes the episode NFE that EQRL reached
-at the end of its training (same seed, offline) as its fixed schedule. The fixed-schedule base is evaluated on the same seeds,
-and so is proxy-fixed (given the task's scores table): the fixed (K, C) that the offline proxy ranks best at K/C ≤ EQRL's
-closed-loop Rel. NFE — what a user gets by picking the schedule from the expert data instead of learning an adaptor.
+For each task and training seed: train DSRL, EQRL and the ablations (same command, other presets) with five
+checkpoints along training; evaluate every checkpoint closed loop (success AUC = mean success over the checkpoints)
+and the final adaptor on 50 held-out episodes of eval seed index = training seed. Every adaptor row takes the mode of
+its schedule heads (a deterministic schedule); ``eqrl-sampled`` is the same EQRL adaptor with them sampled, as in
+training. Given the task's scores table, the rows that need EQRL's closed-loop NFE come next, on the same seeds:
+
+- ``proxy-fixed``: the fixed (K, C) the offline proxy ranks best at K/C ≤ EQRL's closed-loop NFE, Gaussian w;
+- ``dsrl-proxy-cell``: DSRL steering w at that cell (what a user does instead of learning a schedule);
+- ``matched-nfe-dsrl``: DSRL at the cell the proxy ranks best among those whose K/C is nearest EQRL's closed-loop NFE.
+
+Every row but EQRL's gets its Fisher exact p against EQRL, a seed-bootstrap CI of the success difference and a verdict
+(``stats.verdict``); over tasks, a Cochran–Mantel–Haenszel test per row.
 """
 
 from __future__ import annotations
@@ -22,21 +27,17 @@ from eqrl_offline.eqrl.policy_io import adaptor_digest
 from eqrl_offline.experiments.runner import Dispatcher, RunFailed
 from eqrl_offline.report.eval_report import base_schedule_name
 from eqrl_offline.report.paper_table import ABLATIONS, write_report
-from eqrl_offline.stats import wilson_interval
+from eqrl_offline.stats import cmh_test, fisher_p, seed_bootstrap_diff_ci, wilson_interval
+from eqrl_offline.stats import verdict as sig_verdict
 
-METHODS = ("dsrl", "eqrl", "steps-only", "chunks-only", "budget-only", "matched-nfe-dsrl")
-PRESET = {"eqrl": "metaworld"}
+METHODS = ("dsrl", "eqrl", "steps-only", "chunks-only", "budget-only")  # trained first, at the preset's (K0, C0)
+CELL_METHODS = ("dsrl-proxy-cell", "matched-nfe-dsrl")  # DSRL at a cell picked from EQRL's closed-loop NFE
+PRESET = {"eqrl": "metaworld", "dsrl-proxy-cell": "dsrl", "matched-nfe-dsrl": "dsrl"}
+CHECKPOINTS = 5
 
 
 def eqrl_cmd(*args: str) -> list[str]:
     return [str(Path(sys.executable).with_name("eqrl")), *args]
-
-
-def trained_nfe(adaptor: Path) -> float:
-    """The episode NFE the adaptor reached at the end of training (last five logged points)."""
-    import polars as pl
-
-    return float(pl.read_parquet(adaptor / "metrics.parquet")["episode_nfe"].drop_nans().tail(5).mean())
 
 
 def evaluated(out: Path, methods: dict[str, str | None], episodes: int, seed: int) -> dict | None:
@@ -49,7 +50,7 @@ def evaluated(out: Path, methods: dict[str, str | None], episodes: int, seed: in
     same = (set(doc["methods"]) == set(methods) and doc["eval_seeds"] == [seed]
             and all(m["episodes"] == episodes for m in doc["methods"].values()))
     recorded = doc.get("info", {}).get("adaptors", {})
-    current = {n: adaptor_digest(a) for n, a in methods.items() if a}
+    current = {n: adaptor_digest(a.removeprefix("mode:")) for n, a in methods.items() if a}
     return doc["methods"] if same and recorded == current else None
 
 
@@ -74,7 +75,23 @@ def evaluate_all(jobs: list[tuple], dispatch: Dispatcher, reuse: bool) -> list[d
 
 def train_cmd(store: str, sampler: str, method: str, seed: int, steps: int, out: Path, extra: list[str]) -> list[str]:
     return eqrl_cmd("train-offline", store, "--sampler", sampler, "--preset", PRESET.get(method, method), "--steps", str(steps),
-                    "--seed", str(seed), "--out", str(out), "--force", "--set", f"checkpoint_every={steps // 2}", *extra)
+                    "--seed", str(seed), "--out", str(out), "--force", "--set",
+                    f"checkpoint_every={max(steps // CHECKPOINTS, 1)}", *extra)
+
+
+def cell_overrides(k: int, c: int) -> list[str]:
+    """``--set`` pairs that make DSRL run at (K, C): the cell as (K0, C0), the bounds widened to hold it."""
+    from eqrl_offline.eqrl.config import build_config
+
+    cfg = build_config("dsrl")
+    pairs = {"k0": k, "c0": c, "k_min": min(cfg.k_min, k), "k_max": max(cfg.k_max, k), "c_min": min(cfg.c_min, c),
+             "c_max": max(cfg.c_max, c)}
+    return [a for key, v in pairs.items() for a in ("--set", f"{key}={v}")]
+
+
+def adaptor_method(path: Path, schedule: str = "mode") -> str:
+    """An eval ``--method`` value for an adaptor: its schedule heads at their mode (the headline) or sampled."""
+    return f"mode:{path}" if schedule == "mode" else str(path)
 
 
 def training_nfe_curve(adaptor: Path) -> list[list[float]]:
@@ -104,6 +121,22 @@ def profile_means(rows: list[dict]) -> dict[str, float]:
     return {p: float(np.mean([r["time_s_by_profile"][p] for r in rows])) for p in sorted(common)}
 
 
+def matched_cell(scores: str, nfe: float) -> tuple[int, int] | None:
+    """The cell the offline proxy ranks best among the scored cells whose K/C is nearest ``nfe``."""
+    import polars as pl
+
+    from eqrl_offline.analysis.recommend import ranked
+    from eqrl_offline.proxy.score import read_scores
+
+    cells = ranked(read_scores(scores))
+    if cells.height == 0:
+        return None
+    gap = (pl.col("K") / pl.col("C") - nfe).abs()
+    near = cells.with_columns(gap.alias("gap")).filter(pl.col("gap") <= pl.col("gap").min() + 1e-9)
+    best = near.row(0, named=True)  # ranked keeps the proxy's order
+    return int(best["K"]), int(best["C"])
+
+
 def proxy_fixed_cell(scores: str, max_nfe: float) -> tuple[int, int] | None:
     """The fixed (K, C) with K/C ≤ ``max_nfe`` that the offline proxy ranks best (``eqrl recommend``'s pick, the
     training reward's variant): a schedule chosen from the expert data alone, without simulation."""
@@ -117,49 +150,117 @@ def proxy_fixed_cell(scores: str, max_nfe: float) -> tuple[int, int] | None:
     return int(best["K"]), int(best["C"])
 
 
+def method_row(rows: list[dict], checkpoints: list[int]) -> dict:
+    """A method's row over seeds: pooled success and its Wilson CI, means of the rest."""
+    succ = int(round(sum(r["success"] * r["n"] for r in rows)))
+    n = sum(r["n"] for r in rows)
+    return {"success": succ / n, "ci": list(wilson_interval(succ, n)), "auc": float(np.mean([r["auc"] for r in rows])),
+            "rel_nfe": float(np.mean([r["rel_nfe"] for r in rows])), "time_s": float(np.mean([r["time_s"] for r in rows])),
+            "time_s_by_profile": profile_means(rows), "seeds": len(rows), "episodes": n, "per_seed": rows,
+            "checkpoints": checkpoints, "mean_K": float(np.mean([r["mean_K"] for r in rows])),
+            "mean_C": float(np.mean([r["mean_C"] for r in rows]))}
+
+
+def adaptor_rows(task: str, sampler: str, methods: dict[str, Path], seeds: list[int], sdirs: dict, episodes: int,
+                 ck_episodes: int, tag: str, dispatch: Dispatcher, reuse: bool, extra=None) -> dict:
+    """Evaluate trained adaptors (``methods``: name -> folder under each seed's dir) at their checkpoints and at the
+    end, schedule heads at their mode; ``extra(seed)``: more methods of the final eval (name -> --method value or None).
+    Returns per-seed rows per method name and the gradient steps evaluated."""
+    jobs, has_ck, ck_steps = [], {}, {}
+    for seed in seeds:
+        ckpts = {f"{m}@{ck.name}": adaptor_method(ck) for m, sub in methods.items()
+                 for ck in sorted((sdirs[seed] / sub / "checkpoints").glob("step-*"))[:-1]}
+        has_ck[seed] = bool(ckpts)
+        if ckpts:
+            jobs.append((task, sampler, ckpts, ck_episodes, seed, sdirs[seed] / f"eval-ckpt{tag}"))
+        final = {m: adaptor_method(sdirs[seed] / sub) for m, sub in methods.items()} | (extra(seed) if extra else {})
+        jobs.append((task, sampler, final, episodes, seed, sdirs[seed] / f"eval{tag}"))
+    results = iter(evaluate_all(jobs, dispatch, reuse))
+    per_seed: dict[str, list[dict]] = {}
+    names = [*methods, *(extra(seeds[0]) if extra else {})]
+    for seed in seeds:
+        ck_res = next(results) if has_ck[seed] else {}
+        final = next(results)
+        for m in names:
+            f = final[m]
+            keys = sorted((k for k in ck_res if k.startswith(f"{m}@")), key=lambda k: int(k.rsplit("-", 1)[-1]))
+            ck_steps[m] = [int(k.rsplit("-", 1)[-1]) for k in keys]
+            curve = [ck_res[k]["success"] for k in keys] + [f["success"]]
+            sub = methods.get(m)
+            per_seed.setdefault(m, []).append(seed_row(f, curve, training_nfe_curve(sdirs[seed] / sub) if sub else []))
+    return {"per_seed": per_seed, "checkpoints": ck_steps}
+
+
 def task_table(task: str, store: str, sampler: str, seeds: list[int], steps: int, episodes: int, ck_episodes: int,
                work: Path, dispatch: Dispatcher, reuse: bool = True, scores: str | None = None) -> dict:
-    """One task's rows. The runs go out in waves of independent runs (``dispatch``): every seed's adaptors; then
-    matched-NFE DSRL, which needs EQRL's training NFE; then the evals of every seed; then proxy-fixed, which needs
-    EQRL's closed-loop NFE. Runs already done (adaptors trained to ``steps``, evals of the same adaptors) are skipped."""
+    """One task's rows. The runs go out in waves of independent runs (``dispatch``): every seed's adaptors at the
+    preset's cell; their evals (checkpoints and final, with base and eqrl-sampled); then, given ``scores``, the cells
+    picked from EQRL's closed-loop NFE, the two DSRL runs at them, and their evals with proxy-fixed. Runs already done
+    (adaptors trained to ``steps``, evals of the same adaptors) are skipped."""
     sdirs = {seed: work / task / f"seed{seed}" for seed in seeds}
     dispatch([train_cmd(store, sampler, m, seed, steps, sdirs[seed] / m, []) for seed in seeds for m in METHODS
-              if m != "matched-nfe-dsrl" and not (reuse and trained(sdirs[seed] / m, steps))])
-    dispatch([train_cmd(store, sampler, "matched-nfe-dsrl", seed, steps, sdirs[seed] / "matched-nfe-dsrl",
-                        ["--set", f"matched_nfe={trained_nfe(sdirs[seed] / 'eqrl'):.4f}"])
-              for seed in seeds if not (reuse and trained(sdirs[seed] / "matched-nfe-dsrl", steps))])
-    jobs, ck_names = [], {}
-    for seed in seeds:
-        ckpts = {f"{m}@{ck.name}": str(ck) for m in METHODS for ck in sorted((sdirs[seed] / m / "checkpoints").glob("step-*"))[:-1]}
-        ck_names[seed] = bool(ckpts)
-        if ckpts:
-            jobs.append((task, sampler, ckpts, ck_episodes, seed, sdirs[seed] / "eval-ckpt"))
-        jobs.append((task, sampler, {"base": None, **{m: str(sdirs[seed] / m) for m in METHODS}}, episodes, seed,
-                     sdirs[seed] / "eval"))
-    results = iter(evaluate_all(jobs, dispatch, reuse))
-    per_seed: dict[str, list[dict]] = {m: [] for m in ("base", *METHODS)}
-    for seed in seeds:
-        ck_res = next(results) if ck_names[seed] else {}
-        final = next(results)
-        for m in ("base", *METHODS):
-            f = final[m]
-            curve = [ck_res[k]["success"] for k in sorted(ck_res) if k.startswith(f"{m}@")] + [f["success"]]
-            per_seed[m].append(seed_row(f, curve, training_nfe_curve(sdirs[seed] / m) if m != "base" else []))
-    cell = proxy_fixed_cell(scores, float(np.mean([r["rel_nfe"] for r in per_seed["eqrl"]]))) if scores else None
-    if cell is not None:  # the offline proxy's fixed pick at EQRL's closed-loop NFE, on the same held-out episodes
-        name = f"fixed:{cell[0]},{cell[1]}"
-        fixed = evaluate_all([(task, sampler, {name: None}, episodes, seed, sdirs[seed] / "eval-proxy-fixed") for seed in seeds],
-                             dispatch, reuse)
-        per_seed["proxy-fixed"] = [seed_row(f[name], [f[name]["success"]], []) for f in fixed]
+              if not (reuse and trained(sdirs[seed] / m, steps))])
+    first = adaptor_rows(task, sampler, {m: m for m in METHODS}, seeds, sdirs, episodes, ck_episodes, "", dispatch, reuse,
+                         extra=lambda seed: {"base": None, "eqrl-sampled": adaptor_method(sdirs[seed] / "eqrl", "sample")})
+    per_seed, ck_steps = first["per_seed"], first["checkpoints"]
+    ck_steps["eqrl-sampled"], ck_steps["base"] = [], []
+    eqrl_nfe = float(np.mean([r["rel_nfe"] for r in per_seed["eqrl"]]))
+    cells = {}
+    if scores:
+        cells = {"dsrl-proxy-cell": proxy_fixed_cell(scores, eqrl_nfe), "matched-nfe-dsrl": matched_cell(scores, eqrl_nfe)}
+        cells = {m: c for m, c in cells.items() if c is not None}
+    if cells:
+        dispatch([train_cmd(store, sampler, m, seed, steps, sdirs[seed] / m, cell_overrides(*c)) for m, c in cells.items()
+                  for seed in seeds if not (reuse and trained(sdirs[seed] / m, steps))])
+        fixed = {f"fixed:{k},{c}": None for k, c in [cells["dsrl-proxy-cell"]]} if "dsrl-proxy-cell" in cells else {}
+        second = adaptor_rows(task, sampler, {m: m for m in cells}, seeds, sdirs, episodes, ck_episodes, "-cells",
+                              dispatch, reuse, extra=lambda seed: fixed)
+        for name, rows in second["per_seed"].items():
+            per_seed["proxy-fixed" if name.startswith("fixed:") else name] = rows
+        ck_steps |= second["checkpoints"]
+        ck_steps["proxy-fixed"] = []
+    trained_rows = {*METHODS, *cells}  # their curves end at the final adaptor, after `steps` gradient steps
+    out = {m: method_row(rows, ck_steps.get(m, []) + ([steps] if m in trained_rows else [])) for m, rows in per_seed.items()}
+    add_significance(out)
+    pf = cells.get("dsrl-proxy-cell")
+    return {"methods": out, "train_steps": steps, "proxy_fixed_cell": list(pf) if pf else None,
+            "cells": {m: list(c) for m, c in cells.items()}, "eqrl_closed_loop_nfe": eqrl_nfe}
+
+
+def counts(row: dict) -> list[tuple[int, int]]:
+    """Per seed (successes, episodes) of a method's row."""
+    return [(int(round(r["success"] * r["n"])), int(r["n"])) for r in row["per_seed"]]
+
+
+def add_significance(ms: dict) -> None:
+    """Every row but EQRL's gets, against EQRL on the same held-out episodes: the two-sided Fisher exact p of the
+    pooled counts, the seed-level bootstrap 95 % CI of success(row) − success(EQRL), and the verdict (p < 0.05)."""
+    e = counts(ms["eqrl"])
+    e_s, e_n = sum(s for s, _ in e), sum(n for _, n in e)
+    for m, row in ms.items():
+        if m == "eqrl":
+            continue
+        c = counts(row)
+        r_s, r_n = sum(s for s, _ in c), sum(n for _, n in c)
+        row["p_value"] = fisher_p(r_s, r_n, e_s, e_n)
+        row["diff_vs_eqrl"] = r_s / r_n - e_s / e_n
+        row["diff_ci_vs_eqrl"] = list(seed_bootstrap_diff_ci(c, e)) if len(c) == len(e) else None
+        row["vs_eqrl"] = sig_verdict(row["p_value"], row["diff_vs_eqrl"])
+
+
+def significance_over_tasks(tasks: dict) -> dict:
+    """Per row, a Cochran–Mantel–Haenszel test against EQRL with the tasks as strata (pooled seed counts)."""
+    names = [m for m in next(iter(tasks.values()))["methods"] if m != "eqrl" and all(m in t["methods"] for t in tasks.values())]
     out = {}
-    for m, rows in per_seed.items():
-        succ = int(round(sum(r["success"] * r["n"] for r in rows)))
-        n = sum(r["n"] for r in rows)
-        out[m] = {"success": succ / n, "ci": list(wilson_interval(succ, n)), "auc": float(np.mean([r["auc"] for r in rows])),
-                  "rel_nfe": float(np.mean([r["rel_nfe"] for r in rows])), "time_s": float(np.mean([r["time_s"] for r in rows])),
-                  "time_s_by_profile": profile_means(rows), "seeds": len(rows), "episodes": n, "per_seed": rows,
-                  "mean_K": float(np.mean([r["mean_K"] for r in rows])), "mean_C": float(np.mean([r["mean_C"] for r in rows]))}
-    return {"methods": out, "train_steps": steps, "proxy_fixed_cell": list(cell) if cell else None}
+    for m in names:
+        strata = []
+        for t in tasks.values():
+            a, b = counts(t["methods"][m]), counts(t["methods"]["eqrl"])
+            strata.append((sum(s for s, _ in a), sum(n for _, n in a), sum(s for s, _ in b), sum(n for _, n in b)))
+        r = cmh_test(strata)
+        diff = float(np.mean([a / an - b / bn for a, an, b, bn in strata]))
+        out[m] = {**r, "mean_diff_vs_eqrl": diff, "vs_eqrl": sig_verdict(r["p_value"], diff), "tasks": len(strata)}
+    return out
 
 
 def verdict(ms: dict) -> dict:
@@ -224,13 +325,15 @@ def main() -> None:
         except RunFailed as e:
             raise SystemExit(f"paper_table: {e}") from None
         print(f"{task}: {len(dispatch.records)} runs so far, {dispatch.runs_per_h():.0f} runs/h ({a.engine})", flush=True)
+        every = max(a.steps // CHECKPOINTS, 1)
         note = (f"Training seeds {seeds}, {a.steps} gradient steps per adaptor, {a.episodes} held-out episodes per seed "
-                f"(eval seed index = training seed), checkpoints at {a.steps // 2} and {a.steps} steps "
-                f"({a.ckpt_episodes} episodes each for the AUC). Differences in parentheses are against DSRL.")
+                f"(eval seed index = training seed), {CHECKPOINTS} checkpoints every {every} steps ({a.ck_episodes} "
+                "episodes each before the last, for the AUC). Every adaptor row takes the mode of its schedule heads. "
+                "Differences in parentheses are against DSRL; the last column is against EQRL.")
         out_dir = Path(a.report_dir)
         verdicts = {t: verdict(d["methods"]) for t, d in tasks.items()}
         best = {t: best_fixed_cell(out_dir, t, d["methods"]["eqrl"]["rel_nfe"]) for t, d in tasks.items()}
-        write_report(tasks, verdicts, mean_over_tasks(tasks), best, out_dir, note)
+        write_report(tasks, verdicts, mean_over_tasks(tasks), best, out_dir, note, significance_over_tasks(tasks))
 
 
 if __name__ == "__main__":

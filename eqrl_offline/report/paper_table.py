@@ -11,7 +11,7 @@ from eqrl_offline.fsutil import write_json_atomic, write_text_atomic
 from eqrl_offline.report.eval_report import base_schedule_name
 from eqrl_offline.report.format import deltas
 
-UNTRAINED = ("base", "proxy-fixed")  # fixed schedules, no adaptor: no learning curve
+UNTRAINED = ("base", "proxy-fixed", "eqrl-sampled")  # no learning curve of their own
 ABLATIONS = ("steps-only", "chunks-only", "budget-only", "matched-nfe-dsrl")
 PAPER = {"LIBERO-4Tasks": {"DSRL": (0.95, 0.86, 0.500), "EQRL": (0.96, 0.90, 0.303)},
          "ALOHA-Cube": {"DSRL": (0.94, 0.81, 0.200), "EQRL": (1.00, 0.82, 0.160)},
@@ -56,27 +56,40 @@ def learning_curves(path: Path, tasks: dict) -> None:
     plt.close(fig)
 
 
+def vs_eqrl(r: dict) -> str:
+    """Success minus EQRL's [seed-bootstrap 95 % CI], Fisher p, verdict; blank for EQRL's own row."""
+    if "p_value" not in r:
+        return ""
+    ci = r.get("diff_ci_vs_eqrl")
+    ci_s = f" [{ci[0]:+.2f}, {ci[1]:+.2f}]" if ci else ""
+    return f"{r['diff_vs_eqrl']:+.2f}{ci_s}, p = {r['p_value']:.3f}: {r['vs_eqrl']}"
+
+
 def method_rows(ms: dict) -> list[str]:
     ref = ms["dsrl"]
-    lines = ["| method | final success [95% CI] | success AUC | Rel. NFE | modeled time (s) | mean K / C |",
-             "|---|---|---|---|---|---|"]
+    lines = ["| method | final success [95% CI] | success AUC | Rel. NFE | modeled time (s) | mean K / C | "
+             "vs EQRL: Δ success [seed CI], Fisher p |", "|---|---|---|---|---|---|---|"]
     for m, r in ms.items():
         ds, dn, dt = deltas(r, ref) if m != "dsrl" else ("", "", "")
         lines.append(f"| {m} | {r['success']:.2f} [{r['ci'][0]:.2f}, {r['ci'][1]:.2f}]{ds} | {r['auc']:.2f} | "
-                     f"{r['rel_nfe']:.3f}{dn} | {r['time_s']:.2f}{dt} | {r['mean_K']:.1f} / {r['mean_C']:.1f} |")
+                     f"{r['rel_nfe']:.3f}{dn} | {r['time_s']:.2f}{dt} | {r['mean_K']:.1f} / {r['mean_C']:.1f} | {vs_eqrl(r)} |")
     return lines
 
 
-def write_report(tasks: dict, verdicts: dict, means: dict, best_cells: dict, out_dir: Path, note: str) -> None:
+def write_report(tasks: dict, verdicts: dict, means: dict, best_cells: dict, out_dir: Path, note: str,
+                 over_tasks: dict | None = None) -> None:
     """``paper-table.md/.json`` and ``paper-learning-curves.png``: per task, the rows with their verdicts and the
     hindsight best fixed cell at EQRL's NFE; the mean over tasks; the paper's own numbers."""
+    sig_keys = ("p_value", "diff_vs_eqrl", "diff_ci_vs_eqrl", "vs_eqrl")
     doc = {"tasks": {t: {"methods": {m: {**{k: v[k] for k in ("success", "ci", "auc", "rel_nfe", "time_s", "seeds",
                                                                 "episodes", "mean_K", "mean_C")},
-                                         "time_s_by_profile": v.get("time_s_by_profile", {})}
+                                         "time_s_by_profile": v.get("time_s_by_profile", {}),
+                                         **{k: v[k] for k in (*sig_keys, "checkpoints") if k in v}}
                                      for m, v in d["methods"].items()},
-                         "train_steps": d["train_steps"], "proxy_fixed_cell": d.get("proxy_fixed_cell"), **verdicts[t]}
+                         "train_steps": d["train_steps"], "proxy_fixed_cell": d.get("proxy_fixed_cell"),
+                         "cells": d.get("cells", {}), "eqrl_closed_loop_nfe": d.get("eqrl_closed_loop_nfe"), **verdicts[t]}
                      for t, d in tasks.items()},
-           "mean_over_tasks": means, "paper": PAPER}
+           "mean_over_tasks": means, "significance_over_tasks": over_tasks or {}, "paper": PAPER}
     lines = ["# The paper's comparison on Meta-World", "", note, ""]
     if len(tasks) > 1:
         ref = means["dsrl"]
@@ -85,6 +98,11 @@ def write_report(tasks: dict, verdicts: dict, means: dict, best_cells: dict, out
         for m, r in means.items():
             ds, dn, dt = deltas(r, ref)
             lines.append(f"| {m} | {r['success']:.2f}{ds} | {r['auc']:.2f} | {r['rel_nfe']:.3f}{dn} | {r['time_s']:.2f}{dt} |")
+        if over_tasks:
+            lines += ["", "Against EQRL over the tasks (Cochran–Mantel–Haenszel, tasks as strata, pooled seed counts; "
+                      "'better' / 'worse' only at p < 0.05):", "", "| method | mean Δ success vs EQRL | CMH p | verdict |",
+                      "|---|---|---|---|"]
+            lines += [f"| {m} | {r['mean_diff_vs_eqrl']:+.3f} | {r['p_value']:.3f} | {r['vs_eqrl']} |" for m, r in over_tasks.items()]
         lines += ["", "| task | target reached | ablations all below EQRL |", "|---|---|---|"]
         lines += [f"| {t} | {'yes' if v['target'] else '**no**'} | {'yes' if v['ablations_below'] else '**no**'} |"
                   for t, v in verdicts.items()]
@@ -103,6 +121,15 @@ def write_report(tasks: dict, verdicts: dict, means: dict, best_cells: dict, out
             k, c = d["proxy_fixed_cell"]
             lines.append(f"proxy-fixed is the fixed (K, C) = ({k}, {c}) that the offline proxy ranks best at Rel. NFE ≤ EQRL's, "
                          "chosen from the expert data alone, evaluated on the same held-out episodes.")
+        for m, what in (("dsrl-proxy-cell", "DSRL steering w at the proxy-fixed cell"),
+                        ("matched-nfe-dsrl", "DSRL at the cell the proxy ranks best among those whose K/C is nearest "
+                                             "EQRL's closed-loop NFE")):
+            if m in d.get("cells", {}):
+                k, c = d["cells"][m]
+                lines.append(f"{m} is {what}: (K, C) = ({k}, {c}).")
+        if "eqrl-sampled" in ms:
+            lines.append("Every adaptor row takes the mode of its schedule heads; eqrl-sampled is EQRL's adaptor with them "
+                         "sampled, as in training.")
         best = best_cells.get(task)
         if best is not None:
             doc["tasks"][task]["best_fixed_cell_at_eqrl_nfe"] = best

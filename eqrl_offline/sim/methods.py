@@ -21,10 +21,12 @@ class MethodSpec:
     C: int = 20
     latent: str = "gaussian"
     adaptor: str | None = None
+    schedule: str = "sample"  # an adaptor's z^K, z^C at eval: sampled as in training, or the mode of every head
 
 
 def parse_method(text: str, base_k: int = 10, base_c: int = 20) -> MethodSpec:
-    """``base``, ``base-zero``, ``fixed:K,C`` or ``NAME=ADAPTOR_DIR``."""
+    """``base``, ``base-zero``, ``fixed:K,C`` or ``NAME=ADAPTOR_DIR`` (the schedule heads sampled, as in training);
+    ``NAME=mode:ADAPTOR_DIR`` takes the mode of every head (a deterministic schedule)."""
     if text == "base":
         return MethodSpec("base", base_k, base_c)
     if text == "base-zero":
@@ -41,9 +43,13 @@ def parse_method(text: str, base_k: int = 10, base_c: int = 20) -> MethodSpec:
         name, path = text.split("=", 1)
         if not name:
             raise EqrlError("--method", f"{text!r}: the method needs a name before '='")
+        schedule = "sample"
+        for mode in ("mode", "sample"):
+            if path.startswith(f"{mode}:") and not Path(path).is_dir():
+                schedule, path = mode, path[len(mode) + 1:]
         if not Path(path).is_dir():
             raise EqrlError(path, f"adaptor folder for method {name!r} does not exist")
-        return MethodSpec(name, adaptor=path)
+        return MethodSpec(name, adaptor=path, schedule=schedule)
     raise EqrlError("--method", f"{text!r} is not base, base-zero, fixed:K,C or NAME=ADAPTOR_DIR")
 
 
@@ -72,4 +78,4 @@ def check_methods(specs: list[MethodSpec], sampler) -> None:
 def build_scheduler(spec: MethodSpec, sampler, allow_partial: bool = False):
     if spec.adaptor is None:
         return FixedSchedule(spec.K, spec.C, spec.latent, sampler=sampler, name=spec.name)
-    return load_adaptor_scheduler(spec.adaptor, sampler, name=spec.name, allow_partial=allow_partial)
+    return load_adaptor_scheduler(spec.adaptor, sampler, name=spec.name, allow_partial=allow_partial, schedule=spec.schedule)

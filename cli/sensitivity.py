@@ -1,0 +1,61 @@
+"""``eqrl sensitivity --sim metaworld:<task> --sampler DIR [--adaptor DIR] --report-dir DIR``."""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Annotated
+
+import typer
+
+from .common import handles_errors, out
+from .options import Episodes, RawUnits, ReportDir, SamplerDir, Workers, existing, file_label, int_tuple
+
+
+@handles_errors
+def sensitivity_cmd(
+    sim: Annotated[str, typer.Option("--sim", help="SIM:TASK, e.g. metaworld:reach-wall-strict-v3")],
+    sampler: SamplerDir,
+    report_dir: ReportDir,
+    adaptor: Annotated[Path | None, typer.Option("--adaptor", help="a finished EQRL adaptor of this sampler: its q_std, "
+                                                 "s(o) and mode (K, C) at every state, against the ground truth")] = None,
+    episodes: Episodes = 10,
+    eval_seed: Annotated[int, typer.Option("--eval-seed", min=0, help="eval seed index of the held-out base episodes "
+                                           "(the fixed-schedule tables use 0)")] = 3,
+    rollouts: Annotated[int, typer.Option("--rollouts", help="rollouts per branch and state (1..999)")] = 8,
+    per_episode: Annotated[int | None, typer.Option("--per-episode", help="branch only the first N query states "
+                                                    "of each episode (default: all)")] = None,
+    bounds: Annotated[str | None, typer.Option("--bounds", help="K_MIN,K_MAX,C_MIN,C_MAX of the branches (default: the "
+                                               "adaptor's, else the metaworld preset's 2,15,5,40)")] = None,
+    base: Annotated[str, typer.Option("--base", help="K0,C0: the base schedule")] = "10,20",
+    workers: Workers = 2,
+    name: Annotated[str | None, typer.Option("--name", help="report file name (default compute-sensitivity-<task>)")] = None,
+    raw_units: RawUnits = False,
+) -> None:
+    """Where extra compute pays, measured in simulation: branch every query of held-out base episodes at
+    (K_min, C0), (K0, C0), (K_max, C0), (K0, C_min), (K0, C_max), then the base schedule to the end."""
+    from eqrl_offline.analysis.compute_sensitivity import measure
+    from eqrl_offline.errors import EqrlError
+    from eqrl_offline.naming import task_slug
+    from eqrl_offline.report.sensitivity_report import write_sensitivity
+    from eqrl_offline.sim.metaworld_env import parse_sim
+
+    kind, task = parse_sim(sim)
+    if kind != "metaworld":
+        raise EqrlError("--sim", f"{sim!r}: branching restores states by replay on Meta-World only")
+    if report_dir is None:
+        raise EqrlError("--report-dir", "is required: the report is this verb's output")
+    existing(sampler, "--sampler", "sampler folder")
+    if adaptor is not None:
+        existing(adaptor, "--adaptor", "adaptor folder")
+    k0c0 = int_tuple(base, "--base", ("K0", "C0"))
+    bnd = int_tuple(bounds, "--bounds", ("K_MIN", "K_MAX", "C_MIN", "C_MAX")) if bounds is not None else None
+    name = file_label(name, "--name") or f"compute-sensitivity-{task_slug(task)}"
+    doc = measure(task, sampler, adaptor, k0=k0c0[0], c0=k0c0[1], bounds=bnd,
+                  episodes=episodes, eval_seed=eval_seed, rollouts=rollouts, per_episode=per_episode, workers=workers,
+                  raw_units=raw_units, on_stage=lambda msg: out.print(f"[dim]{msg}[/]"))
+    path = write_sensitivity(report_dir, name, doc)
+    o = doc["oracle"]
+    sp = ", ".join(f"{k} {v:+.2f}" if v is not None else f"{k} n/a" for k, v in doc.get("spearman", {}).items())
+    out.print(f"{path}: {doc['states']} states; success from the state by branch "
+              + ", ".join(f"{b} {100 * v:.0f} %" for b, v in doc["branch_success"].items())
+              + f"; oracle {100 * o['success']:.1f} % at NFE {o['rel_nfe']:.3f}" + (f"; Spearman {sp}" if sp else ""))
