@@ -113,3 +113,30 @@ def steps_cmd(
     out.print(f"K0 beats K={k_few} in {doc['frac_more_steps_better']:.1%} of {doc['states']} states "
               f"({doc['frac_more_steps_better_best_draw']:.1%} with the best draw); Spearman with proxy hardness "
               f"{doc['spearman_gain_vs_proxy_hardness']:+.2f}; report -> {path}")
+
+
+@report_app.command("frontier")
+@handles_errors
+def frontier_cmd(
+    table: Path = typer.Argument(..., help="the task's fixed-schedule table (base-schedule-*.json from 'eqrl eval --fixed-grid')"),
+    evals: list[Path] = typer.Option([], "--eval", help="an eval folder on the same task and seeds (repeatable): its "  # noqa: B008
+                                     "peers (bid:, aac:) and adaptors join the frontier"),
+    out_dir: Path = typer.Option(Path("reports"), "--report-dir", help="where frontier-<name>.md/.json/.png go"),
+    name: str = typer.Option(None, "--name", help="report name (default frontier-<task>)"),
+) -> None:
+    """Fixed cells, training-free peers and adaptors on one success–NFE frontier, each against the best fixed cell
+    at no more NFE."""
+    from eqrl_offline.analysis.frontier import frontier
+    from eqrl_offline.naming import task_slug
+    from eqrl_offline.report.frontier_report import write_frontier
+
+    from .options import existing
+
+    existing(table, "TABLE", "fixed-schedule table")
+    for e in evals:
+        existing(e, "--eval", "eval folder")
+    doc = frontier(table, evals)
+    name = file_label(name, "--name") or f"frontier-{task_slug(doc['task'])}"
+    path = write_frontier(out_dir, name, doc)
+    front = [p["name"] for p in doc["points"] if p["on_frontier"]]
+    out.print(f"{len(doc['points'])} points, on the frontier: {', '.join(front)}; report -> {path}")

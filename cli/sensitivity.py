@@ -26,7 +26,8 @@ def sensitivity_cmd(
                                                     "of each episode (default: all)")] = None,
     bounds: Annotated[str | None, typer.Option("--bounds", help="K_MIN,K_MAX,C_MIN,C_MAX of the branches (default: the "
                                                "adaptor's, else the metaworld preset's 2,15,5,40)")] = None,
-    base: Annotated[str, typer.Option("--base", help="K0,C0: the base schedule")] = "10,20",
+    base: Annotated[str | None, typer.Option("--base", help="K0,C0: the base schedule (default: the adaptor's, else "
+                                             "10,20)")] = None,
     workers: Workers = 2,
     name: Annotated[str | None, typer.Option("--name", help="report file name (default compute-sensitivity-<task>)")] = None,
     raw_units: RawUnits = False,
@@ -47,10 +48,10 @@ def sensitivity_cmd(
     existing(sampler, "--sampler", "sampler folder")
     if adaptor is not None:
         existing(adaptor, "--adaptor", "adaptor folder")
-    k0c0 = int_tuple(base, "--base", ("K0", "C0"))
+    k0c0 = int_tuple(base, "--base", ("K0", "C0")) if base is not None else None
     bnd = int_tuple(bounds, "--bounds", ("K_MIN", "K_MAX", "C_MIN", "C_MAX")) if bounds is not None else None
     name = file_label(name, "--name") or f"compute-sensitivity-{task_slug(task)}"
-    doc = measure(task, sampler, adaptor, k0=k0c0[0], c0=k0c0[1], bounds=bnd,
+    doc = measure(task, sampler, adaptor, base=k0c0, bounds=bnd,
                   episodes=episodes, eval_seed=eval_seed, rollouts=rollouts, per_episode=per_episode, workers=workers,
                   raw_units=raw_units, on_stage=lambda msg: out.print(f"[dim]{msg}[/]"))
     path = write_sensitivity(report_dir, name, doc)

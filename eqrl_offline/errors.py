@@ -12,3 +12,6 @@ class EqrlError(Exception):
         self.where = str(where)
         self.what = what
         super().__init__(f"{self.where}: {what}")
+
+    def __reduce__(self):  # rebuilt from both fields when it crosses a process boundary (a worker's error)
+        return (EqrlError, (self.where, self.what))

@@ -58,6 +58,28 @@ for t in $SENS; do
   $E sensitivity --sim metaworld:$task-v3 --sampler "$model" --adaptor "$W/eqrl-$task-full" --episodes $SEP \
     --rollouts $SRO --workers 2 --report-dir "$R" | tail -1
 done
+# one success-NFE frontier (reports/frontier-<task>.md) on the fixed-schedule table's own episodes (eval seed 0):
+# the training-free peers (BID, AAC), the EQRL adaptor above (mode schedule, and sampled), EQRL of two more training
+# seeds, and DSRL at (10, 20) and at the two cheaper cells on the K path, (5, 20) and (3, 20); about 15 min per task
+FRONT=${TESTBED_FRONTIER_TASKS:-"reach-wall"}
+for t in $FRONT; do
+  task=$t-strict; store=$W/store-$task; model=models/$task-v3-full; A=$W/eqrl-$task-full
+  [ -d "$A" ] || continue
+  M=(--method "eqrl=mode:$A" --method "eqrl-sampled=$A")
+  for kc in "3 20" "5 20" "10 20"; do set -- $kc
+    $E train-offline "$store" --sampler "$model" --preset dsrl --steps $SSTEPS --seed 0 --out "$W/dsrl-$task-$1-$2" \
+      --force --set k0=$1 --set c0=$2 >/dev/null
+    M+=(--method "dsrl-$1-$2=mode:$W/dsrl-$task-$1-$2")
+  done
+  for seed in 1 2; do
+    $E train-offline "$store" --sampler "$model" --steps $SSTEPS --seed $seed --out "$A-s$seed" --force >/dev/null
+    M+=(--method "eqrl-s$seed=mode:$A-s$seed")
+  done
+  $E eval --sim metaworld:$task-v3 --sampler "$model" --episodes $EP --seeds 0 --workers 2 --no-steps \
+    --out "$W/frontier-$task" --reference none --force "${M[@]}" --method bid:4,10,5 --method bid:4,10,20 \
+    --method bid:4,2,20 --method aac:4,10,0.003 --method aac:4,10,0.03 --method aac:4,10,0.3 | tail -1
+  $E report frontier "$R/base-schedule-$task-full.json" --eval "$W/frontier-$task" --report-dir "$R" | tail -1
+done
 # the report judges the table of every shipped sampler of every wall task found in the report folder (so a partial
 # re-run, e.g. TESTBED_TASKS=push-wall, keeps the other rows); today's iid-noise tasks stay in it too: their rows show
 # the other regime (fewer steps are better)

@@ -177,7 +177,7 @@ def test_update_gives_the_reference_losses_gradients_and_parameters(w_dim):
     torch.manual_seed(0)
     a = EQRLAgent(cfg, 2, w_dim, np.zeros(2), np.ones(2))
     ref = reference_agent(a)
-    assert ref.opt_critic.defaults["foreach"] and a.opt_critic.defaults["fused"]
+    assert not ref.opt_critic.defaults["fused"] and a.opt_critic.defaults["fused"]
     g = torch.Generator().manual_seed(3)
     b = {"obs": torch.randn(64, 2, generator=g), "u": torch.rand(64, w_dim + 2, generator=g) * 2 - 1,
          "reward": torch.randn(64, generator=g), "next_obs": torch.randn(64, 2, generator=g),

@@ -26,7 +26,8 @@ def schedules(draw):
     c_min = draw(st.integers(1, 20))
     c0 = draw(st.integers(c_min, c_min + 20))
     c_max = draw(st.integers(c0, c0 + 20))
-    return cfg_for(k_min=k_min, k0=k0, k_max=k_max, c_min=c_min, c0=c0, c_max=c_max)
+    # any bounds: most cannot meet the preset's NFE band, so the budget is off (these tests are about the priors)
+    return cfg_for(k_min=k_min, k0=k0, k_max=k_max, c_min=c_min, c0=c0, c_max=c_max, use_budget=False)
 
 
 @settings(max_examples=60, deadline=None)
@@ -141,3 +142,16 @@ def test_presets_and_overrides(tmp_path):
         build_config("metaworld", overrides=["k0=ten"])
     with pytest.raises(EqrlError, match="k_min <= k0"):
         build_config("metaworld", overrides=["k0=99"])
+
+
+def test_an_ablation_whose_band_cannot_be_met_is_refused():
+    from eqrl_offline.eqrl.config import build_config
+    from eqrl_offline.errors import EqrlError
+
+    c = build_config("chunks-only")  # K fixed at 10, C in [5, 40]: K/C in [0.25, 2.0] meets [0.25, 0.35 -> 0.30]
+    assert c.reachable_nfe() == (0.25, 2.0)
+    with pytest.raises(EqrlError, match=r"cannot be met: K/C reaches only \[0.500, 2.000\]"):
+        build_config("chunks-only", overrides=["c_max=20"])  # C <= 20: K/C >= 0.5 > 0.35
+    with pytest.raises(EqrlError, match="cannot be met"):
+        build_config("steps-only", overrides=["k_max=2", "k0=2", "nfe_lower=0.2", "nfe_upper=0.3", "nfe_upper_anneal=0.3"])
+    build_config("dsrl", overrides=["c_max=20"])  # no budget, nothing to meet

@@ -145,5 +145,26 @@ def test_sensitivity_cli_writes_the_report_with_an_adaptor(tmp_path):
     assert doc["cells"] == {"k_min": [2, 20], "base": [10, 20], "k_max": [15, 20], "c_min": [10, 5], "c_max": [10, 40]}
     for s in doc["per_state"]:
         assert all(v in (0.0, 0.5, 1.0) for k, v in s.items() if k.startswith("p_"))
+    from eqrl_offline.analysis.compute_sensitivity import derive
+
+    again = derive(json.loads(json.dumps(doc)))  # every figure re-derives from the per-state outcomes alone
+    assert again["oracle"] == doc["oracle"] and again["spearman"] == doc["spearman"]
     md = (tmp_path / "rep" / "compute-sensitivity-reach-wall-strict.md").read_text()
     assert "oracle" in md and "Spearman" in md
+
+
+def test_the_cross_fitted_oracle_does_not_profit_from_noise():
+    """Every branch is the same coin (p = 0.5): the in-sample oracle picks lucky branches and looks better than
+    base; chosen on one half and scored on the other, it is back at 0.5."""
+    from eqrl_offline.analysis.sensitivity import oracle_crossfit
+
+    rng = np.random.default_rng(0)
+    outcomes = (rng.random((400, len(BRANCHES), 8)) < 0.5).astype(float)
+    budget = 10.0  # every branch affordable
+    lucky = oracle(outcomes.mean(2), CELL_LIST, budget, BASE)["success"]
+    honest = oracle_crossfit(outcomes, CELL_LIST, budget, BASE)["success"]
+    assert lucky > 0.6 and abs(honest - 0.5) < 0.03
+    # a real effect survives the cross-fit: in half the states only K_max succeeds
+    outcomes[:200] = 0.0
+    outcomes[:200, BRANCHES.index("k_max")] = 1.0
+    assert oracle_crossfit(outcomes, CELL_LIST, budget, BASE)["success"] > 0.7

@@ -12,6 +12,7 @@ from eqrl_offline.analysis.sensitivity import (
     amortized_nfe,
     best_uniform,
     oracle,
+    oracle_crossfit,
     sensitivities,
     spearman,
     spearman_test,
@@ -22,7 +23,7 @@ from eqrl_offline.sim.branching import (
     BranchSpec,
     base_episodes,
     branch_cells,
-    branch_rollouts,
+    branch_outcomes,
     branch_states,
 )
 from eqrl_offline.sim.evaluate import eval_seeds
@@ -58,21 +59,23 @@ def check(sampler, cells: dict[str, tuple[int, int]], episodes: int, rollouts: i
             raise EqrlError("--bounds", f"branch {name}: C = {c} exceeds the sampler's horizon H = {sampler.horizon}")
 
 
-def measure(task: str, sampler_dir: Path, adaptor: Path | None, *, k0: int = 10, c0: int = 20,
+def measure(task: str, sampler_dir: Path, adaptor: Path | None, *, base: tuple[int, int] | None = None,
             bounds: tuple[int, int, int, int] | None = None, episodes: int = 10, eval_seed: int = 3,
             rollouts: int = 8, per_episode: int | None = None, workers: int = 2, latent_seed: int = 0,
             raw_units: bool = False, on_stage=None) -> dict:
     """Branch every query state of ``episodes`` held-out base episodes (eval seed index ``eval_seed``) at the five
-    cells from ``bounds`` = (K_min, K_max, C_min, C_max) (default: the adaptor's, else the metaworld preset's)."""
+    cells from ``bounds`` = (K_min, K_max, C_min, C_max) around ``base`` = (K0, C0) (defaults: the adaptor's, else the
+    metaworld preset's)."""
     from eqrl_offline.eqrl.config import build_config
     from eqrl_offline.eqrl.policy_io import read_adaptor_config
     from eqrl_offline.sampler import load_sampler
 
     sampler = load_sampler(sampler_dir, raw_units=raw_units)
+    pre = build_config("metaworld")
+    src = read_adaptor_config(Path(adaptor))[0] if adaptor is not None else {}
     if bounds is None:
-        pre = build_config("metaworld")
-        src = read_adaptor_config(Path(adaptor))[0] if adaptor is not None else {}
         bounds = tuple(int(src.get(k, getattr(pre, k))) for k in ("k_min", "k_max", "c_min", "c_max"))
+    k0, c0 = base if base is not None else (int(src.get("k0", pre.k0)), int(src.get("c0", pre.c0)))
     cells = branch_cells(k0, c0, *bounds)
     check(sampler, cells, episodes, rollouts, per_episode)
     if adaptor is not None:  # refused before any rollout when it does not fit the sampler or is unfinished
@@ -88,21 +91,38 @@ def measure(task: str, sampler_dir: Path, adaptor: Path | None, *, k0: int = 10,
     if not states:
         raise EqrlError("--episodes", "the base episodes gave no query state to branch")
     stage(f"{len(states)} states x {len(BRANCHES)} branches x {rollouts} rollouts")
-    p = branch_rollouts(spec, states)
-    sens = sensitivities(p, BRANCHES)
-    order = list(BRANCHES)
-    cell_list = [cells[b] for b in order]
+    outcomes = branch_outcomes(spec, states)
+    sig = adaptor_signals(Path(adaptor), sampler, np.stack([s.obs for s in states])) if adaptor is not None else None
     doc = {"task": task, "sampler": str(sampler_dir), "adaptor": str(adaptor) if adaptor else None,
-           "k0": k0, "c0": c0, "cells": {b: list(cells[b]) for b in order}, "episodes": episodes,
+           "k0": k0, "c0": c0, "cells": {b: list(cells[b]) for b in BRANCHES}, "episodes": episodes,
            "eval_seed": eval_seed, "rollouts": rollouts, "states": len(states),
-           "base_episode_success": float(np.mean([r.success for r in base])),
-           "branch_success": {b: float(p[:, i].mean()) for i, b in enumerate(order)},
-           "mean_sensitivity": {k: float(v.mean()) for k, v in sens.items()},
-           "frac_states": {"k_cut_hurts": float((sens["k_cut"] > 0).mean()), "k_more_helps": float((sens["k_more"] > 0).mean()),
-                           "shorter_c_helps": float((sens["c"] > 0).mean()), "insensitive": float(((sens["k"] == 0) & (sens["c"] == 0)).mean())}}
-    budget, spear = k0 / c0, {}
-    if adaptor is not None:
-        sig = adaptor_signals(Path(adaptor), sampler, np.stack([s.obs for s in states]))
+           "base_episode_success": float(np.mean([r.success for r in base]))}
+    doc["per_state"] = [{"episode": s.episode, "seed": s.seed, "j": s.j, "t": s.t, "base_episode_success": s.base_success,
+                         "outcomes": {b: outcomes[i, n].astype(int).tolist() for n, b in enumerate(BRANCHES)},
+                         **({k: float(v[i]) for k, v in sig.items()} if sig is not None else {})}
+                        for i, s in enumerate(states)]
+    return derive(doc)
+
+
+def derive(doc: dict) -> dict:
+    """Every figure of the report from its per-state rollout outcomes and adaptor signals (so a report can be
+    re-derived from its JSON alone): success per branch, sensitivities, Spearman, the oracles, the uniform cut."""
+    order = list(BRANCHES)
+    rows = doc["per_state"]
+    outcomes = np.array([[r["outcomes"][b] for b in order] for r in rows], dtype=float)
+    p = outcomes.mean(axis=2)
+    for r, pi in zip(rows, p, strict=True):
+        r.update({f"p_{b}": float(pi[n]) for n, b in enumerate(order)})
+    sens = sensitivities(p, BRANCHES)
+    cell_list = [tuple(doc["cells"][b]) for b in order]
+    doc["branch_success"] = {b: float(p[:, i].mean()) for i, b in enumerate(order)}
+    doc["mean_sensitivity"] = {k: float(v.mean()) for k, v in sens.items()}
+    doc["frac_states"] = {"k_cut_hurts": float((sens["k_cut"] > 0).mean()), "k_more_helps": float((sens["k_more"] > 0).mean()),
+                          "shorter_c_helps": float((sens["c"] > 0).mean()),
+                          "insensitive": float(((sens["k"] == 0) & (sens["c"] == 0)).mean())}
+    budget, spear = doc["k0"] / doc["c0"], {}
+    if doc.get("adaptor"):
+        sig = {k: np.array([r[k] for r in rows]) for k in ("q_std", "s", "K", "C")}
         budget = amortized_nfe(sig["K"], sig["C"])
         pairs = {"q_std": ("q_std", "k"), "s": ("s", "k"), "eqrl_K": ("K", "k"), "eqrl_C": ("C", "c")}
         tests = {name: spearman_test(sig[a], sens[b]) for name, (a, b) in pairs.items()}
@@ -112,12 +132,12 @@ def measure(task: str, sampler_dir: Path, adaptor: Path | None, *, k0: int = 10,
         doc["eqrl"] = {"nfe": budget, "mean_K": float(sig["K"].mean()), "mean_C": float(sig["C"].mean())}
     doc["spearman"] = spear
     doc["budget_nfe"] = budget
-    orc = oracle(p, cell_list, budget, order.index("base"))
-    doc["oracle"] = {"success": orc["success"], "rel_nfe": orc["nfe"], "feasible": orc["feasible"],
-                     "branch_counts": dict(zip(order, orc["branch_counts"], strict=True))}
+    base = order.index("base")
+    orc = oracle(p, cell_list, budget, base)
+    doc["oracle_in_sample"] = {"success": orc["success"], "rel_nfe": orc["nfe"], "feasible": orc["feasible"],
+                               "branch_counts": dict(zip(order, orc["branch_counts"], strict=True))}
+    cf = oracle_crossfit(outcomes, cell_list, budget, base) if outcomes.shape[2] >= 2 else None
+    doc["oracle"] = ({"success": cf["success"], "rel_nfe": cf["nfe"], "cross_fitted": True} if cf else
+                     {"success": orc["success"], "rel_nfe": orc["nfe"], "cross_fitted": False})
     doc["uniform_at_budget"] = best_uniform(p, cell_list, budget, tuple(order))
-    doc["per_state"] = [{"episode": s.episode, "seed": s.seed, "j": s.j, "t": s.t, "base_episode_success": s.base_success,
-                         **{f"p_{b}": float(p[i, n]) for n, b in enumerate(order)},
-                         **({k: float(v[i]) for k, v in sig.items()} if adaptor is not None else {})}
-                        for i, s in enumerate(states)]
     return doc

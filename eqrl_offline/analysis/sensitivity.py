@@ -12,7 +12,9 @@ EQRL's chunk tracks it when Spearman(C_EQRL, Δ_C) < 0 (shorter chunks where re-
 Oracle allocator at an NFE budget ν (amortized NFE = ΣK / ΣC over the states' queries): per state the branch b_i that
 maximizes Σ_i p_{b_i}(o_i) subject to Σ_i (K_{b_i} − ν·C_{b_i}) ≤ 0, by the Lagrangian b_i = argmax_b p_b(o_i) −
 λ·(K_b − ν·C_b) with λ ≥ 0 the smallest that meets the budget (bisection; ties go to the base branch). Its success is
-the mean of the chosen p: the one-query-deviation value of knowing each state's sensitivity.
+the mean of the chosen p: the one-query-deviation value of knowing each state's sensitivity. Chosen and scored on the
+same rollouts, that mean is biased up (the argmax of noisy estimates); :func:`oracle_crossfit` chooses on one half of
+each branch's rollouts and scores on the other, then swaps, which is the figure to quote.
 """
 
 from __future__ import annotations
@@ -76,12 +78,24 @@ def oracle(p: np.ndarray, cells: list[tuple[int, int]], budget: float, base: int
             mid = 0.5 * (lo + hi)
             lo, hi = (mid, hi) if spent(choose(mid)) > 0 else (lo, mid)
         lam = hi
+        b = choose(hi)
+        # many states flip together at the critical λ (p moves in steps of 1/rollouts): move the states where the
+        # cheaper-λ choice differs to it one at a time, best gain per cost first, while the budget holds
+        up = choose(lo)
+        idx = np.flatnonzero(up != b)
+        gain = p[idx, up[idx]] - p[idx, b[idx]]
+        extra = cost[up[idx]] - cost[b[idx]]
+        for i in idx[np.argsort(-gain / np.maximum(extra, 1e-12))]:
+            trial = b.copy()
+            trial[i] = up[i]
+            if p[i, up[i]] > p[i, b[i]] and spent(trial) <= 1e-9:
+                b = trial
     else:
         lam = lo
-    b = choose(lam)
+        b = choose(lam)
     feasible = spent(b) <= 1e-9
     return {"success": float(p[np.arange(len(p)), b].mean()), "nfe": amortized_nfe(k[b], c[b]), "feasible": feasible,
-            "branch_counts": np.bincount(b, minlength=len(cells)).tolist(), "lambda": lam}
+            "branch_counts": np.bincount(b, minlength=len(cells)).tolist(), "lambda": lam, "choice": b}
 
 
 def best_uniform(p: np.ndarray, cells: list[tuple[int, int]], budget: float, names: tuple[str, ...]) -> dict | None:
@@ -92,3 +106,19 @@ def best_uniform(p: np.ndarray, cells: list[tuple[int, int]], budget: float, nam
     b = max(ok, key=lambda j: (p[:, j].mean(), -cells[j][0] / cells[j][1]))
     return {"branch": names[b], "K": cells[b][0], "C": cells[b][1], "success": float(p[:, b].mean()),
             "nfe": cells[b][0] / cells[b][1]}
+
+
+def oracle_crossfit(outcomes: np.ndarray, cells: list[tuple[int, int]], budget: float, base: int) -> dict:
+    """The oracle chosen on one half of the rollouts (outcomes[state, branch, rollout]) and scored on the other,
+    averaged over the two ways round: an unbiased estimate of what knowing each state's p is worth."""
+    r = outcomes.shape[2]
+    if r < 2:
+        raise EqrlError("--rollouts", f"the cross-fitted oracle needs at least 2 rollouts per branch, got {r}")
+    k = np.array([c[0] for c in cells], dtype=float)
+    c = np.array([c[1] for c in cells], dtype=float)
+    halves = (outcomes[:, :, : r // 2].mean(2), outcomes[:, :, r // 2:].mean(2))
+    runs = []
+    for fit, score in (halves, halves[::-1]):
+        b = oracle(fit, cells, budget, base)["choice"]
+        runs.append((float(score[np.arange(len(score)), b].mean()), amortized_nfe(k[b], c[b])))
+    return {"success": float(np.mean([s for s, _ in runs])), "nfe": float(np.mean([n for _, n in runs]))}

@@ -96,6 +96,12 @@ class EQRLConfig:
         """τ of s = tanh(τ r_c)."""
         return self.prior_scale * self.signal_scale
 
+    def reachable_nfe(self) -> tuple[float, float]:
+        """The amortized NFE K/C can reach: K over [k_min, k_max] when elastic, else k0; C likewise."""
+        ks = (self.k_min, self.k_max) if self.elastic_k else (self.k0, self.k0)
+        cs = (self.c_min, self.c_max) if self.elastic_c else (self.c0, self.c0)
+        return ks[0] / cs[1], ks[1] / cs[0]
+
     def validate(self) -> EQRLConfig:
         if not (1 <= self.k_min <= self.k0 <= self.k_max):
             raise EqrlError("config", f"need 1 <= k_min <= k0 <= k_max, got {self.k_min}, {self.k0}, {self.k_max}")
@@ -111,6 +117,12 @@ class EQRLConfig:
             raise EqrlError("config", "schedule_gate g must lie in [0, 1]")
         if not (0 < self.nfe_lower <= self.nfe_upper):
             raise EqrlError("config", "need 0 < nfe_lower <= nfe_upper")
+        lo, hi = self.reachable_nfe()
+        top = max(self.nfe_upper, self.nfe_upper_anneal)
+        if self.use_budget and (lo > top or hi < self.nfe_lower):
+            raise EqrlError("config", f"the NFE band [{self.nfe_lower}, {self.nfe_upper} -> {self.nfe_upper_anneal}] "
+                                      f"cannot be met: K/C reaches only [{lo:.3f}, {hi:.3f}] with elastic_k="
+                                      f"{self.elastic_k}, elastic_c={self.elastic_c} (move the band or the bounds)")
         for name in ("batch", "train_steps", "grad_steps_per_collection", "episodes_per_collection", "replay_size",
                      "checkpoint_every", "log_every", "hidden"):
             if not isinstance(getattr(self, name), int) or getattr(self, name) < 1:

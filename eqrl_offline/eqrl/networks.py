@@ -64,7 +64,7 @@ class Actor(nn.Module):
         mean = torch.cat([out[:, :wd], out[:, 2 * wd:2 * wd + 1], out[:, 2 * wd + 2:2 * wd + 3]], -1)
         log_std = torch.cat([out[:, wd:2 * wd], out[:, 2 * wd + 1:2 * wd + 2], out[:, 2 * wd + 3:]], -1)
         noise = [(wd, deterministic), (1, det_z), (1, det_z)]
-        eps = torch.cat([h.new_zeros(n, d) if det else torch.randn(n, d, dtype=h.dtype) for d, det in noise], -1)
+        eps = torch.cat([h.new_zeros(n, d) if det else torch.randn(n, d, dtype=h.dtype, device=h.device) for d, det in noise], -1)
         y, lp = squashed_gaussian(mean, torch.clamp(log_std, LOG_STD_MIN, LOG_STD_MAX), eps)
         logp = lp[:, :wd].sum(-1) - wd * math.log(self.magnitude)
         if use_k:

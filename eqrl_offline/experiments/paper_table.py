@@ -51,7 +51,9 @@ def evaluated(out: Path, methods: dict[str, str | None], episodes: int, seed: in
             and all(m["episodes"] == episodes for m in doc["methods"].values()))
     recorded = doc.get("info", {}).get("adaptors", {})
     current = {n: adaptor_digest(a.removeprefix("mode:")) for n, a in methods.items() if a}
-    return doc["methods"] if same and recorded == current else None
+    schedules = {n: "mode" if a.startswith("mode:") else "sample" for n, a in methods.items() if a}
+    same_schedules = doc.get("info", {}).get("schedules") == schedules  # an older log did not record them
+    return doc["methods"] if same and recorded == current and same_schedules else None
 
 
 def eval_cmd(task: str, sampler: str, methods: dict[str, str | None], episodes: int, seed: int, out: Path) -> list[str]:
@@ -102,10 +104,18 @@ def training_nfe_curve(adaptor: Path) -> list[list[float]]:
     return m.rows()
 
 
-def trained(adaptor: Path, steps: int) -> bool:
-    """An adaptor folder whose run reached ``steps`` (so --reuse can skip training it again)."""
-    cfg = adaptor / "config.json"
-    return cfg.is_file() and json.loads(cfg.read_text()).get("step") == steps
+def trained(adaptor: Path, steps: int, method: str = "eqrl", cell: tuple[int, int] | None = None) -> bool:
+    """An adaptor folder whose run reached ``steps`` with the settings ``train_cmd`` passes now (preset, checkpoint
+    interval, and the cell of a DSRL-at-a-cell row), so --reuse can skip training it again."""
+    path = adaptor / "config.json"
+    if not path.is_file():
+        return False
+    doc = json.loads(path.read_text())
+    cfg = doc.get("eqrl", {})
+    want = {"preset": PRESET.get(method, method), "checkpoint_every": max(steps // CHECKPOINTS, 1)}
+    if cell is not None:
+        want |= {"k0": cell[0], "c0": cell[1]}
+    return doc.get("step") == steps and all(cfg.get(k) == v for k, v in want.items())
 
 
 def seed_row(f: dict, curve: list[float], nfe_curve: list) -> dict:
@@ -199,7 +209,7 @@ def task_table(task: str, store: str, sampler: str, seeds: list[int], steps: int
     (adaptors trained to ``steps``, evals of the same adaptors) are skipped."""
     sdirs = {seed: work / task / f"seed{seed}" for seed in seeds}
     dispatch([train_cmd(store, sampler, m, seed, steps, sdirs[seed] / m, []) for seed in seeds for m in METHODS
-              if not (reuse and trained(sdirs[seed] / m, steps))])
+              if not (reuse and trained(sdirs[seed] / m, steps, m))])
     first = adaptor_rows(task, sampler, {m: m for m in METHODS}, seeds, sdirs, episodes, ck_episodes, "", dispatch, reuse,
                          extra=lambda seed: {"base": None, "eqrl-sampled": adaptor_method(sdirs[seed] / "eqrl", "sample")})
     per_seed, ck_steps = first["per_seed"], first["checkpoints"]
@@ -211,7 +221,7 @@ def task_table(task: str, store: str, sampler: str, seeds: list[int], steps: int
         cells = {m: c for m, c in cells.items() if c is not None}
     if cells:
         dispatch([train_cmd(store, sampler, m, seed, steps, sdirs[seed] / m, cell_overrides(*c)) for m, c in cells.items()
-                  for seed in seeds if not (reuse and trained(sdirs[seed] / m, steps))])
+                  for seed in seeds if not (reuse and trained(sdirs[seed] / m, steps, m, c))])
         fixed = {f"fixed:{k},{c}": None for k, c in [cells["dsrl-proxy-cell"]]} if "dsrl-proxy-cell" in cells else {}
         second = adaptor_rows(task, sampler, {m: m for m in cells}, seeds, sdirs, episodes, ck_episodes, "-cells",
                               dispatch, reuse, extra=lambda seed: fixed)
@@ -221,10 +231,22 @@ def task_table(task: str, store: str, sampler: str, seeds: list[int], steps: int
         ck_steps["proxy-fixed"] = []
     trained_rows = {*METHODS, *cells}  # their curves end at the final adaptor, after `steps` gradient steps
     out = {m: method_row(rows, ck_steps.get(m, []) + ([steps] if m in trained_rows else [])) for m, rows in per_seed.items()}
+    for m in trained_rows:
+        out[m]["band"] = band_of(sdirs[seeds[0]] / m)
     add_significance(out)
     pf = cells.get("dsrl-proxy-cell")
     return {"methods": out, "train_steps": steps, "proxy_fixed_cell": list(pf) if pf else None,
             "cells": {m: list(c) for m, c in cells.items()}, "eqrl_closed_loop_nfe": eqrl_nfe}
+
+
+def band_of(adaptor: Path) -> dict:
+    """The NFE band an adaptor trained under (None when its budget was off) and the K/C its bounds can reach."""
+    from eqrl_offline.eqrl.config import config_from_dict
+    from eqrl_offline.eqrl.policy_io import read_adaptor_config
+
+    cfg = config_from_dict(read_adaptor_config(adaptor)[0], adaptor / "config.json")
+    band = [cfg.nfe_lower, cfg.nfe_upper, cfg.nfe_upper_anneal] if cfg.use_budget else None
+    return {"band": band, "reachable_nfe": list(cfg.reachable_nfe())}
 
 
 def counts(row: dict) -> list[tuple[int, int]]:
@@ -327,7 +349,7 @@ def main() -> None:
         print(f"{task}: {len(dispatch.records)} runs so far, {dispatch.runs_per_h():.0f} runs/h ({a.engine})", flush=True)
         every = max(a.steps // CHECKPOINTS, 1)
         note = (f"Training seeds {seeds}, {a.steps} gradient steps per adaptor, {a.episodes} held-out episodes per seed "
-                f"(eval seed index = training seed), {CHECKPOINTS} checkpoints every {every} steps ({a.ck_episodes} "
+                f"(eval seed index = training seed), {CHECKPOINTS} checkpoints every {every} steps ({a.ckpt_episodes} "
                 "episodes each before the last, for the AUC). Every adaptor row takes the mode of its schedule heads. "
                 "Differences in parentheses are against DSRL; the last column is against EQRL.")
         out_dir = Path(a.report_dir)

@@ -11,7 +11,8 @@ parameters. It runs on the live agent's modules and optimizers and differs from 
   gradients, which the critic optimizer discards (it zeroes them before its own step);
 - the actor's three heads run as three matmuls and three squashed Gaussians, each log-density through (x − μ)/σ;
 - the critic is written into where LayerNorm outputs could be overwritten (no in-place SiLU without gradients);
-- Adam runs multi-tensor (``foreach``) rather than fused, and the target critics are updated one parameter at a time.
+- Adam is torch's default (on the CPU, one parameter at a time) rather than fused, and the target critics are updated
+  one parameter at a time.
 
 The schedule math (``eqrl/schedule.py``) and every loss are the ones in ``eqrl/agent.py``. :func:`reference_agent`
 gives a copy of an agent with the first version's optimizers.
@@ -35,9 +36,9 @@ def reference_agent(agent):
     """A copy of ``agent`` (the same weights, fresh optimizer state) with the first version's optimizers."""
     ref = copy.deepcopy(agent)
     cfg = ref.cfg
-    ref.opt_actor = torch.optim.Adam(ref.actor.parameters(), lr=cfg.lr_actor, foreach=True)
-    ref.opt_critic = torch.optim.Adam(ref.critic.parameters(), lr=cfg.lr_critic, foreach=True)
-    ref.opt_alpha = torch.optim.Adam([ref.log_alpha], lr=cfg.lr_temp, foreach=True)
+    ref.opt_actor = torch.optim.Adam(ref.actor.parameters(), lr=cfg.lr_actor)
+    ref.opt_critic = torch.optim.Adam(ref.critic.parameters(), lr=cfg.lr_critic)
+    ref.opt_alpha = torch.optim.Adam([ref.log_alpha], lr=cfg.lr_temp)
     return ref
 
 

@@ -80,11 +80,13 @@ def write_report(tasks: dict, verdicts: dict, means: dict, best_cells: dict, out
                  over_tasks: dict | None = None) -> None:
     """``paper-table.md/.json`` and ``paper-learning-curves.png``: per task, the rows with their verdicts and the
     hindsight best fixed cell at EQRL's NFE; the mean over tasks; the paper's own numbers."""
+    out_dir = Path(out_dir)
+    out_dir.mkdir(parents=True, exist_ok=True)
     sig_keys = ("p_value", "diff_vs_eqrl", "diff_ci_vs_eqrl", "vs_eqrl")
     doc = {"tasks": {t: {"methods": {m: {**{k: v[k] for k in ("success", "ci", "auc", "rel_nfe", "time_s", "seeds",
                                                                 "episodes", "mean_K", "mean_C")},
                                          "time_s_by_profile": v.get("time_s_by_profile", {}),
-                                         **{k: v[k] for k in (*sig_keys, "checkpoints") if k in v}}
+                                         **{k: v[k] for k in (*sig_keys, "checkpoints", "band") if k in v}}
                                      for m, v in d["methods"].items()},
                          "train_steps": d["train_steps"], "proxy_fixed_cell": d.get("proxy_fixed_cell"),
                          "cells": d.get("cells", {}), "eqrl_closed_loop_nfe": d.get("eqrl_closed_loop_nfe"), **verdicts[t]}
@@ -127,6 +129,11 @@ def write_report(tasks: dict, verdicts: dict, means: dict, best_cells: dict, out
             if m in d.get("cells", {}):
                 k, c = d["cells"][m]
                 lines.append(f"{m} is {what}: (K, C) = ({k}, {c}).")
+        bands = [f"{m} [{b['band'][0]}, {b['band'][1]} → {b['band'][2]}]" for m, r in ms.items()
+                 if (b := r.get("band")) and b["band"]]
+        if bands:
+            lines.append(f"NFE bands trained under (lower, upper → annealed upper): {', '.join(bands)}; the DSRL rows "
+                         "have no budget.")
         if "eqrl-sampled" in ms:
             lines.append("Every adaptor row takes the mode of its schedule heads; eqrl-sampled is EQRL's adaptor with them "
                          "sampled, as in training.")

@@ -57,7 +57,7 @@ def write_sensitivity(out_dir: Path, name: str, doc: dict) -> Path:
             lines.append(f"| {k} | {AGAINST[k]} | {_rho(v)} | {p_s} | "
                          f"{signal_verdict(k, v, p)} |")
         lines.append("")
-    o, u = doc["oracle"], doc["uniform_at_budget"]
+    o, oi, u = doc["oracle"], doc["oracle_in_sample"], doc["uniform_at_budget"]
     budget = "the adaptor's NFE at these states" if doc.get("adaptor") else "the base NFE K0 / C0"
     lines += ["## What allocation could give", "",
               f"At an NFE budget of {doc['budget_nfe']:.3f} ({budget}), one query per state:", "",
@@ -66,10 +66,15 @@ def write_sensitivity(out_dir: Path, name: str, doc: dict) -> Path:
     if u is not None:
         lines.append(f"| best single branch within the budget: {u['branch']} ({u['K']}, {u['C']}) | "
                      f"{100 * u['success']:.1f} % | {u['nfe']:.3f} |")
-    counts = ", ".join(f"{b} {n}" for b, n in o["branch_counts"].items() if n)
-    lines += [f"| oracle (knows each state's p; {counts}) | {100 * o['success']:.1f} % | {o['rel_nfe']:.3f} |", "",
-              "The oracle is an upper bound on what per-query allocation can add at this budget: it deviates at one "
-              "query per state, knowing that state's branch success rates, which no adaptor does.", ""]
+    counts = ", ".join(f"{b} {n}" for b, n in oi["branch_counts"].items() if n)
+    lines += [f"| oracle, chosen and scored on the same rollouts ({counts}; biased up) | {100 * oi['success']:.1f} % | "
+              f"{oi['rel_nfe']:.3f} |"]
+    if o.get("cross_fitted"):
+        lines.append(f"| **oracle, cross-fitted** (chosen on half of each branch's rollouts, scored on the other half) | "
+                     f"**{100 * o['success']:.1f} %** | {o['rel_nfe']:.3f} |")
+    lines += ["", "The oracle bounds what per-query allocation can add at this budget: it deviates at one query per "
+              "state, knowing that state's branch success rates, which no adaptor does. The cross-fitted row is the "
+              "estimate to quote; the in-sample one profits from picking the luckiest branch.", ""]
     write_json_atomic(out_dir / f"{name}.json", doc)
     path = out_dir / f"{name}.md"
     write_text_atomic(path, "\n".join(lines))

@@ -138,7 +138,7 @@ def _replay_reset(table: dict[int, BranchState], reset_env):
     return reset
 
 
-def _work(args) -> list[tuple[int, int, bool, int, float]]:
+def _work(args) -> list[tuple[int, float]]:
     spec, states, waves, firsts = args
     import torch
 
@@ -162,13 +162,17 @@ def _work(args) -> list[tuple[int, int, bool, int, float]]:
         raise EqrlError("branch", f"{sched.wave + 1} waves were reset, {len(waves)} were run")
     bad = next((r.failure for r in res if r.failure.startswith("reset raised")), None)
     if bad:  # the loop ends such an episode as a failure; a state that cannot be restored is no ground truth
-        raise EqrlError("--sim", bad.removeprefix("reset raised EqrlError: "))
-    return [(r.seed // 1000 // len(BRANCHES), r.seed // 1000 % len(BRANCHES), r.success, r.length,
-             r.sum_k / max(r.sum_c, 1)) for r in res]
+        raise EqrlError("--sim", bad.removeprefix("reset raised EqrlError: ").removeprefix("--sim: "))
+    return [(r.seed, float(r.success)) for r in res]
 
 
 def branch_rollouts(spec: BranchSpec, states: list[BranchState]) -> np.ndarray:
-    """Success rate p[state, branch] (branches in :data:`BRANCHES` order) over ``spec.rollouts`` rollouts each.
+    """Success rate p[state, branch] (branches in :data:`BRANCHES` order) over ``spec.rollouts`` rollouts each."""
+    return branch_outcomes(spec, states).mean(axis=2)
+
+
+def branch_outcomes(spec: BranchSpec, states: list[BranchState]) -> np.ndarray:
+    """Success of every rollout: outcome[state, branch, rollout] (0 or 1).
 
     Rollout r of branch b at state i has key (i·|B| + b)·1000 + r (its latent rng is keyed on the wave's first key),
     so the numbers do not depend on how the waves are dealt to ``spec.workers`` processes."""
@@ -187,7 +191,7 @@ def branch_rollouts(spec: BranchSpec, states: list[BranchState]) -> np.ndarray:
     else:
         with mp.get_context("spawn").Pool(len(shares)) as pool:
             rows = [row for part in pool.map(_work, shares) for row in part]
-    wins = np.zeros((len(states), len(BRANCHES)))
-    for i, b, success, _, _ in rows:
-        wins[i, b] += success
-    return wins / spec.rollouts
+    out = np.zeros((len(states), len(BRANCHES), spec.rollouts))
+    for key, success in rows:
+        out[key // 1000 // len(BRANCHES), key // 1000 % len(BRANCHES), key % 1000] = success
+    return out

@@ -40,6 +40,11 @@ class EpisodeResult:
     def sum_c(self) -> int:
         return int(sum(q["C"] for q in self.queries))
 
+    @property
+    def sum_nfe(self) -> int:
+        """Σ NFE spent: K per query, N·K for a method that samples N chunks per query."""
+        return int(sum(q.get("nfe", q["K"]) for q in self.queries))
+
 
 class _EnvSlot:
     """One env in the batch with its pending chunk."""
@@ -151,6 +156,9 @@ def run_episodes(make_env: Callable, reset: Callable, sampler: FrozenSampler, sc
 def _query(asking: list[_EnvSlot], sampler: FrozenSampler, scheduler: Scheduler, rng: np.random.Generator,
            latency_model: Callable[[int], float] | None) -> None:
     """One query for every env that asks: decide (w, K, C), one sampler call per distinct K, commit C ≤ H actions."""
+    if getattr(scheduler, "samples", 1) > 1:
+        _query_multi(asking, sampler, scheduler, rng, latency_model)
+        return
     obs = np.stack([s.obs for s in asking]).astype(np.float32)
     d = scheduler.decide(obs, rng)
     calls: list[tuple[np.ndarray, float]] = []
@@ -163,8 +171,31 @@ def _query(asking: list[_EnvSlot], sampler: FrozenSampler, scheduler: Scheduler,
                 "j": len(s.result.queries), "t": s.result.length, "K": k, "C": c, "L": 0,
                 "s": float(d.s[i]), "q_std": float(d.q_std[i]),
                 "latency_s": float(latency_model(k)) if latency_model else wall / len(idx),
-                "batch_wall_s": wall, "batch": len(idx), "plan": chunks[i].astype(np.float32),
+                "batch_wall_s": wall, "batch": len(idx), "plan": chunks[i].astype(np.float32), "nfe": k,
             })
+
+
+def _query_multi(asking: list[_EnvSlot], sampler: FrozenSampler, scheduler, rng: np.random.Generator,
+                 latency_model: Callable[[int], float] | None) -> None:
+    """A query that samples N chunks per env (``scheduler.samples``) and lets ``scheduler.pick`` choose each env's
+    chunk and C from them and from what the previous chunk left unexecuted; it spends N·K NFE."""
+    n = int(scheduler.samples)
+    obs = np.repeat(np.stack([s.obs for s in asking]).astype(np.float32), n, axis=0)
+    d = scheduler.decide(obs, rng)
+    walls: list[float] = []
+    chunks = sample_by_k(sampler, obs, d.w, d.K, on_call=lambda idx, wall: walls.append(wall))
+    chunks = chunks.reshape(len(asking), n, sampler.horizon, sampler.action_dim)
+    prev = [s.plan[s.commit:] if s.plan is not None else None for s in asking]
+    pick, cs = scheduler.pick(chunks, prev)
+    wall = float(sum(walls))
+    for i, s in enumerate(asking):
+        k, c = int(d.K[i * n]), int(min(cs[i], sampler.horizon))
+        s.plan, s.cursor, s.commit = chunks[i, int(pick[i])], 0, c
+        s.result.queries.append({
+            "j": len(s.result.queries), "t": s.result.length, "K": k, "C": c, "L": 0, "s": 0.0, "q_std": 0.0,
+            "latency_s": float(latency_model(n * k)) if latency_model else wall / len(asking),
+            "batch_wall_s": wall, "batch": len(asking) * n, "plan": s.plan.astype(np.float32), "nfe": n * k,
+        })
 
 
 class ExpertReplayEnv:

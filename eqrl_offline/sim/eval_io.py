@@ -21,10 +21,10 @@ def queries_frame(results: dict[str, list[EpisodeResult]]) -> pl.DataFrame:
                 rows.append({"method": method, "episode": r.episode, "seed": r.seed, "j": q["j"], "t": q["t"],
                              "K": q["K"], "C": q["C"], "L": q["L"], "s": q["s"], "q_std": q["q_std"],
                              "latency_s": q["latency_s"], "batch_wall_s": q["batch_wall_s"],
-                             "plan": np.asarray(q["plan"]).reshape(-1).tolist()})
+                             "nfe": q.get("nfe", q["K"]), "plan": np.asarray(q["plan"]).reshape(-1).tolist()})
     schema = {"method": pl.Utf8, "episode": pl.Int64, "seed": pl.Int64, "j": pl.Int64, "t": pl.Int64, "K": pl.Int64,
               "C": pl.Int64, "L": pl.Int64, "s": pl.Float64, "q_std": pl.Float64, "latency_s": pl.Float64,
-              "batch_wall_s": pl.Float64, "plan": pl.List(pl.Float32)}
+              "batch_wall_s": pl.Float64, "nfe": pl.Int64, "plan": pl.List(pl.Float32)}
     return pl.DataFrame(rows, schema=schema)
 
 
@@ -45,10 +45,11 @@ def steps_frame(results: dict[str, list[EpisodeResult]]) -> pl.DataFrame:
 
 def episodes_frame(results: dict[str, list[EpisodeResult]]) -> pl.DataFrame:
     rows = [{"method": m, "episode": r.episode, "seed": r.seed, "success": r.success, "length": r.length,
-             "sum_K": r.sum_k, "sum_C": r.sum_c, "queries": len(r.queries), "failure": r.failure}
+             "sum_K": r.sum_k, "sum_C": r.sum_c, "sum_nfe": r.sum_nfe, "queries": len(r.queries), "failure": r.failure}
             for m, eps in results.items() for r in eps]
     return pl.DataFrame(rows, schema={"method": pl.Utf8, "episode": pl.Int64, "seed": pl.Int64, "success": pl.Boolean,
-                                      "length": pl.Int64, "sum_K": pl.Int64, "sum_C": pl.Int64, "queries": pl.Int64,
+                                      "length": pl.Int64, "sum_K": pl.Int64, "sum_C": pl.Int64, "sum_nfe": pl.Int64,
+                                      "queries": pl.Int64,
                                       "failure": pl.Utf8})
 
 

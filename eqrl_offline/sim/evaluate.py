@@ -132,7 +132,8 @@ def prepare(spec: EvalSpec) -> tuple[EvalSpec, dict]:
     torch.set_num_threads(1)
     a, b = calibrate_latency(sampler)
     info = {"latency_s_intercept": a, "latency_s_per_nfe": b, "interrupted": False, "sampler_id": sampler.sampler_id,
-            "control_hz": profile.control_hz, "adaptors": {m.name: adaptor_digest(m.adaptor) for m in spec.methods if m.adaptor}}
+            "control_hz": profile.control_hz, "adaptors": {m.name: adaptor_digest(m.adaptor) for m in spec.methods if m.adaptor},
+            "schedules": {m.name: m.schedule for m in spec.methods if m.adaptor}}
     return spec, info
 
 

@@ -22,6 +22,7 @@ class MethodSpec:
     latent: str = "gaussian"
     adaptor: str | None = None
     schedule: str = "sample"  # an adaptor's z^K, z^C at eval: sampled as in training, or the mode of every head
+    peer: tuple | None = None  # a training-free peer (eqrl/peers.py): ("bid", N, K, C) or ("aac", N, K, tau, C_min, C_max)
 
 
 def parse_method(text: str, base_k: int = 10, base_c: int = 20) -> MethodSpec:
@@ -39,6 +40,8 @@ def parse_method(text: str, base_k: int = 10, base_c: int = 20) -> MethodSpec:
         if k < 1 or c < 1:
             raise EqrlError("--method", f"{text!r}: K and C must be >= 1")
         return MethodSpec(f"fixed:{k},{c}", k, c)
+    if text.startswith(("bid:", "aac:")):
+        return _parse_peer(text)
     if "=" in text:
         name, path = text.split("=", 1)
         if not name:
@@ -50,7 +53,34 @@ def parse_method(text: str, base_k: int = 10, base_c: int = 20) -> MethodSpec:
         if not Path(path).is_dir():
             raise EqrlError(path, f"adaptor folder for method {name!r} does not exist")
         return MethodSpec(name, adaptor=path, schedule=schedule)
-    raise EqrlError("--method", f"{text!r} is not base, base-zero, fixed:K,C or NAME=ADAPTOR_DIR")
+    raise EqrlError("--method", f"{text!r} is not base, base-zero, fixed:K,C, bid:N,K,C, aac:N,K,TAU[,CMIN,CMAX] or "
+                                "NAME=ADAPTOR_DIR")
+
+
+def _parse_peer(text: str) -> MethodSpec:
+    """``bid:N,K,C`` (N samples at K steps, the one coherent with the previous chunk, C executed) or
+    ``aac:N,K,TAU[,CMIN,CMAX]`` (N samples at K steps, C from where their spread first exceeds TAU, in [5, 40] by
+    default)."""
+    kind, args = text.split(":", 1)
+    parts = args.split(",")
+    want = {"bid": "bid:N,K,C (e.g. bid:4,10,5)", "aac": "aac:N,K,TAU[,CMIN,CMAX] (e.g. aac:4,10,0.01)"}[kind]
+    try:
+        if kind == "bid":
+            if len(parts) != 3:
+                raise ValueError
+            n, k, c = (int(v) for v in parts)
+            if min(n, k, c) < 1 or n < 2:
+                raise ValueError
+            return MethodSpec(f"bid:{n},{k},{c}", k, c, peer=("bid", n, k, c))
+        if len(parts) not in (3, 5):
+            raise ValueError
+        n, k, tau = int(parts[0]), int(parts[1]), float(parts[2])
+        cmin, cmax = (int(parts[3]), int(parts[4])) if len(parts) == 5 else (5, 40)
+        if n < 2 or k < 1 or not tau > 0 or not 1 <= cmin <= cmax:
+            raise ValueError
+        return MethodSpec(text, k, cmax, peer=("aac", n, k, tau, cmin, cmax))
+    except ValueError:
+        raise EqrlError("--method", f"{text!r} is not of the form {want}, with N >= 2, K and C >= 1, TAU > 0") from None
 
 
 def fixed_grid_methods(ks=FIXED_GRID_K, cs=FIXED_GRID_C, cross: tuple[int, int] | None = None) -> list[MethodSpec]:
@@ -76,6 +106,12 @@ def check_methods(specs: list[MethodSpec], sampler) -> None:
 
 
 def build_scheduler(spec: MethodSpec, sampler, allow_partial: bool = False):
+    if spec.peer is not None:
+        from eqrl_offline.eqrl.peers import AacSchedule, BidSchedule
+
+        kind, *args = spec.peer
+        cls = BidSchedule if kind == "bid" else AacSchedule
+        return cls(*args, sampler=sampler, name=spec.name)
     if spec.adaptor is None:
         return FixedSchedule(spec.K, spec.C, spec.latent, sampler=sampler, name=spec.name)
     return load_adaptor_scheduler(spec.adaptor, sampler, name=spec.name, allow_partial=allow_partial, schedule=spec.schedule)

@@ -17,10 +17,11 @@ from eqrl_offline.stats import relative_pct, wilson_interval
 
 
 def inference_seconds(results: list[EpisodeResult], profile: LatencyProfile | None) -> list[float]:
-    """Σ_queries latency(K_j) per episode: the logged (measured) latency, or prefix + K · step of ``profile``."""
+    """Σ_queries latency(K_j) per episode: the logged (measured) latency, or prefix + NFE · step of ``profile`` (NFE =
+    K, or N·K for a method that samples N chunks in one batch)."""
     if profile is None:
         return [sum(q["latency_s"] for q in r.queries) for r in results]
-    return [sum(profile.query_s(q["K"]) for q in r.queries) for r in results]
+    return [sum(profile.query_s(q.get("nfe", q["K"])) for q in r.queries) for r in results]
 
 
 def summarize(results: list[EpisodeResult], fps: float, ref: dict | None = None,
@@ -29,7 +30,7 @@ def summarize(results: list[EpisodeResult], fps: float, ref: dict | None = None,
     the latency profiles to report besides ``measured``; ``headline`` names the one ``time_s`` is given in."""
     n = len(results)
     succ = sum(r.success for r in results)
-    rel = [r.sum_k / r.sum_c for r in results if r.sum_c > 0]
+    rel = [r.sum_nfe / r.sum_c for r in results if r.sum_c > 0]  # every NFE spent (N·K for multi-sample methods)
     ks = [q["K"] for r in results for q in r.queries]
     cs = [q["C"] for r in results for q in r.queries]
     by_profile = {MEASURED: inference_seconds(results, None)}

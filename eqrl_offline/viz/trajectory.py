@@ -75,7 +75,7 @@ def log_trace(rec, trace: Trace, root: str, ee_slice: slice | None, layout: dict
         rr.set_time("time", duration=t / trace.fps, recording=rec)
         if t in q_at:
             q = q_at[t]
-            sum_k += q["K"]
+            sum_k += q.get("nfe", q["K"])  # N·K for a multi-sample peer
             sum_c += q["C"]
             rr.log(f"{root}/schedule/K", rr.Scalars(q["K"]), recording=rec)
             rr.log(f"{root}/schedule/C", rr.Scalars(q["C"]), recording=rec)

@@ -1,0 +1,62 @@
+"""``frontier-<task>.md/.json/.png``: fixed cells, training-free peers and adaptors on one success–NFE frontier
+(``analysis/frontier.py`` computes)."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+from eqrl_offline.fsutil import write_json_atomic, write_text_atomic
+
+MARK = {"fixed": ("o", "gray"), "peer": ("s", "tab:orange"), "adaptor": ("*", "tab:blue")}
+
+
+def plot(path: Path, doc: dict) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, ax = plt.subplots(figsize=(7, 4.5))
+    for kind, (m, c) in MARK.items():
+        pts = [p for p in doc["points"] if p["kind"] == kind]
+        if pts:
+            ax.scatter([p["nfe"] for p in pts], [p["success"] for p in pts], marker=m, color=c, s=60 if m == "*" else 30,
+                       label=kind)
+    for p in doc["points"]:
+        if p["kind"] != "fixed" or p["on_frontier"]:
+            ax.annotate(p["name"], (p["nfe"], p["success"]), fontsize=6, xytext=(3, 3), textcoords="offset points")
+    front = sorted((p for p in doc["points"] if p["on_frontier"]), key=lambda p: p["nfe"])
+    ax.plot([p["nfe"] for p in front], [p["success"] for p in front], "k--", lw=0.8, label="frontier")
+    ax.set_xscale("log")
+    ax.set_xlabel("amortized NFE per executed action (ΣNFE / ΣC; log)")
+    ax.set_ylabel("closed-loop success")
+    ax.set_ylim(-0.02, 1.02)
+    ax.set_title(f"{doc['task']}: success vs compute", fontsize=10)
+    ax.legend(fontsize=7)
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+
+
+def write_frontier(out_dir: Path, name: str, doc: dict) -> Path:
+    out_dir = Path(out_dir)
+    out_dir.mkdir(parents=True, exist_ok=True)
+    lines = [f"# Success–NFE frontier: {doc['task']}", "",
+             f"Closed-loop success on the same held-out episodes (eval seeds {doc['seeds']}) of the fixed cells of "
+             f"`{doc['table']}`, the training-free peers and the adaptors of {', '.join(f'`{e}`' for e in doc['evals'])}. "
+             "NFE counts everything a method spends per executed action (BID and AAC draw N chunks: N·K per query). "
+             "Against the best fixed cell at no more NFE: two-sided Fisher exact p; 'better' / 'worse' only at p < 0.05.", "",
+             "| method | kind | NFE | success [95% CI] | on the frontier | best fixed cell at ≤ its NFE | vs that cell |",
+             "|---|---|---|---|---|---|---|"]
+    for p in doc["points"]:
+        v = p.get("vs_best_fixed_at_nfe")
+        cell = f"{v['cell']} ({v['success']:.2f})" if v else ""
+        vs = f"{v['diff']:+.2f}, p = {v['p_value']:.3f}: {v['verdict']}" if v else ""
+        lines.append(f"| {p['name']} | {p['kind']} | {p['nfe']:.3f} | {p['success']:.2f} [{p['ci'][0]:.2f}, {p['ci'][1]:.2f}] | "
+                     f"{'yes' if p['on_frontier'] else ''} | {cell} | {vs} |")
+    lines += ["", f"![frontier]({name}.png)", ""]
+    plot(out_dir / f"{name}.png", doc)
+    write_json_atomic(out_dir / f"{name}.json", doc)
+    path = out_dir / f"{name}.md"
+    write_text_atomic(path, "\n".join(lines))
+    return path

@@ -1,0 +1,98 @@
+"""Training-free peers (eqrl/peers.py): BID's coherence pick and AAC's chunk length on a hand-made sampler whose
+spread across samples is known, and their NFE accounting through the elastic loop and the eval summary."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import torch
+
+from eqrl_offline.eqrl.peers import AacSchedule, BidSchedule, agreement_length, backward_coherence
+from eqrl_offline.sampler.interface import FrozenSampler
+from eqrl_offline.sim.elastic_loop import run_episodes
+from eqrl_offline.sim.methods import build_scheduler, parse_method
+from eqrl_offline.sim.summary import summarize
+
+
+class SpreadSampler(FrozenSampler):
+    """a[t] = 0 for t < AGREE (every sample agrees), w (the latent, one number) for t >= AGREE: the across-sample
+    variance is 0 before step AGREE and Var(w) = 1 from it."""
+
+    AGREE = 12
+
+    def __init__(self, horizon: int = 30):
+        super().__init__()
+        self.horizon, self.action_dim, self.obs_dim, self.latent_shape = horizon, 1, 1, (1,)
+        self.sampler_id, self.device = "spread", torch.device("cpu")
+
+    def _generate(self, obs, w, k):
+        t = torch.arange(self.horizon, dtype=torch.float32)
+        return (t[None, :, None] >= self.AGREE).float() * w[:, None, :]
+
+
+class Line:
+    """An env whose observation is 0 forever and that never succeeds (episodes end at max_steps)."""
+
+    def step(self, a):
+        return np.zeros(1), 0.0, False, False, {}
+
+    def close(self):
+        pass
+
+
+def test_agreement_length_is_where_the_samples_start_to_differ():
+    chunks = np.zeros((2, 4, 10, 1))
+    chunks[0, :, 6:, 0] = np.arange(4)[:, None]  # env 0 disagrees from step 6
+    assert agreement_length(chunks, tau=0.1).tolist() == [6, 10]  # env 1 agrees throughout
+
+
+def test_backward_coherence_prefers_the_sample_that_continues_the_plan():
+    chunks = np.zeros((1, 3, 5, 2))
+    chunks[0, 1] += 1.0
+    chunks[0, 2] += 0.2
+    rem = np.full((3, 2), 0.25)  # the previous chunk left 3 planned actions at 0.25
+    cost = backward_coherence(chunks, [rem])
+    assert cost.argmin() == 2 and cost[0, 0] == pytest.approx(3 * 2 * 0.25 ** 2)
+    assert backward_coherence(chunks, [None]).tolist() == [[0.0, 0.0, 0.0]]  # nothing planned yet
+
+
+def test_aac_and_bid_through_the_loop_spend_n_times_k_and_pick_as_specified():
+    s = SpreadSampler()
+    waves = [[(0, 0), (1, 1)]]
+    aac = build_scheduler(parse_method("aac:8,3,0.01,2,25"), s)  # Var of 8 N(0, 1) draws < 0.01: p ~ 1e-6
+    assert isinstance(aac, AacSchedule)
+    res = run_episodes(lambda: Line(), lambda env, seed: np.zeros(1), s, aac, waves, max_steps=60, log_steps=False)
+    for r in res:
+        assert {q["C"] for q in r.queries} == {SpreadSampler.AGREE}  # the samples agree for 12 steps
+        assert {q["nfe"] for q in r.queries} == {24} and r.sum_nfe == 24 * len(r.queries)
+    summary = summarize(res, fps=10.0)
+    assert summary["rel_nfe"] == pytest.approx(24 / 12)  # N·K / C = 8·3 / 12
+    bid = build_scheduler(parse_method("bid:3,2,5"), s)
+    assert isinstance(bid, BidSchedule)
+    res = run_episodes(lambda: Line(), lambda env, seed: np.zeros(1), s, bid, waves, max_steps=20, log_steps=False)
+    for r in res:
+        assert [q["C"] for q in r.queries] == [5, 5, 5, 5] and {q["nfe"] for q in r.queries} == {6}
+        for q in r.queries:  # every executed chunk is one of the sampler's (zeros before step 12)
+            assert np.allclose(q["plan"][:SpreadSampler.AGREE], 0.0)
+    assert summarize(res, fps=10.0)["rel_nfe"] == pytest.approx(6 / 5)
+
+
+def test_bid_picks_the_coherent_sample_among_its_draws():
+    s = SpreadSampler()
+    bid = BidSchedule(8, 2, 5, sampler=s)
+    obs = np.zeros((8, 1), np.float32)
+    d = bid.decide(obs, np.random.default_rng(0))
+    chunks = s.sample(obs, d.w, 2).reshape(1, 8, s.horizon, 1)
+    rem = chunks[0, 5, 5:]  # as if sample 5 had been planned before, shifted by C = 5
+    target = np.concatenate([rem, np.zeros((5, 1))])
+    pick, c = bid.pick(chunks, [target[: s.horizon - 5]])
+    costs = [((chunks[0, b, : s.horizon - 5] - target[: s.horizon - 5]) ** 2).sum() for b in range(8)]
+    assert pick[0] == int(np.argmin(costs)) and c.tolist() == [5]
+
+
+def test_peer_methods_refuse_bad_knobs():
+    from eqrl_offline.errors import EqrlError
+
+    for bad in ("bid:1,10,5", "bid:4,10", "aac:4,10,0", "aac:4,10,x", "aac:4,10,0.1,20,5"):
+        with pytest.raises(EqrlError, match="is not of the form"):
+            parse_method(bad)
