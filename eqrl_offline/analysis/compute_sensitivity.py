@@ -29,13 +29,10 @@ from eqrl_offline.sim.branching import (
 from eqrl_offline.sim.evaluate import eval_seeds
 
 
-def adaptor_signals(adaptor: Path, sampler, obs: np.ndarray) -> dict[str, np.ndarray]:
+def adaptor_signals(agent, obs: np.ndarray) -> dict[str, np.ndarray]:
     """q_std(o), s(o) (the adaptor's saved running statistics, not updated) and its mode schedule (K, C) per state."""
     import torch
 
-    from eqrl_offline.eqrl.policy_io import load_agent
-
-    agent, _ = load_agent(adaptor, sampler, allow_partial=False)
     torch.manual_seed(0)
     d = agent.act(obs.astype(np.float32), deterministic=True, update_stats=False, deterministic_z=True)
     return {"q_std": d.q_std.numpy(), "s": d.s.numpy(), "K": d.K.numpy(), "C": d.C.numpy()}
@@ -78,21 +75,22 @@ def measure(task: str, sampler_dir: Path, adaptor: Path | None, *, base: tuple[i
     k0, c0 = base if base is not None else (int(src.get("k0", pre.k0)), int(src.get("c0", pre.c0)))
     cells = branch_cells(k0, c0, *bounds)
     check(sampler, cells, episodes, rollouts, per_episode)
+    agent = None
     if adaptor is not None:  # refused before any rollout when it does not fit the sampler or is unfinished
         from eqrl_offline.eqrl.policy_io import load_agent
 
-        load_agent(adaptor, sampler, allow_partial=False)
+        agent, _ = load_agent(adaptor, sampler, allow_partial=False)
     spec = BranchSpec(task, str(sampler_dir), cells, k0, c0, rollouts=rollouts, workers=workers,
                       latent_seed=latent_seed, raw_units=raw_units)
     stage = on_stage or (lambda msg: None)
     stage(f"{episodes} base episodes at (K0, C0) = ({k0}, {c0})")
-    base = base_episodes(spec, eval_seeds(episodes, eval_seed))
+    base = base_episodes(spec, eval_seeds(episodes, eval_seed), sampler)
     states = branch_states(base, per_episode)
     if not states:
         raise EqrlError("--episodes", "the base episodes gave no query state to branch")
     stage(f"{len(states)} states x {len(BRANCHES)} branches x {rollouts} rollouts")
     outcomes = branch_outcomes(spec, states)
-    sig = adaptor_signals(Path(adaptor), sampler, np.stack([s.obs for s in states])) if adaptor is not None else None
+    sig = adaptor_signals(agent, np.stack([s.obs for s in states])) if agent is not None else None
     doc = {"task": task, "sampler": str(sampler_dir), "adaptor": str(adaptor) if adaptor else None,
            "k0": k0, "c0": c0, "cells": {b: list(cells[b]) for b in BRANCHES}, "episodes": episodes,
            "eval_seed": eval_seed, "rollouts": rollouts, "states": len(states),

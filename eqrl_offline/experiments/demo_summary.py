@@ -13,11 +13,11 @@ import sys
 from pathlib import Path
 
 import numpy as np
-from scipy.stats import fisher_exact
 
 from eqrl_offline.fsutil import write_text_atomic
 from eqrl_offline.report.format import delta_pct
-from eqrl_offline.stats import wilson_interval
+from eqrl_offline.stats import fisher_p, wilson_interval
+from eqrl_offline.stats import verdict as sig_verdict
 
 
 def families(methods: dict) -> dict[str, dict]:
@@ -40,9 +40,8 @@ def families(methods: dict) -> dict[str, dict]:
 def summary_lines(fams: dict, episodes: int) -> list[str]:
     d, e = fams["dsrl"], fams["eqrl"]
     n = len(e["seeds"])
-    p = float(fisher_exact([[e["successes"], e["episodes"] - e["successes"]],
-                            [d["successes"], d["episodes"] - d["successes"]]]).pvalue)
-    verdict = "better" if p < 0.05 and e["success"] > d["success"] else "worse" if p < 0.05 else "within noise"
+    p = fisher_p(e["successes"], e["episodes"], d["successes"], d["episodes"])
+    verdict = sig_verdict(p, e["success"] - d["success"])
 
     def row(f: dict, k: str, fmt: str) -> str:
         return f"{f[k]:{fmt}} [{f[f'{k}_lo']:{fmt}}, {f[f'{k}_hi']:{fmt}}]"

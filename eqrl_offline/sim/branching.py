@@ -99,12 +99,12 @@ class _Budgeted:
         self.env.close()
 
 
-def base_episodes(spec: BranchSpec, episodes: list[Episode]) -> list[EpisodeResult]:
-    """The held-out base episodes (every step logged), in this process."""
+def base_episodes(spec: BranchSpec, episodes: list[Episode], sampler=None) -> list[EpisodeResult]:
+    """The held-out base episodes (every step logged), in this process (``sampler``: already loaded, else loaded)."""
     from eqrl_offline.sampler import load_sampler
     from eqrl_offline.sim.evaluate import sim_profile
 
-    sampler = load_sampler(spec.sampler_dir, raw_units=spec.raw_units)
+    sampler = sampler or load_sampler(spec.sampler_dir, raw_units=spec.raw_units)
     prof = sim_profile(spec.sim, spec.task)
     sched = FixedSchedule(spec.k0, spec.c0, "gaussian", sampler, name="base")
     return run_episodes(prof.make_env, prof.reset, sampler, sched, [episodes], spec.max_steps,
