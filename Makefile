@@ -7,7 +7,7 @@ export HF_HUB_OFFLINE := 1
 export MUJOCO_GL ?= egl
 export PYTHONUNBUFFERED := 1
 
-.PHONY: setup test test-fast lint demo bench bench-quick testbed lerobot-pipeline clean
+.PHONY: setup test test-fast lint demo bench bench-quick testbed lerobot-pipeline lerobot-images clean
 
 $(STAMP): pyproject.toml
 	@set -e; \
@@ -45,6 +45,9 @@ testbed: $(STAMP)
 
 lerobot-pipeline: $(STAMP)
 	bash scripts/lerobot_pipeline.sh
+
+lerobot-images: $(STAMP)
+	bash scripts/lerobot_images.sh
 
 clean:
 	rm -rf demo-out .pytest_cache .ruff_cache

@@ -51,6 +51,8 @@ def eval_cmd(
     allow_partial: Annotated[bool, typer.Option("--allow-partial", help="evaluate adaptors whose training did not finish")] = False,
     force: Force = False,
     raw_units: RawUnits = False,
+    camera: Annotated[list[str], typer.Option("--camera", help="FEATURE=CAMERA: the scene camera rendering a policy's image "
+                                              "feature (repeatable; observation.images.X renders camera X by default)")] = [],  # noqa: B006
     latency_profile: Annotated[str, typer.Option("--latency-profile", help="the modeled time's query latency: measured "
                                                  "(this sampler, timed), pi0-desktop, pi0-lerobot-4090, or PREFIX_MS,STEP_MS")] = "measured",
 ) -> None:
@@ -61,6 +63,7 @@ def eval_cmd(
     from eqrl_offline.latency import LatencyProfile, parse_latency_profile, profiles_for
     from eqrl_offline.proxy.score import parse_grid
     from eqrl_offline.scale.ray_engine import eval_ray
+    from eqrl_offline.sim.cameras import parse_camera_map
     from eqrl_offline.sim.eval_io import write_eval_log
     from eqrl_offline.sim.evaluate import EvalSpec, episode_list, evaluate_local
     from eqrl_offline.sim.metaworld_env import parse_sim
@@ -78,10 +81,11 @@ def eval_cmd(
         cross = (int(parts[0]), int(parts[1]))
     grid = fixed_grid_methods(parse_grid(grid_k, "--grid-k"), parse_grid(grid_c, "--grid-c"), cross) if fixed_grid else []
     seed_list = int_set(seeds, "--seeds", min_value=0)
+    cameras = parse_camera_map(camera)
     check_out(out_dir, force, kind="dir")
     spec = EvalSpec(task, str(sampler), [parse_method(m) for m in method] + grid, episode_list(episodes, seed_list), sim=kind,
                     workers=workers, batch_envs=batch_envs, max_steps=max_steps, device=device, log_steps=not no_steps,
-                    allow_partial=allow_partial, raw_units=raw_units)
+                    allow_partial=allow_partial, raw_units=raw_units, cameras=cameras)
     engines = {Engine.local: evaluate_local, Engine.ray: eval_ray}
     with progress() as bar:
         job = bar.add_task("eval", total=len(spec.episodes) * len(spec.methods), info="")

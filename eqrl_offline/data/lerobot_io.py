@@ -37,6 +37,7 @@ class LeRobotSource:
     data_files: list[Path] = field(default_factory=list)
     meta_files: list[Path] = field(default_factory=list)
     obs_parts: list[tuple[str, int]] = field(default_factory=list)  # the features laid side by side in an observation row
+    media: dict[str, str] = field(default_factory=dict)  # image feature -> "video" or "image" (embedded)
 
 
 def read_info(root: Path) -> dict:
@@ -148,12 +149,13 @@ ENV_STATE_KEY = "observation.environment_state"
 
 
 def read_frames(root: Path, info: dict, state_key: str, action_key: str,
-                env_key: str | None = None) -> tuple[pa.Table, list[Path]]:
+                env_key: str | None = None, image_keys: tuple[str, ...] = ()) -> tuple[pa.Table, list[Path]]:
     """Read every data file's needed columns into one table sorted by (episode_index, frame_index).
 
     State and action are returned as float32 fixed-size-list columns named ``observation.state`` / ``action``; with
     ``env_key`` (``observation.environment_state``, object poses) the observation row is [state, environment state],
-    the layout the LeRobot adapters split again by the policy's own feature shapes.
+    the layout the LeRobot adapters split again by the policy's own feature shapes. Embedded images (``image_keys``,
+    dtype ``image``) come along as binary columns of their encoded bytes.
     """
     version = info["codebase_version"]
     info_path = root / "meta" / "info.json"
@@ -166,7 +168,7 @@ def read_frames(root: Path, info: dict, state_key: str, action_key: str,
     for f in files:
         schema = _read_schema(f)
         present = set(schema.names)
-        cols = [*INDEX_COLUMNS, state_key, action_key, *([env_key] if env_key else [])] + [e for e in extras if e in present]
+        cols = [*INDEX_COLUMNS, state_key, action_key, *([env_key] if env_key else []), *image_keys] + [e for e in extras if e in present]
         t = _read_parquet(f, cols, schema)
         state = _as_matrix(t, state_key, s_dim, f)
         if env_key:
@@ -186,6 +188,8 @@ def read_frames(root: Path, info: dict, state_key: str, action_key: str,
         for e in extras:
             if e in present:
                 cols_out[e] = _scalar_column(t.column(e))
+        for k in image_keys:
+            cols_out[k] = _image_bytes(t.column(k), k, f)
         parts.append(pa.table(cols_out))
     table = pa.concat_tables(parts, promote_options="default")
     if table.num_rows == 0:
@@ -196,6 +200,18 @@ def read_frames(root: Path, info: dict, state_key: str, action_key: str,
 
 def _fixed_list(arr: np.ndarray) -> pa.FixedSizeListArray:
     return pa.FixedSizeListArray.from_arrays(pa.array(arr.reshape(-1)), arr.shape[1])
+
+
+def _image_bytes(col: pa.ChunkedArray, key: str, path: Path) -> pa.Array:
+    """An embedded image column (LeRobot writes struct<bytes, path>) as its encoded bytes, one value per frame."""
+    col = col.combine_chunks()
+    if pa.types.is_struct(col.type) and col.type.get_field_index("bytes") >= 0:
+        col = pc.struct_field(col, "bytes")
+    if not (pa.types.is_binary(col.type) or pa.types.is_large_binary(col.type)):
+        raise EqrlError(path, f"column {key!r} has type {col.type}; expected embedded images (struct<bytes, path>)")
+    if col.null_count:
+        raise EqrlError(path, f"column {key!r} has {col.null_count} frames without image bytes")
+    return col.cast(pa.binary())
 
 
 def _scalar_column(col: pa.ChunkedArray) -> pa.Array:
@@ -328,7 +344,9 @@ def read_dataset(root: Path, state_key: str = "observation.state", action_key: s
     info = read_info(root)
     version = info["codebase_version"]
     env_key = ENV_STATE_KEY if env_state and ENV_STATE_KEY in info["features"] and state_key != ENV_STATE_KEY else None
-    frames, data_files = read_frames(root, info, state_key, action_key, env_key)
+    media = {k: v["dtype"] for k, v in info["features"].items() if v.get("dtype") in ("image", "video")}
+    frames, data_files = read_frames(root, info, state_key, action_key, env_key,
+                                     tuple(k for k, d in media.items() if d == "image"))
     episodes, ep_files = read_episodes_meta(root, version)
     check_episodes(frames, episodes, ep_files[0], root / "data")
     tasks, task_files = read_tasks(root, version)
@@ -345,4 +363,5 @@ def read_dataset(root: Path, state_key: str = "observation.state", action_key: s
         meta_files=[root / "meta" / "info.json", *ep_files, *task_files, *stat_files],
         obs_parts=[(state_key, vector_feature(info, state_key, root)[0])]
         + ([(env_key, vector_feature(info, env_key, root)[0])] if env_key else []),
+        media=media,
     )

@@ -19,7 +19,9 @@ import pyarrow as pa
 import pyarrow.parquet as pq
 
 from eqrl_offline import __version__
+from eqrl_offline.data.inputs import Inputs, InputSpec, fit_frames
 from eqrl_offline.data.lerobot_io import LeRobotSource, read_dataset
+from eqrl_offline.data.media import IMAGES_FILE, FrameReader, image_refs
 from eqrl_offline.errors import EqrlError
 from eqrl_offline.fsutil import atomic_dir, check_out, write_json_atomic
 from eqrl_offline.ranges import parse_int_set
@@ -122,6 +124,8 @@ def ingest(
     selection = parse_episode_selection(episodes)
     src = read_dataset(Path(source), state_key=state_key, action_key=action_key, env_state=env_state)
     frames, meta = _select(src, selection)
+    refs, media = image_refs(src.root, src.info, src.media, frames)
+    frames = frames.drop_columns([k for k in src.media if k in frames.column_names])
     state = np.asarray(frames.column("observation.state").combine_chunks().flatten()).reshape(frames.num_rows, -1)
     action = np.asarray(frames.column("action").combine_chunks().flatten()).reshape(frames.num_rows, -1)
     stats = {"observation.state": vector_stats(state.astype(np.float64)), "action": vector_stats(action.astype(np.float64))}
@@ -146,6 +150,7 @@ def ingest(
         },
         "source_features": src.info["features"],
         "images": [k for k, v in src.info["features"].items() if v.get("dtype") in ("image", "video")],
+        "media": media,  # per image feature: where its frames are (images.parquet) and their (C, H, W)
         "episodes": ep_table.num_rows,
         "frames": frames.num_rows,
         "tasks": {str(k): v for k, v in sorted(src.tasks.items())},
@@ -156,6 +161,8 @@ def ingest(
     with atomic_dir(out, force=force) as tmp:
         pq.write_table(frames, tmp / "frames.parquet", row_group_size=65536, use_dictionary=False)  # 3x faster, smaller
         pq.write_table(ep_table, tmp / "episodes.parquet")
+        if refs is not None:
+            pq.write_table(refs, tmp / IMAGES_FILE)
         write_json_atomic(tmp / "manifest.json", manifest)
     return manifest
 
@@ -201,6 +208,7 @@ class Store:
         self._frames: pl.DataFrame | None = None
         self._state: np.ndarray | None = None
         self._action: np.ndarray | None = None
+        self._reader: FrameReader | None = None
 
     @property
     def fps(self) -> float:
@@ -246,6 +254,57 @@ class Store:
         if self._action is None:
             self._action = self._matrix("action")
         return self._action
+
+    # ---- what a policy takes beside the state: frames and task strings ----------------------------------
+    @property
+    def media(self) -> dict:
+        return self.manifest.get("media", {})
+
+    def check_inputs(self, spec: InputSpec, flag: str = "--sampler") -> None:
+        """Refuse, before any work, a policy that needs an image feature or the task string this store lacks, or
+        frames no resize brings to its size."""
+        for key, shape in spec.images.items():
+            if key not in self.media:
+                listed = key in self.manifest.get("images", [])
+                why = " (this store predates frame locations; re-run 'eqrl ingest')" if listed else ""
+                raise EqrlError(flag, f"the policy needs image feature {key!r}; store {self.path} has "
+                                      f"{', '.join(self.media) or 'no image features'}{why}")
+            probe = np.zeros((1, *self.media[key]["shape"]), np.uint8)
+            if spec.resize:
+                fit_frames(probe, shape, key, flag)
+        if spec.task:
+            tasks = {int(k): v for k, v in self.manifest.get("tasks", {}).items() if isinstance(v, str) and v}
+            used = set(self.frames["task_index"].unique().to_list())
+            lost = sorted(used - set(tasks))
+            if not tasks or lost:
+                raise EqrlError(flag, f"the policy reads the task string; store {self.path} has none for task index "
+                                      f"{lost[0] if lost else 0} (the dataset's meta/tasks lacks it)")
+
+    def tasks_of(self, rows: np.ndarray) -> list[str]:
+        """The task string of every row (from its frame's task_index)."""
+        names = {int(k): v for k, v in self.manifest.get("tasks", {}).items()}
+        ti = self.frames["task_index"].to_numpy()[np.asarray(rows, dtype=np.int64)]
+        return [names.get(int(i), "") for i in ti]
+
+    def frames_of(self, key: str, rows: np.ndarray) -> np.ndarray:
+        """Decoded frames (B, 3, H, W) uint8 of image feature ``key`` for these rows."""
+        if self._reader is None:
+            ep = self.episodes
+            self._reader = FrameReader(self.path, self.manifest, np.stack([ep["from_row"].to_numpy(), ep["to_row"].to_numpy()], 1))
+        return self._reader.read(key, rows)
+
+    def inputs(self, rows: np.ndarray, spec: InputSpec) -> Inputs | None:
+        """The policy's inputs beyond the state for these rows (None when it needs none), decoded in batches; every
+        distinct row is decoded once."""
+        if spec.empty:
+            return None
+        rows = np.asarray(rows, dtype=np.int64)
+        uniq, inv = np.unique(rows, return_inverse=True)
+        images = {}
+        for key, shape in spec.images.items():
+            frames = self.frames_of(key, uniq)
+            images[key] = (fit_frames(frames, shape, key, str(self.path)) if spec.resize else frames)[inv]
+        return Inputs(images, self.tasks_of(rows) if spec.task else None)
 
     def episode_end_rows(self) -> np.ndarray:
         """For every frame row, the row index one past its episode's last frame."""

@@ -74,10 +74,11 @@ class OfflineMDP:
     def step(self, agent: EQRLAgent, progress: float) -> tuple[list[dict], list[EpisodeStats]]:
         """One query in every slot. Finished episodes are rewarded and replaced; returns their transitions (``Replay.add``
         keywords, reward complete) and their stats."""
-        obs = self.states[[s.t for s in self.slots]]
+        rows = np.array([s.t for s in self.slots])
+        obs = self.states[rows]
         d = agent.act(obs)
         k = d.K.numpy()
-        chunks = sample_by_k(self.sampler, obs, d.w.numpy(), k)
+        chunks = sample_by_k(self.sampler, obs, d.w.numpy(), k, inputs=self.store.inputs(rows, self.sampler.input_spec))
         transitions, finished = [], []
         for i, slot in enumerate(self.slots):
             c = int(min(d.C[i], self.sampler.horizon))

@@ -100,6 +100,7 @@ def score_block(sampler, store: Store, rows: np.ndarray, w: np.ndarray, ks: list
     """Score ``rows`` x draws at every K (one sampler call per K) and every prefix C. Returns flat columns."""
     b, s = w.shape[:2]
     states = np.repeat(store.states()[rows], s, axis=0)
+    inputs = store.inputs(np.repeat(rows, s), sampler.input_spec)  # frames and task strings, when the policy takes them
     win = store.chunk_windows(np.repeat(rows, s), sampler.horizon)
     std = store.stats("action")["std"].clip(1e-6)
     mids = 0.5 * (store.stats("action")["min"] + store.stats("action")["max"])
@@ -107,7 +108,7 @@ def score_block(sampler, store: Store, rows: np.ndarray, w: np.ndarray, ks: list
     cols: dict[str, list[np.ndarray]] = {k: [] for k in ("row", "K", "C", "seed", "mse", "sum", "last", "n_valid",
                                                          "disc_mismatch", "drift")}
     for k in ks:
-        pred = sampler.sample(states, flat_w, k)
+        pred = sampler.sample(states, flat_w, k, inputs)
         err = per_step_error(pred, win.actions, std, continuous)
         m = prefix_metrics(err, win.mask, cs)
         dm = prefix_metrics(discrete_mismatch(pred, win.actions, mids, discrete), win.mask, cs)["mse"]
@@ -151,6 +152,7 @@ def validate_inputs(store: Store, sampler, cfg: ScoreConfig) -> None:
         raise EqrlError("--sampler", f"sampler {sampler.sampler_id} has action dim {sampler.action_dim}, store {store.path} has {store.action_dim}")
     if sampler.obs_dim != store.state_dim:
         raise EqrlError("--sampler", f"sampler {sampler.sampler_id} has state dim {sampler.obs_dim}, store {store.path} has {store.state_dim}")
+    store.check_inputs(sampler.input_spec)
     if cfg.seeds < 1 or cfg.stride < 1 or cfg.batch < 1:
         raise EqrlError("--seeds/--stride/--batch", "each must be >= 1")
     if any(d < 0 or d >= store.action_dim for d in cfg.discrete_dims):

@@ -14,6 +14,8 @@ from collections.abc import Callable
 import numpy as np
 import torch
 
+from eqrl_offline.data.inputs import Inputs, InputSpec, check_against
+
 
 class FrozenSampler(ABC):
     """Abstract frozen action generator F(o, w, K) -> (B, H, A).
@@ -24,6 +26,7 @@ class FrozenSampler(ABC):
         latent_shape: shape of w for one query (without the batch dimension).
         nfe: total network function evaluations so far (K per query, per batch row).
         sampler_id: a string that identifies the weights and config (used for provenance and refusals).
+        input_spec: the camera frames and task string it takes beside the state rows (none for a state policy).
     """
 
     horizon: int
@@ -32,17 +35,21 @@ class FrozenSampler(ABC):
     obs_dim: int
     sampler_id: str
     device: torch.device
+    input_spec: InputSpec = InputSpec()
 
     def __init__(self) -> None:
         self.nfe = 0
         self.queries = 0
 
     @abstractmethod
-    def _generate(self, obs: torch.Tensor, w: torch.Tensor, k: int) -> torch.Tensor:
-        """(B, obs_dim), (B, *latent_shape), K -> (B, H, A) in action units."""
+    def _generate(self, obs: torch.Tensor, w: torch.Tensor, k: int, inputs: Inputs | None = None) -> torch.Tensor:
+        """(B, obs_dim), (B, *latent_shape), K, the frames / task of those rows -> (B, H, A) in action units."""
 
-    def sample(self, obs: np.ndarray | torch.Tensor, w: np.ndarray | torch.Tensor, k: int) -> np.ndarray:
-        """Generate one chunk per row with K denoising steps from latent w. Deterministic given (obs, w, K)."""
+    def sample(self, obs: np.ndarray | torch.Tensor, w: np.ndarray | torch.Tensor, k: int,
+               inputs: Inputs | None = None) -> np.ndarray:
+        """Generate one chunk per row with K denoising steps from latent w. Deterministic given (obs, inputs, w, K).
+
+        ``inputs`` are the rows' camera frames and task strings when the policy takes them (``input_spec``)."""
         if int(k) < 1:
             raise ValueError(f"K must be >= 1, got {k}")
         obs_t = torch.as_tensor(np.asarray(obs, dtype=np.float32), device=self.device)
@@ -51,8 +58,9 @@ class FrozenSampler(ABC):
             raise ValueError(f"obs batch has shape {tuple(obs_t.shape)}; expected (B, {self.obs_dim})")
         if tuple(w_t.shape[1:]) != tuple(self.latent_shape) or w_t.shape[0] != obs_t.shape[0]:
             raise ValueError(f"w has shape {tuple(w_t.shape)}; expected ({obs_t.shape[0]}, {', '.join(map(str, self.latent_shape))})")
+        check_against(self.input_spec, inputs, obs_t.shape[0])
         with torch.no_grad():
-            out = self._generate(obs_t, w_t, int(k))
+            out = self._generate(obs_t, w_t, int(k), inputs) if not self.input_spec.empty else self._generate(obs_t, w_t, int(k))
         self.nfe += int(k) * obs_t.shape[0]
         self.queries += obs_t.shape[0]
         return out.float().cpu().numpy()
@@ -71,8 +79,9 @@ def tile_latent(w: torch.Tensor, horizon: int) -> torch.Tensor:
 
 
 def sample_by_k(sampler: FrozenSampler, obs: np.ndarray, w: np.ndarray, ks: np.ndarray,
-                on_call: Callable[[np.ndarray, float], None] | None = None) -> np.ndarray:
-    """Chunks for a batch of queries with per-row K: one batched sampler call per distinct K.
+                on_call: Callable[[np.ndarray, float], None] | None = None, inputs: Inputs | None = None) -> np.ndarray:
+    """Chunks for a batch of queries with per-row K: one batched sampler call per distinct K (``inputs``, the rows'
+    frames and task strings, split with them).
 
     ``on_call(idx, seconds)`` is told which rows each call served and its wall time (latency logging)."""
     ks = np.asarray(ks)
@@ -81,7 +90,7 @@ def sample_by_k(sampler: FrozenSampler, obs: np.ndarray, w: np.ndarray, ks: np.n
     for k in np.unique(ks):
         idx = np.flatnonzero(ks == k)
         t0 = time.perf_counter()
-        chunks[idx] = sampler.sample(obs[idx], w[idx], int(k))
+        chunks[idx] = sampler.sample(obs[idx], w[idx], int(k), inputs.take(idx) if inputs is not None else None)
         if on_call is not None:
             on_call(idx, time.perf_counter() - t0)
     return chunks

@@ -11,18 +11,24 @@ slices the output to the real action dims. The latent is the policy's own conven
   * Diffusion:  DDIM only, ``noise=...`` with K set through ``diffusion.num_inference_steps``. DDPM adds
                 fresh noise at every step, so its output is not a function of w: it is refused.
 
-Observation rows are the state, followed by ``observation.environment_state`` when the policy takes one.
-Outputs are in the policy's own output space; pass ``postprocess`` (e.g. LeRobot's post-processor pipeline)
-to return the dataset's action units.
+Observation rows are the state, followed by ``observation.environment_state`` when the policy takes one. Camera frames
+(the policy's ``image_features``) and the task string come as :class:`~eqrl_offline.data.inputs.Inputs` beside them
+(``input_spec`` says which); frames are scaled to [0, 1] as ``LeRobotDataset`` delivers them, and everything goes
+through the policy's own pre-processor (normalization; for π0 / SmolVLA the tokenizer of the task string), outputs
+through its post-processor, so both are in dataset units.
 """
 
 from __future__ import annotations
 
+import contextlib
+import io
 from collections.abc import Callable
 from pathlib import Path
 
+import numpy as np
 import torch
 
+from eqrl_offline.data.inputs import Inputs, InputSpec, fit_frames
 from eqrl_offline.errors import EqrlError
 from eqrl_offline.sampler.interface import FrozenSampler, tile_latent
 
@@ -73,6 +79,11 @@ class LeRobotChunkSampler(FrozenSampler):
             self.noise_len, self.noise_width = int(cfg.chunk_size), int(cfg.max_action_dim)
             self.horizon = int(cfg.chunk_size)
         self.latent_shape = (self.noise_width,) if latent == "tiled" else (self.noise_len, self.noise_width)
+        images = {k: tuple(int(v) for v in f.shape) for k, f in (getattr(cfg, "image_features", None) or {}).items()}
+        # what the policy takes beside the state: its cameras, and for a VLA with its pre-processor (whose tokenizer
+        # step reads it) the task string; ``extra_inputs`` (a caller that builds them itself) replaces it
+        self.input_spec = InputSpec() if extra_inputs is not None else InputSpec(
+            images=images, task=self.kind != "diffusion" and preprocessor is not None, resize=self.kind == "diffusion")
         # the id names the weights, the units and the latent convention: scores or adaptors made under another
         # latent are refused by it
         self.sampler_id = f"{sampler_id or f'lerobot-{self.kind}'}+{latent}"
@@ -81,26 +92,36 @@ class LeRobotChunkSampler(FrozenSampler):
         """(B, noise width) tiled to (B, chunk, noise width), or (B, chunk, noise width) as is."""
         return tile_latent(w, self.noise_len).contiguous() if self.latent == "tiled" else w
 
-    def _batch(self, obs: torch.Tensor) -> dict:
-        """The policy's inputs for a batch of observation rows [state, environment state], through its preprocessor
-        (LeRobot's normalization) when it has one, so the policy sees what it saw in training."""
+    def _batch(self, obs: torch.Tensor, inputs: Inputs | None = None) -> dict:
+        """The policy's inputs for a batch of observation rows [state, environment state] and their frames and task
+        strings, through its preprocessor (LeRobot's normalization, the tokenizer) when it has one, so the policy sees
+        what it saw in training. A diffusion policy's ``n_obs_steps`` are copies of the one observation, as its
+        ``select_action`` fills them after a reset."""
         parts = {self.state_key: obs[:, : self.state_dim]}
         if self.env_dim:
             parts[ENV_KEY] = obs[:, self.state_dim:]
+        if inputs is not None:
+            for key, shape in self.input_spec.images.items():
+                x = fit_frames(inputs.images[key], shape, key, "--sampler") if self.input_spec.resize else inputs.images[key]
+                parts[key] = torch.from_numpy(np.ascontiguousarray(x)).to(self.device).float().div_(255.0)
+            if self.input_spec.task:
+                parts["task"] = list(inputs.task)
         if self.preprocessor is not None:
-            parts = {k: v for k, v in self.preprocessor(parts).items() if k in parts}
+            keep = set(parts) - {"task"}
+            parts = {k: v for k, v in self.preprocessor(parts).items() if k in keep or k.startswith("observation.language")}
+        parts.pop("task", None)
         if self.kind == "diffusion":
             n = int(self.policy.config.n_obs_steps)
-            batch = {k: v[:, None].expand(-1, n, -1) for k, v in parts.items()}
+            batch = {k: v[:, None].expand(-1, n, *v.shape[1:]) for k, v in parts.items()}
         else:
             batch = parts
         if self.extra_inputs is not None:
             batch.update(self.extra_inputs(obs))
         return batch
 
-    def _generate(self, obs: torch.Tensor, w: torch.Tensor, k: int) -> torch.Tensor:
+    def _generate(self, obs: torch.Tensor, w: torch.Tensor, k: int, inputs: Inputs | None = None) -> torch.Tensor:
         noise = self.full_noise(w)
-        batch = self._batch(obs)
+        batch = self._batch(obs, inputs)
         if self.kind in ("pi0", "pi05"):
             out = self.policy.predict_action_chunk(batch, noise=noise, num_steps=k)
         elif self.kind == "smolvla":
@@ -137,12 +158,9 @@ def load_lerobot_sampler(path: Path, device: str = "cpu", latent: str | None = N
 
         cfg = PreTrainedConfig.from_pretrained(path, local_files_only=True)
         cfg.device = device
-        policy = get_policy_class(cfg.type).from_pretrained(path, config=cfg, local_files_only=True)
+        with contextlib.redirect_stdout(io.StringIO()):  # LeRobot prints "Loading weights from local directory"
+            policy = get_policy_class(cfg.type).from_pretrained(path, config=cfg, local_files_only=True)
         pre = post = None
-        if has_processors and str(cfg.type).lower() in ("pi0", "pi05", "smolvla"):
-            raise EqrlError(path, f"a {cfg.type} folder with processors needs the task string (its tokenizer step) and "
-                                  "camera frames, which do not reach the policy yet; only diffusion policies run through "
-                                  "their processors so far")
         if has_processors:
             over = {"device_processor": {"device": device}}
             pre, post = make_pre_post_processors(cfg, pretrained_path=str(path), preprocessor_overrides=over,

@@ -16,6 +16,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from eqrl_offline.data.inputs import Inputs
 from eqrl_offline.eqrl.policy import Scheduler
 from eqrl_offline.sampler.interface import FrozenSampler, sample_by_k
 
@@ -153,6 +154,13 @@ def run_episodes(make_env: Callable, reset: Callable, sampler: FrozenSampler, sc
     return results
 
 
+def _policy_inputs(asking: list[_EnvSlot], sampler: FrozenSampler) -> Inputs | None:
+    """The asking envs' camera frames and task strings (``env.policy_inputs()``) when the policy takes them."""
+    if sampler.input_spec.empty:
+        return None
+    return Inputs.concat([s.env.policy_inputs() for s in asking])
+
+
 def _query(asking: list[_EnvSlot], sampler: FrozenSampler, scheduler: Scheduler, rng: np.random.Generator,
            latency_model: Callable[[int], float] | None) -> None:
     """One query for every env that asks: decide (w, K, C), one sampler call per distinct K, commit C ≤ H actions."""
@@ -162,7 +170,8 @@ def _query(asking: list[_EnvSlot], sampler: FrozenSampler, scheduler: Scheduler,
     obs = np.stack([s.obs for s in asking]).astype(np.float32)
     d = scheduler.decide(obs, rng)
     calls: list[tuple[np.ndarray, float]] = []
-    chunks = sample_by_k(sampler, obs, d.w, d.K, on_call=lambda idx, wall: calls.append((idx, wall)))
+    chunks = sample_by_k(sampler, obs, d.w, d.K, on_call=lambda idx, wall: calls.append((idx, wall)),
+                         inputs=_policy_inputs(asking, sampler))
     for idx, wall in calls:
         for i in idx:
             s, k, c = asking[i], int(d.K[i]), int(min(d.C[i], sampler.horizon))
@@ -183,7 +192,9 @@ def _query_multi(asking: list[_EnvSlot], sampler: FrozenSampler, scheduler, rng:
     obs = np.repeat(np.stack([s.obs for s in asking]).astype(np.float32), n, axis=0)
     d = scheduler.decide(obs, rng)
     walls: list[float] = []
-    chunks = sample_by_k(sampler, obs, d.w, d.K, on_call=lambda idx, wall: walls.append(wall))
+    inputs = _policy_inputs(asking, sampler)
+    chunks = sample_by_k(sampler, obs, d.w, d.K, on_call=lambda idx, wall: walls.append(wall),
+                         inputs=inputs.repeat(n) if inputs is not None else None)
     chunks = chunks.reshape(len(asking), n, sampler.horizon, sampler.action_dim)
     prev = [s.plan[s.commit:] if s.plan is not None else None for s in asking]
     pick, cs = scheduler.pick(chunks, prev)
@@ -201,11 +212,18 @@ def _query_multi(asking: list[_EnvSlot], sampler: FrozenSampler, scheduler, rng:
 class ExpertReplayEnv:
     """An env that replays one recorded episode: observation t is the expert's state t whatever the action, and the
     episode ends after its last frame. Through :func:`run_episodes` it gives a scheduler's choices along the expert's
-    states, queried at t_j and jumping by L (viz of a store, offline)."""
+    states, queried at t_j and jumping by L (viz of a store, offline). ``inputs(t)`` gives frame t's camera frames and
+    task string for a policy that takes them."""
 
-    def __init__(self, states: np.ndarray):
+    def __init__(self, states: np.ndarray, inputs: Callable[[int], Inputs] | None = None):
         self.states = np.asarray(states)
+        self.inputs = inputs
         self.t = 0
+
+    def policy_inputs(self) -> Inputs:
+        if self.inputs is None:
+            raise ValueError("this replay has no frames or task strings for the policy")
+        return self.inputs(min(self.t, len(self.states) - 1))
 
     def reset(self) -> np.ndarray:
         self.t = 0

@@ -16,10 +16,12 @@ from dataclasses import dataclass, field, replace
 
 import numpy as np
 
+from eqrl_offline.data.inputs import InputSpec
 from eqrl_offline.eqrl.policy_io import adaptor_digest
 from eqrl_offline.errors import EqrlError
+from eqrl_offline.sim.cameras import CameraEnv, resolve_cameras, scene_cameras
 from eqrl_offline.sim.elastic_loop import Episode, EpisodeResult, plan_waves, run_episodes
-from eqrl_offline.sim.metaworld_env import CONTROL_HZ, EVAL_SEED_BASE, make_metaworld, reset_seeded
+from eqrl_offline.sim.metaworld_env import CONTROL_HZ, EVAL_SEED_BASE, make_metaworld, reset_seeded, task_text
 from eqrl_offline.sim.methods import MethodSpec, build_scheduler, check_methods
 
 OnDone = Callable[[str, EpisodeResult], None]
@@ -42,6 +44,7 @@ class EvalSpec:
     log_steps: bool = True
     allow_partial: bool = False
     raw_units: bool = False
+    cameras: dict[str, str] = field(default_factory=dict)  # --camera FEATURE=CAMERA (the rest map by name)
 
     @property
     def waves(self) -> list[list[Episode]]:
@@ -69,15 +72,30 @@ class SimProfile:
     max_steps: int = field(default=10**9)
     action_dim: int | None = None
     obs_dim: int | None = None
+    cameras: dict[str, str] = field(default_factory=dict)  # the policy's image feature -> the scene camera rendering it
 
 
-def sim_profile(sim: str, task: str) -> SimProfile:
+def sim_profile(sim: str, task: str, inputs: InputSpec | None = None, cameras: dict[str, str] | None = None) -> SimProfile:
+    """The simulator's profile; for a policy that takes camera frames or the task string (``inputs``) its envs render
+    the cameras (``cameras``: feature -> scene camera, the rest by name) and give the task string ``record`` writes."""
     if sim == "aloha":
         from eqrl_offline.sim.aloha_env import ALOHA_HZ, ALOHA_MAX_STEPS, check_aloha, make_aloha, reset_aloha
 
+        if inputs is not None and not inputs.empty:
+            raise EqrlError("--sampler", "the policy takes camera frames or a task string; the aloha profile renders "
+                                         "no cameras yet (metaworld does)")
         check_aloha()
         return SimProfile(lambda: make_aloha(task), reset_aloha, ALOHA_HZ, ALOHA_MAX_STEPS, action_dim=14, obs_dim=21)
-    return SimProfile(lambda: make_metaworld(task), reset_seeded, CONTROL_HZ, action_dim=4, obs_dim=39)
+    if inputs is None or inputs.empty:
+        return SimProfile(lambda: make_metaworld(task), reset_seeded, CONTROL_HZ, action_dim=4, obs_dim=39)
+    probe = make_metaworld(task)
+    try:
+        mapping = resolve_cameras(inputs, dict(cameras or {}), scene_cameras(probe), f"metaworld:{task}")
+    finally:
+        probe.close()
+    text = task_text(task)
+    return SimProfile(lambda: CameraEnv(make_metaworld(task), mapping, inputs, text), reset_seeded, CONTROL_HZ,
+                      action_dim=4, obs_dim=39, cameras=mapping)
 
 
 def eval_seeds(episodes: int, seed: int = 0) -> list[Episode]:
@@ -95,12 +113,13 @@ def calibrate_latency(sampler, ks=(1, 15), repeats: int = 20) -> tuple[float, fl
     """Fit batch-1 query latency ≈ a + b·K (seconds) from timed samples at the given K."""
     obs = np.zeros((1, sampler.obs_dim), dtype=np.float32)
     w = sampler.zero_latent(1)
+    inputs = sampler.input_spec.dummy(1)
     times = []
     for k in ks:
-        sampler.sample(obs, w, k)  # warm-up
+        sampler.sample(obs, w, k, inputs)  # warm-up
         t0 = time.perf_counter()
         for _ in range(repeats):
-            sampler.sample(obs, w, k)
+            sampler.sample(obs, w, k, inputs)
         times.append((time.perf_counter() - t0) / repeats)
     b = (times[1] - times[0]) / (ks[1] - ks[0])
     a = times[0] - b * ks[0]
@@ -119,9 +138,11 @@ def prepare(spec: EvalSpec) -> tuple[EvalSpec, dict]:
         raise EqrlError("--episodes", "no episode to run; expected at least 1")
     if not spec.methods:
         raise EqrlError("--method", "no method given; pass --method base (repeatable) or --fixed-grid")
-    profile = sim_profile(spec.sim, spec.task)
-    spec = replace(spec, max_steps=min(spec.max_steps, profile.max_steps))
     sampler = load_sampler(spec.sampler_dir, device=spec.device, raw_units=spec.raw_units)
+    profile = sim_profile(spec.sim, spec.task, sampler.input_spec, spec.cameras)
+    if sampler.input_spec.empty and spec.cameras:
+        raise EqrlError("--camera", f"sampler {sampler.sampler_id} takes no camera frames")
+    spec = replace(spec, max_steps=min(spec.max_steps, profile.max_steps))
     for what, mine, env in (("action", sampler.action_dim, profile.action_dim), ("state", sampler.obs_dim, profile.obs_dim)):
         if env is not None and mine != env:
             raise EqrlError("--sampler", f"{spec.sampler_dir}: sampler {sampler.sampler_id} has {what} dim {mine}; "
@@ -133,7 +154,8 @@ def prepare(spec: EvalSpec) -> tuple[EvalSpec, dict]:
     a, b = calibrate_latency(sampler)
     info = {"latency_s_intercept": a, "latency_s_per_nfe": b, "interrupted": False, "sampler_id": sampler.sampler_id,
             "control_hz": profile.control_hz, "adaptors": {m.name: adaptor_digest(m.adaptor) for m in spec.methods if m.adaptor},
-            "schedules": {m.name: m.schedule for m in spec.methods if m.adaptor}}
+            "schedules": {m.name: m.schedule for m in spec.methods if m.adaptor},
+            **({"cameras": profile.cameras} if profile.cameras else {})}
     return spec, info
 
 
@@ -146,7 +168,7 @@ def run_job(job: EvalJob, on_done: OnDone | None = None) -> dict[str, list[Episo
     torch.set_num_threads(job.torch_threads)
     sampler = load_sampler(spec.sampler_dir, device=spec.device, raw_units=spec.raw_units)
     a, b = job.latency
-    profile = sim_profile(spec.sim, spec.task)
+    profile = sim_profile(spec.sim, spec.task, sampler.input_spec, spec.cameras)
     out: dict[str, list[EpisodeResult]] = {}
     for m in spec.methods:
         sched = build_scheduler(m, sampler, spec.allow_partial)

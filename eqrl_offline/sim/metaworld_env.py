@@ -40,6 +40,12 @@ def base_task(task: str) -> str:
     return task.removesuffix(STRICT_SUFFIX) + "-v3" if task.endswith(STRICT_SUFFIX) else task
 
 
+def task_text(task: str) -> str:
+    """The task string ``eqrl record`` writes for every frame, and ``eval --sim`` gives a language-conditioned policy:
+    ``"reach-wall-strict-v3"`` -> ``"reach wall"``."""
+    return base_task(task).removesuffix("-v3").replace("-", " ")
+
+
 def make_metaworld(task: str):
     """A Meta-World v3 MT1 env for ``task`` (39-d state, 4-d action in [-1, 1]).
 

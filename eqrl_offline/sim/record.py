@@ -11,13 +11,14 @@ import numpy as np
 
 from eqrl_offline.errors import EqrlError
 from eqrl_offline.fsutil import check_out, clean_stale, publish, tmp_sibling, write_json_atomic
+from eqrl_offline.sim.cameras import CameraRig
 from eqrl_offline.sim.metaworld_env import (
     CONTROL_HZ,
     ExpertNoise,
     NoisyExpert,
-    base_task,
     make_metaworld,
     reset_seeded,
+    task_text,
 )
 
 
@@ -72,31 +73,6 @@ def dataset_features(state_dim: int, action_dim: int, cameras: tuple[str, ...], 
     for cam in cameras:
         feats[f"observation.images.{cam}"] = {"dtype": "image", "shape": (size, size, 3), "names": ["height", "width", "channels"]}
     return feats
-
-
-class CameraRig:
-    """Offscreen renders of named MuJoCo cameras, with shadows and multisampling off (much faster headless)."""
-
-    def __init__(self, env, cameras: tuple[str, ...], size: int):
-        import mujoco
-
-        model = env.unwrapped.model
-        names = [model.camera(i).name for i in range(model.ncam)]
-        for c in cameras:
-            if c not in names:
-                raise EqrlError("--cameras", f"camera {c!r} not in this scene; cameras are: {', '.join(names)}")
-        model.vis.quality.shadowsize = 0
-        model.vis.quality.offsamples = 0
-        self.env = env
-        self.cameras = cameras
-        self.renderer = mujoco.Renderer(model, size, size) if cameras else None
-
-    def frames(self) -> dict[str, np.ndarray]:
-        out = {}
-        for cam in self.cameras:
-            self.renderer.update_scene(self.env.unwrapped.data, camera=cam)
-            out[f"observation.images.{cam}"] = self.renderer.render().copy()
-        return out
 
 
 def rollout_expert(env, expert: NoisyExpert, seed: int, cfg: RecordConfig, rig: CameraRig | None) -> tuple[list[dict], bool]:
@@ -174,7 +150,6 @@ def record(cfg: RecordConfig, on_episode: Callable[[int, bool], None] | None = N
             use_videos=False,
         )
         result = RecordResult(attempts=0, successes=0, kept=0, frames=0, seeds=[])
-        task_text = base_task(cfg.task).removesuffix("-v3").replace("-", " ")
         while result.kept < cfg.episodes:
             if result.attempts >= cfg.max_attempts_factor * cfg.episodes:
                 raise EqrlError("--episodes", f"only {result.kept} of {cfg.episodes} expert episodes succeeded in {result.attempts} attempts; lower the noise or pass --keep-failures")
@@ -184,7 +159,7 @@ def record(cfg: RecordConfig, on_episode: Callable[[int, bool], None] | None = N
             result.successes += int(success)
             if success or cfg.keep_failures:
                 for f in frames:
-                    ds.add_frame({**f, "task": task_text})
+                    ds.add_frame({**f, "task": task_text(cfg.task)})
                 ds.save_episode()
                 result.kept += 1
                 result.frames += len(frames)

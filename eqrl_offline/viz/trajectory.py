@@ -179,8 +179,13 @@ def trace_from_store(store_path: Path, episode: int, adaptor: Path | None, sampl
     from eqrl_offline.sim.elastic_loop import ExpertReplayEnv, run_episodes
 
     sampler = load_sampler(sampler_path, raw_units=raw_units)
+    store.check_inputs(sampler.input_spec)
     sched = load_adaptor_scheduler(adaptor, sampler, name=Path(adaptor).name)
-    (res,) = run_episodes(lambda: ExpertReplayEnv(states), lambda env, seed: env.reset(), sampler, sched,
+
+    def inputs(t: int):
+        return store.inputs(np.array([rows.start + t]), sampler.input_spec)
+
+    (res,) = run_episodes(lambda: ExpertReplayEnv(states, inputs), lambda env, seed: env.reset(), sampler, sched,
                           [[(episode, episode)]], max_steps=len(states))
     executed = np.array([s["action"] for s in res.steps], np.float32).reshape(-1, expert.shape[1])
     queries = [{k: q[k] for k in ("t", "K", "C", "L", "s", "q_std", "plan")} for q in res.queries]
@@ -188,27 +193,13 @@ def trace_from_store(store_path: Path, episode: int, adaptor: Path | None, sampl
 
 
 def _store_images(store, rows: range) -> dict[str, list]:
-    """Decode embedded image columns of the source dataset for these rows, when the dataset has them."""
-    import io
-
-    import pyarrow.parquet as pq
-    from PIL import Image
-
-    src = Path(store.manifest["source"])
-    keys = [k for k in store.manifest.get("images", []) if store.manifest["source_features"][k]["dtype"] == "image"]
-    if not keys or not src.is_dir():
+    """The store's camera frames (embedded or video) of these rows, (H, W, 3) each, by camera name; none when the
+    source videos are gone (the recording then shows the states alone)."""
+    rows_ = np.arange(rows.start, rows.stop)
+    try:
+        return {k.split(".")[-1]: list(store.frames_of(k, rows_).transpose(0, 2, 3, 1)) for k in store.media}
+    except EqrlError:
         return {}
-    ep = int(store.frames["episode_index"][rows.start])
-    out: dict[str, list] = {k.split(".")[-1]: [] for k in keys}
-    for f in sorted((src / "data").glob("chunk-*/*.parquet")):
-        t = pq.read_table(f, columns=["episode_index", "frame_index", *keys])
-        df = pl.from_arrow(t.select(["episode_index", "frame_index"]))
-        idx = np.flatnonzero(df["episode_index"].to_numpy() == ep)
-        for k in keys:
-            col = t.column(k).to_pylist()
-            for i in idx:
-                out[k.split(".")[-1]].append(np.asarray(Image.open(io.BytesIO(col[i]["bytes"])).convert("RGB")))
-    return out
 
 
 def traces_from_dataset(root: Path, episode: int) -> Trace:
