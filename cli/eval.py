@@ -12,6 +12,7 @@ import typer
 from .common import handles_errors, out, progress
 from .options import (
     Address,
+    Cameras,
     DeviceOpt,
     Engine,
     EngineOpt,
@@ -20,6 +21,7 @@ from .options import (
     RawUnits,
     ReportDir,
     SamplerDir,
+    TaskText,
     Workers,
     file_label,
     int_set,
@@ -51,8 +53,8 @@ def eval_cmd(
     allow_partial: Annotated[bool, typer.Option("--allow-partial", help="evaluate adaptors whose training did not finish")] = False,
     force: Force = False,
     raw_units: RawUnits = False,
-    camera: Annotated[list[str], typer.Option("--camera", help="FEATURE=CAMERA: the scene camera rendering a policy's image "
-                                              "feature (repeatable; observation.images.X renders camera X by default)")] = [],  # noqa: B006
+    camera: Cameras = [],  # noqa: B006
+    task_text: TaskText = None,
     latency_profile: Annotated[str, typer.Option("--latency-profile", help="the modeled time's query latency: measured "
                                                  "(this sampler, timed), pi0-desktop, pi0-lerobot-4090, or PREFIX_MS,STEP_MS")] = "measured",
 ) -> None:
@@ -85,7 +87,7 @@ def eval_cmd(
     check_out(out_dir, force, kind="dir")
     spec = EvalSpec(task, str(sampler), [parse_method(m) for m in method] + grid, episode_list(episodes, seed_list), sim=kind,
                     workers=workers, batch_envs=batch_envs, max_steps=max_steps, device=device, log_steps=not no_steps,
-                    allow_partial=allow_partial, raw_units=raw_units, cameras=cameras)
+                    allow_partial=allow_partial, raw_units=raw_units, cameras=cameras, task_text=task_text)
     engines = {Engine.local: evaluate_local, Engine.ray: eval_ray}
     with progress() as bar:
         job = bar.add_task("eval", total=len(spec.episodes) * len(spec.methods), info="")

@@ -61,6 +61,10 @@ Episodes = Annotated[int, typer.Option("--episodes", min=1, help="a count of epi
 Workers = Annotated[int, typer.Option("--workers", min=1, help="parallel worker processes on this machine")]
 RawUnits = Annotated[bool, typer.Option("--raw-units", help="a LeRobot policy folder without pre/post-processors takes and "
                                         "returns dataset units as they are (else it is refused)")]
+Cameras = Annotated[list[str], typer.Option("--camera", help="FEATURE=CAMERA: the scene camera rendering a policy's image "
+                                            "feature (repeatable; observation.images.X renders camera X by default)")]
+TaskText = Annotated[str | None, typer.Option("--task-text", help="the task string a language-conditioned policy reads in "
+                                              "the sim (default: the one eqrl record writes, e.g. 'reach wall')")]
 
 
 def int_set(text: str | None, flag: str, min_value: int | None = None, allow_empty: bool = False) -> list[int]:

@@ -8,7 +8,17 @@ from typing import Annotated
 import typer
 
 from .common import handles_errors, out
-from .options import Episodes, RawUnits, ReportDir, SamplerDir, Workers, existing, file_label, int_tuple
+from .options import (
+    Cameras,
+    Episodes,
+    RawUnits,
+    ReportDir,
+    SamplerDir,
+    Workers,
+    existing,
+    file_label,
+    int_tuple,
+)
 
 
 @handles_errors
@@ -31,6 +41,7 @@ def sensitivity_cmd(
     workers: Workers = 2,
     name: Annotated[str | None, typer.Option("--name", help="report file name (default compute-sensitivity-<task>)")] = None,
     raw_units: RawUnits = False,
+    camera: Cameras = [],  # noqa: B006
 ) -> None:
     """Where extra compute pays, measured in simulation: branch every query of held-out base episodes at
     (K_min, C0), (K0, C0), (K_max, C0), (K0, C_min), (K0, C_max), then the base schedule to the end."""
@@ -38,6 +49,7 @@ def sensitivity_cmd(
     from eqrl_offline.errors import EqrlError
     from eqrl_offline.naming import task_slug
     from eqrl_offline.report.sensitivity_report import write_sensitivity
+    from eqrl_offline.sim.cameras import parse_camera_map
     from eqrl_offline.sim.metaworld_env import parse_sim
 
     kind, task = parse_sim(sim)
@@ -53,7 +65,7 @@ def sensitivity_cmd(
     name = file_label(name, "--name") or f"compute-sensitivity-{task_slug(task)}"
     doc = measure(task, sampler, adaptor, base=k0c0, bounds=bnd,
                   episodes=episodes, eval_seed=eval_seed, rollouts=rollouts, per_episode=per_episode, workers=workers,
-                  raw_units=raw_units, on_stage=lambda msg: out.print(f"[dim]{msg}[/]"))
+                  raw_units=raw_units, cameras=parse_camera_map(camera), on_stage=lambda msg: out.print(f"[dim]{msg}[/]"))
     path = write_sensitivity(report_dir, name, doc)
     o = doc["oracle"]
     sp = ", ".join(f"{k} {v:+.2f}" if v is not None else f"{k} n/a" for k, v in doc.get("spearman", {}).items())

@@ -213,3 +213,50 @@ def test_eval_refuses_a_camera_for_a_state_policy(tmp_path):
     errors = [ln for ln in r.output.splitlines() if ln.startswith("error:")]
     assert r.exit_code == 2 and len(errors) == 1 and "takes no camera frames" in errors[0], r.output
     assert not (tmp_path / "ev").exists()
+
+
+def test_the_observation_split_and_the_frame_locations_are_checked_before_work(stores, tmp_path):
+    import shutil
+
+    from eqrl_offline.data.store import Store, ingest
+
+    env = tmp_path / "env"
+    ingest(Path(__file__).parent / "fixtures" / "lerobot_diffusion_envstate" / "dataset", env)
+    st = Store(env)  # [observation.state (4), observation.environment_state (3)]
+    st.check_inputs(InputSpec(), obs_parts=[["observation.state", 4], ["observation.environment_state", 3]])
+    with pytest.raises(EqrlError, match=r"reads its observation as observation.state \(7\); .* holds observation.state "
+                                        r"\(4\) \+ observation.environment_state \(3\)"):
+        st.check_inputs(InputSpec(), obs_parts=[["observation.state", 7]])
+    v30, _, _ = stores
+    bare = tmp_path / "noimages"
+    shutil.copytree(v30, bare)
+    (bare / "images.parquet").unlink()
+    with pytest.raises(EqrlError, match="images.parquet: missing: this store was ingested without frame locations"):
+        Store(bare).check_inputs(InputSpec({"observation.images.front": (3, 48, 64)}))
+    # one row group per episode: a reader reads one episode's locations alone
+    assert pq.ParquetFile(v30 / "images.parquet").metadata.num_row_groups == 3
+
+
+def test_a_vla_folder_without_its_tokenizer_is_refused_in_one_line(stores, tmp_path):
+    from lerobot.configs.types import FeatureType, PolicyFeature
+    from lerobot.policies.pi0.configuration_pi0 import PI0Config
+
+    v30, _, _ = stores
+    PI0Config(input_features={"observation.state": PolicyFeature(type=FeatureType.STATE, shape=(7,))},
+              output_features={"action": PolicyFeature(type=FeatureType.ACTION, shape=(7,))}, device="cpu"
+              ).save_pretrained(tmp_path / "pi0")
+    r = CliRunner().invoke(app, ["score", str(v30), "--sampler", str(tmp_path / "pi0"), "--raw-units", "--out",
+                                 str(tmp_path / "s.parquet"), "--k", "2", "--c", "2"])
+    assert r.exit_code == 2 and len(r.output.strip().splitlines()) == 1, r.output
+    assert "a pi0 folder needs its policy_preprocessor.json" in r.output
+
+
+def test_empty_cameras_are_left_to_the_policy_and_near_aspects_are_resized():
+    from types import SimpleNamespace
+
+    from eqrl_offline.sampler.lerobot_adapters import LeRobotChunkSampler
+
+    pol = _FakeVLA()
+    pol.config.image_features["observation.images.empty_camera_0"] = SimpleNamespace(shape=(3, 4, 4))
+    assert set(LeRobotChunkSampler(pol).input_spec.images) == {"observation.images.top"}
+    assert fit_frames(np.zeros((1, 3, 480, 640), np.uint8), (3, 224, 298), "k", "w").shape == (1, 3, 224, 298)

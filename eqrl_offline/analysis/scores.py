@@ -26,7 +26,8 @@ def error_by_position(store: Store, sampler, ks: list[int], rows: np.ndarray, se
     std = store.stats("action")["std"].clip(1e-6)
     out = {}
     for k in ks:
-        pred = sampler.sample(store.states()[rows], sampler.gaussian_latent(rng, len(rows)), k)
+        pred = sampler.sample(store.states()[rows], sampler.gaussian_latent(rng, len(rows)), k,
+                              store.inputs(rows, sampler.input_spec))
         e = per_step_error(pred, win.actions, std, np.arange(store.action_dim))
         out[k] = np.nanmean(np.where(win.mask, e, np.nan), axis=0)
     return out

@@ -84,11 +84,12 @@ def check_against(spec: InputSpec, have: Inputs | None, batch: int) -> None:
 
 def fit_frames(frames: np.ndarray, shape: tuple[int, int, int], key: str, where: str) -> np.ndarray:
     """Frames (B, 3, h, w) brought to the policy's (3, H, W): as they are when equal, resized (bilinear, antialiased)
-    when only the scale differs, refused when the aspect ratio or the channel count does not match."""
+    when only the scale differs (aspect ratios within 1/32 of each other), refused when the aspect ratio or the channel
+    count does not match."""
     c, h, w = frames.shape[1:]
     if (c, h, w) == tuple(shape):
         return frames
-    if c != shape[0] or abs(h * shape[2] - w * shape[1]) > max(h, w) // 32:
+    if c != shape[0] or abs((h / w) / (shape[1] / shape[2]) - 1) > 1 / 32:
         raise EqrlError(where, f"{key} frames are {c}x{h}x{w} (CxHxW); the policy needs {shape[0]}x{shape[1]}x{shape[2]}, "
                                "which no resize gives (another aspect ratio or channel count)")
     import torch

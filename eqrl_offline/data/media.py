@@ -92,6 +92,13 @@ def _hwc(spec: dict, key: str, root: Path) -> tuple[int, int, int]:
     return shape[0], shape[1], shape[2]
 
 
+def write_refs(table: pa.Table, path: Path, bounds: np.ndarray) -> None:
+    """``images.parquet`` with one row group per episode, so a reader reads one episode's frames (or bytes) alone."""
+    with pq.ParquetWriter(path, table.schema) as w:
+        for a, b in bounds:
+            w.write_table(table.slice(int(a), int(b - a)), row_group_size=max(int(b - a), 1))
+
+
 class FrameReader:
     """Decoded frames (B, 3, H, W) uint8 of a store's image features for any rows, decoded an episode at a time."""
 
@@ -100,21 +107,40 @@ class FrameReader:
         self.media: dict = manifest.get("media", {})
         self.source = Path(manifest.get("source", ""))
         self.bounds = np.asarray(bounds)  # (E, 2) [from_row, to_row) per episode, in row order
-        self._table: pa.Table | None = None
+        self._file: pq.ParquetFile | None = None
         self._cache: OrderedDict[tuple[str, int], np.ndarray] = OrderedDict()
         self._bytes = 0
         self._checked: set[str] = set()
 
-    def _refs(self) -> pa.Table:
-        if self._table is None:
+    def _refs(self) -> pq.ParquetFile:
+        """The frame locations, opened (footer only), checked against the store: one row per frame, one row group per
+        episode."""
+        if self._file is None:
             f = self.path / IMAGES_FILE
             if not f.is_file():
                 raise EqrlError(f, "missing: this store was ingested without frame locations; re-run 'eqrl ingest'")
             try:
-                self._table = pq.read_table(f)
+                pf = pq.ParquetFile(f)
             except (pa.ArrowInvalid, OSError) as e:
                 raise EqrlError(f, f"corrupt or truncated parquet file ({str(e).splitlines()[0][:100]}); re-run 'eqrl ingest'") from None
-        return self._table
+            frames = int(self.bounds[-1, 1]) if len(self.bounds) else 0
+            if pf.metadata.num_rows != frames or pf.metadata.num_row_groups != len(self.bounds):
+                raise EqrlError(f, f"holds {pf.metadata.num_rows} frames in {pf.metadata.num_row_groups} row groups; the "
+                                   f"store has {frames} in {len(self.bounds)} episodes; re-run 'eqrl ingest'")
+            self._file = pf
+        return self._file
+
+    def check(self, key: str) -> None:
+        """Before any work: the feature's locations are in the store and its source videos are as ingest saw them."""
+        if key not in self.media:
+            raise EqrlError(self.path, f"has no image feature {key!r}; it has {', '.join(self.media) or 'none'}")
+        names = self._refs().schema_arrow.names
+        cols = [f"{key}@bytes"] if self.media[key]["storage"] == "embedded" else [f"{key}@file", f"{key}@ts"]
+        lost = [c for c in cols if c not in names]
+        if lost:
+            raise EqrlError(self.path / IMAGES_FILE, f"column {lost[0]!r} missing; re-run 'eqrl ingest'")
+        if self.media[key]["storage"] == "video":
+            self._check_files(key)
 
     def _check_files(self, key: str) -> None:
         """The source videos are still there, of the size ingest saw (so the timestamps still point at these frames)."""
@@ -146,12 +172,17 @@ class FrameReader:
         if hit is not None:
             self._cache.move_to_end((key, e))
             return hit
-        a, b = (int(v) for v in self.bounds[e])
-        t = self._refs().slice(a, b - a)
-        if self.media[key]["storage"] == "embedded":
-            frames = _decode_images(t.column(f"{key}@bytes").to_pylist(), key, self.path / IMAGES_FILE)
+        self.check(key)
+        embedded = self.media[key]["storage"] == "embedded"
+        cols = [f"{key}@bytes"] if embedded else [f"{key}@file", f"{key}@ts"]
+        try:
+            t = self._refs().read_row_group(e, columns=cols)
+        except (pa.ArrowInvalid, OSError) as err:
+            raise EqrlError(self.path / IMAGES_FILE, f"corrupt ({str(err).splitlines()[0][:100]}); re-run 'eqrl ingest'") from None
+        if embedded:
+            frames = _decode_images(t.column(f"{key}@bytes").to_pylist(), key, self.path / IMAGES_FILE,
+                                    tuple(self.media[key]["shape"]))
         else:
-            self._check_files(key)
             frames = self._decode_video(key, t)
         self._cache[(key, e)] = frames
         self._bytes += frames.nbytes
@@ -180,10 +211,16 @@ class FrameReader:
         return frames
 
 
-def _decode_images(blobs: list[bytes], key: str, where: Path) -> np.ndarray:
+def _decode_images(blobs: list[bytes], key: str, where: Path, shape: tuple[int, int, int]) -> np.ndarray:
     from PIL import Image
 
-    try:
-        return np.stack([np.asarray(Image.open(io.BytesIO(b)).convert("RGB")).transpose(2, 0, 1) for b in blobs])
-    except Exception as e:  # noqa: BLE001 - PIL raises several types for a damaged image
-        raise EqrlError(where, f"an embedded {key!r} image does not decode ({type(e).__name__}: {e})") from None
+    out = np.empty((len(blobs), *shape), np.uint8)
+    for i, b in enumerate(blobs):
+        try:
+            x = np.asarray(Image.open(io.BytesIO(b)).convert("RGB")).transpose(2, 0, 1)
+        except Exception as e:  # noqa: BLE001 - PIL raises several types for a damaged image
+            raise EqrlError(where, f"an embedded {key!r} image does not decode ({type(e).__name__}: {e})") from None
+        if x.shape != shape:
+            raise EqrlError(where, f"an embedded {key!r} image is {x.shape} (CxHxW); info.json says {shape}")
+        out[i] = x
+    return out

@@ -21,7 +21,7 @@ import pyarrow.parquet as pq
 from eqrl_offline import __version__
 from eqrl_offline.data.inputs import Inputs, InputSpec, fit_frames
 from eqrl_offline.data.lerobot_io import LeRobotSource, read_dataset
-from eqrl_offline.data.media import IMAGES_FILE, FrameReader, image_refs
+from eqrl_offline.data.media import IMAGES_FILE, FrameReader, image_refs, write_refs
 from eqrl_offline.errors import EqrlError
 from eqrl_offline.fsutil import atomic_dir, check_out, write_json_atomic
 from eqrl_offline.ranges import parse_int_set
@@ -162,7 +162,8 @@ def ingest(
         pq.write_table(frames, tmp / "frames.parquet", row_group_size=65536, use_dictionary=False)  # 3x faster, smaller
         pq.write_table(ep_table, tmp / "episodes.parquet")
         if refs is not None:
-            pq.write_table(refs, tmp / IMAGES_FILE)
+            write_refs(refs, tmp / IMAGES_FILE, np.stack([ep_table.column("from_row").to_numpy(),
+                                                          ep_table.column("to_row").to_numpy()], 1))
         write_json_atomic(tmp / "manifest.json", manifest)
     return manifest
 
@@ -260,9 +261,14 @@ class Store:
     def media(self) -> dict:
         return self.manifest.get("media", {})
 
-    def check_inputs(self, spec: InputSpec, flag: str = "--sampler") -> None:
-        """Refuse, before any work, a policy that needs an image feature or the task string this store lacks, or
-        frames no resize brings to its size."""
+    def check_inputs(self, spec: InputSpec, flag: str = "--sampler", obs_parts: list | None = None) -> None:
+        """Refuse, before any work, a policy that needs an image feature or the task string this store lacks, frames
+        no resize brings to its size, source videos changed since ingest, or (``obs_parts``: the policy's
+        [[feature, dim], ...] laid side by side in an observation row) another split of the observation row."""
+        mine = [list(p) for p in self.manifest.get("obs_parts", [])]
+        if obs_parts is not None and mine and [list(p) for p in obs_parts] != mine:
+            raise EqrlError(flag, f"the policy reads its observation as {_parts(obs_parts)}; store {self.path} holds "
+                                  f"{_parts(mine)} (the same total size, another split: re-record or re-ingest)")
         for key, shape in spec.images.items():
             if key not in self.media:
                 listed = key in self.manifest.get("images", [])
@@ -272,6 +278,7 @@ class Store:
             probe = np.zeros((1, *self.media[key]["shape"]), np.uint8)
             if spec.resize:
                 fit_frames(probe, shape, key, flag)
+            self._frame_reader().check(key)
         if spec.task:
             tasks = {int(k): v for k, v in self.manifest.get("tasks", {}).items() if isinstance(v, str) and v}
             used = set(self.frames["task_index"].unique().to_list())
@@ -288,10 +295,13 @@ class Store:
 
     def frames_of(self, key: str, rows: np.ndarray) -> np.ndarray:
         """Decoded frames (B, 3, H, W) uint8 of image feature ``key`` for these rows."""
+        return self._frame_reader().read(key, rows)
+
+    def _frame_reader(self) -> FrameReader:
         if self._reader is None:
             ep = self.episodes
             self._reader = FrameReader(self.path, self.manifest, np.stack([ep["from_row"].to_numpy(), ep["to_row"].to_numpy()], 1))
-        return self._reader.read(key, rows)
+        return self._reader
 
     def inputs(self, rows: np.ndarray, spec: InputSpec) -> Inputs | None:
         """The policy's inputs beyond the state for these rows (None when it needs none), decoded in batches; every
@@ -329,6 +339,10 @@ class Store:
         mask = idx < end[:, None]
         idx = np.minimum(idx, end[:, None] - 1)
         return ChunkWindows(actions=self.actions()[idx], mask=mask)
+
+
+def _parts(parts) -> str:
+    return " + ".join(f"{k} ({d})" for k, d in parts)
 
 
 def open_store(path: Path) -> Store:

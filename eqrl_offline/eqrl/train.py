@@ -57,7 +57,7 @@ def new_run(cfg: EQRLConfig, store: Store, sampler) -> Run:
     for what, mine, theirs in (("observation", sampler.obs_dim, store.state_dim), ("action", sampler.action_dim, store.action_dim)):
         if mine != theirs:
             raise EqrlError("--sampler", f"sampler {sampler.sampler_id} has {what} dim {mine}, store {store.path} has {theirs}")
-    store.check_inputs(sampler.input_spec)  # frames or task strings the policy needs and the store lacks
+    store.check_inputs(sampler.input_spec, obs_parts=getattr(sampler, "obs_parts", None))  # frames or task strings the policy needs and the store lacks
     torch.manual_seed(cfg.seed)
     rng = np.random.default_rng(cfg.seed)
     st = store.stats("observation.state")

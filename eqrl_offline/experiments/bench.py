@@ -66,10 +66,11 @@ def bench_ingest(quick: bool, out_dir: Path) -> None:
 def _nfe_rate(sampler, batch: int, k: int, seconds: float) -> float:
     obs = np.zeros((batch, sampler.obs_dim), np.float32)
     w = sampler.zero_latent(batch)
-    sampler.sample(obs, w, k)
+    inputs = sampler.input_spec.dummy(batch)
+    sampler.sample(obs, w, k, inputs)
     n, t0 = 0, time.perf_counter()
     while time.perf_counter() - t0 < seconds:
-        sampler.sample(obs, w, k)
+        sampler.sample(obs, w, k, inputs)
         n += 1
     return n * batch * k / (time.perf_counter() - t0)
 
@@ -112,7 +113,7 @@ def bench_score(quick: bool, out_dir: Path) -> None:
             win = st.chunk_windows(np.array([r]), s.horizon)
             for k in ks:
                 for c in cs:
-                    pred = s.sample(st.states()[[r]], s.gaussian_latent(rng, 1), k)
+                    pred = s.sample(st.states()[[r]], s.gaussian_latent(rng, 1), k, st.inputs(np.array([r]), s.input_spec))
                     per_step_error(pred[:, :c], win.actions[:, :c], std, np.arange(st.action_dim)).mean()
                 n += 1
         naive = n / (time.perf_counter() - t0)  # chunks per (state, K), as counted for the fast path

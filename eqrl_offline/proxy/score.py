@@ -152,7 +152,7 @@ def validate_inputs(store: Store, sampler, cfg: ScoreConfig) -> None:
         raise EqrlError("--sampler", f"sampler {sampler.sampler_id} has action dim {sampler.action_dim}, store {store.path} has {store.action_dim}")
     if sampler.obs_dim != store.state_dim:
         raise EqrlError("--sampler", f"sampler {sampler.sampler_id} has state dim {sampler.obs_dim}, store {store.path} has {store.state_dim}")
-    store.check_inputs(sampler.input_spec)
+    store.check_inputs(sampler.input_spec, obs_parts=getattr(sampler, "obs_parts", None))
     if cfg.seeds < 1 or cfg.stride < 1 or cfg.batch < 1:
         raise EqrlError("--seeds/--stride/--batch", "each must be >= 1")
     if any(d < 0 or d >= store.action_dim for d in cfg.discrete_dims):

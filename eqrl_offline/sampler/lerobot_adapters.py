@@ -72,6 +72,7 @@ class LeRobotChunkSampler(FrozenSampler):
         env = cfg.input_features.get(ENV_KEY)
         self.env_dim = int(env.shape[0]) if env is not None else 0
         self.obs_dim = self.state_dim + self.env_dim  # obs rows are [state, environment_state]
+        self.obs_parts = [[state_key, self.state_dim]] + ([[ENV_KEY, self.env_dim]] if self.env_dim else [])
         if self.kind == "diffusion":
             self.noise_len, self.noise_width = int(cfg.horizon), self.action_dim
             self.horizon = int(cfg.n_action_steps)
@@ -79,7 +80,9 @@ class LeRobotChunkSampler(FrozenSampler):
             self.noise_len, self.noise_width = int(cfg.chunk_size), int(cfg.max_action_dim)
             self.horizon = int(cfg.chunk_size)
         self.latent_shape = (self.noise_width,) if latent == "tiled" else (self.noise_len, self.noise_width)
-        images = {k: tuple(int(v) for v in f.shape) for k, f in (getattr(cfg, "image_features", None) or {}).items()}
+        # π0 / SmolVLA's ``empty_cameras`` are filled by the policy itself: no frames to give for them
+        images = {k: tuple(int(v) for v in f.shape) for k, f in (getattr(cfg, "image_features", None) or {}).items()
+                  if "empty_camera" not in k}
         # what the policy takes beside the state: its cameras, and for a VLA with its pre-processor (whose tokenizer
         # step reads it) the task string; ``extra_inputs`` (a caller that builds them itself) replaces it
         self.input_spec = InputSpec() if extra_inputs is not None else InputSpec(
@@ -158,6 +161,9 @@ def load_lerobot_sampler(path: Path, device: str = "cpu", latent: str | None = N
 
         cfg = PreTrainedConfig.from_pretrained(path, local_files_only=True)
         cfg.device = device
+        if not has_processors and str(cfg.type).lower() in ("pi0", "pi05", "smolvla"):
+            raise EqrlError(path, f"a {cfg.type} folder needs its policy_preprocessor.json: its tokenizer step turns the "
+                                  "task string into the language tokens the model reads (--raw-units cannot stand in)")
         with contextlib.redirect_stdout(io.StringIO()):  # LeRobot prints "Loading weights from local directory"
             policy = get_policy_class(cfg.type).from_pretrained(path, config=cfg, local_files_only=True)
         pre = post = None

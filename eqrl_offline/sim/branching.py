@@ -15,7 +15,7 @@ Every branch of every state runs through the one elastic loop (:func:`sim.elasti
 from __future__ import annotations
 
 import multiprocessing as mp
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 
@@ -58,6 +58,7 @@ class BranchSpec:
     latent_seed: int = 0
     sim: str = "metaworld"
     raw_units: bool = False
+    cameras: dict[str, str] = field(default_factory=dict)  # --camera FEATURE=CAMERA for an image policy
 
 
 class BranchSchedule:
@@ -108,7 +109,7 @@ def base_episodes(spec: BranchSpec, episodes: list[Episode], sampler=None) -> li
     from eqrl_offline.sim.evaluate import sim_profile
 
     sampler = sampler or load_sampler(spec.sampler_dir, raw_units=spec.raw_units)
-    prof = sim_profile(spec.sim, spec.task, sampler.input_spec)  # cameras map by feature name
+    prof = sim_profile(spec.sim, spec.task, sampler.input_spec, spec.cameras)
     sched = FixedSchedule(spec.k0, spec.c0, "gaussian", sampler, name="base")
     return run_episodes(prof.make_env, prof.reset, sampler, sched, [episodes], spec.max_steps,
                         latent_seed=spec.latent_seed, log_steps=True)
@@ -150,7 +151,7 @@ def _work(args) -> list[tuple[int, float]]:
 
     torch.set_num_threads(1)
     sampler = load_sampler(spec.sampler_dir, raw_units=spec.raw_units)
-    prof = sim_profile(spec.sim, spec.task, sampler.input_spec)  # cameras map by feature name
+    prof = sim_profile(spec.sim, spec.task, sampler.input_spec, spec.cameras)
     table = {key: states[key // 1000 // len(BRANCHES)] for wave in waves for _, key in wave}
 
     def make_env():

@@ -45,6 +45,7 @@ class EvalSpec:
     allow_partial: bool = False
     raw_units: bool = False
     cameras: dict[str, str] = field(default_factory=dict)  # --camera FEATURE=CAMERA (the rest map by name)
+    task_text: str | None = None  # --task-text (default: the string eqrl record writes)
 
     @property
     def waves(self) -> list[list[Episode]]:
@@ -75,9 +76,12 @@ class SimProfile:
     cameras: dict[str, str] = field(default_factory=dict)  # the policy's image feature -> the scene camera rendering it
 
 
-def sim_profile(sim: str, task: str, inputs: InputSpec | None = None, cameras: dict[str, str] | None = None) -> SimProfile:
+def sim_profile(sim: str, task: str, inputs: InputSpec | None = None, cameras: dict[str, str] | None = None,
+                text: str | None = None) -> SimProfile:
     """The simulator's profile; for a policy that takes camera frames or the task string (``inputs``) its envs render
-    the cameras (``cameras``: feature -> scene camera, the rest by name) and give the task string ``record`` writes."""
+    the cameras (``cameras``: feature -> scene camera, the rest by name) and give the task string ``text`` (default:
+    the one ``record`` writes). A probe env renders every camera once here, so a renderer that cannot start (no EGL,
+    a size past the off-screen buffer) is refused before any rollout."""
     if sim == "aloha":
         from eqrl_offline.sim.aloha_env import ALOHA_HZ, ALOHA_MAX_STEPS, check_aloha, make_aloha, reset_aloha
 
@@ -89,11 +93,19 @@ def sim_profile(sim: str, task: str, inputs: InputSpec | None = None, cameras: d
     if inputs is None or inputs.empty:
         return SimProfile(lambda: make_metaworld(task), reset_seeded, CONTROL_HZ, action_dim=4, obs_dim=39)
     probe = make_metaworld(task)
+    text = task_text(task) if text is None else text
     try:
         mapping = resolve_cameras(inputs, dict(cameras or {}), scene_cameras(probe), f"metaworld:{task}")
+        cam = CameraEnv(probe, mapping, inputs, text)
+        reset_seeded(cam, EVAL_SEED_BASE)
+        cam.policy_inputs()
+    except EqrlError:
+        raise
+    except Exception as e:  # noqa: BLE001 - MuJoCo / EGL raise several types when rendering cannot start
+        raise EqrlError("--camera", f"rendering {', '.join(sorted(set(mapping.values())))} failed ({type(e).__name__}: "
+                                    f"{str(e).splitlines()[0][:120]}); headless rendering needs MUJOCO_GL=egl") from None
     finally:
         probe.close()
-    text = task_text(task)
     return SimProfile(lambda: CameraEnv(make_metaworld(task), mapping, inputs, text), reset_seeded, CONTROL_HZ,
                       action_dim=4, obs_dim=39, cameras=mapping)
 
@@ -139,7 +151,7 @@ def prepare(spec: EvalSpec) -> tuple[EvalSpec, dict]:
     if not spec.methods:
         raise EqrlError("--method", "no method given; pass --method base (repeatable) or --fixed-grid")
     sampler = load_sampler(spec.sampler_dir, device=spec.device, raw_units=spec.raw_units)
-    profile = sim_profile(spec.sim, spec.task, sampler.input_spec, spec.cameras)
+    profile = sim_profile(spec.sim, spec.task, sampler.input_spec, spec.cameras, spec.task_text)
     if sampler.input_spec.empty and spec.cameras:
         raise EqrlError("--camera", f"sampler {sampler.sampler_id} takes no camera frames")
     spec = replace(spec, max_steps=min(spec.max_steps, profile.max_steps))
@@ -168,7 +180,7 @@ def run_job(job: EvalJob, on_done: OnDone | None = None) -> dict[str, list[Episo
     torch.set_num_threads(job.torch_threads)
     sampler = load_sampler(spec.sampler_dir, device=spec.device, raw_units=spec.raw_units)
     a, b = job.latency
-    profile = sim_profile(spec.sim, spec.task, sampler.input_spec, spec.cameras)
+    profile = sim_profile(spec.sim, spec.task, sampler.input_spec, spec.cameras, spec.task_text)
     out: dict[str, list[EpisodeResult]] = {}
     for m in spec.methods:
         sched = build_scheduler(m, sampler, spec.allow_partial)

@@ -179,7 +179,7 @@ def trace_from_store(store_path: Path, episode: int, adaptor: Path | None, sampl
     from eqrl_offline.sim.elastic_loop import ExpertReplayEnv, run_episodes
 
     sampler = load_sampler(sampler_path, raw_units=raw_units)
-    store.check_inputs(sampler.input_spec)
+    store.check_inputs(sampler.input_spec, obs_parts=getattr(sampler, "obs_parts", None))
     sched = load_adaptor_scheduler(adaptor, sampler, name=Path(adaptor).name)
 
     def inputs(t: int):
