@@ -23,7 +23,7 @@ $(STAMP): pyproject.toml
 setup: $(STAMP)
 
 lint: $(STAMP)
-	$(VENV)/bin/ruff check cli eqrl_offline tests scripts
+	$(VENV)/bin/ruff check eqrl_cli eqrl_offline tests scripts
 
 test: $(STAMP) lint
 	$(VENV)/bin/pytest

@@ -86,13 +86,17 @@ def test_the_query_loop_exists_once():
     assert users == ["sim/branching.py", "sim/elastic_loop.py", "sim/evaluate.py", "viz/trajectory.py"], users
 
 
-def test_every_subpackage_is_listed_for_the_wheel():
+def test_every_subpackage_is_found_for_the_wheel():
     import tomllib
 
-    listed = set(tomllib.loads((ROOT.parent / "pyproject.toml").read_text())["tool"]["setuptools"]["packages"])
-    found = {"eqrl_offline"} | {"eqrl_offline." + p.parent.relative_to(ROOT).as_posix().replace("/", ".")
-                                for p in ROOT.rglob("__init__.py") if p.parent != ROOT}
+    from setuptools import find_packages
+
+    find = tomllib.loads((ROOT.parent / "pyproject.toml").read_text())["tool"]["setuptools"]["packages"]["find"]
+    listed = set(find_packages(str(ROOT.parent), include=find["include"]))
+    found = {"eqrl_offline", "eqrl_cli"} | {"eqrl_offline." + p.parent.relative_to(ROOT).as_posix().replace("/", ".")
+                                            for p in ROOT.rglob("__init__.py") if p.parent != ROOT}
     assert found <= listed, found - listed
+    assert listed <= found, listed - found  # nothing but our packages: not tests/, scripts/ or the data folders
 
 
 @pytest.mark.slow

@@ -9,7 +9,7 @@ One name means one thing across verbs:
 Integer sets (``--k``, ``--c``, ``--grid-k``, ``--grid-c``, ``--seeds``, ``--episode-ids``, ``--discrete``) share
 one inclusive grammar (``eqrl_offline/ranges.py``). Numbers carry their range here (Typer / click check them before the
 command runs); whatever else a verb checks, it checks before any work, and every refusal is one line with exit 2
-(``EqrlError`` and click's usage errors alike, see ``cli/common.py``).
+(``EqrlError`` and click's usage errors alike, see ``eqrl_cli/common.py``).
 """
 
 from __future__ import annotations
