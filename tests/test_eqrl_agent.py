@@ -209,3 +209,13 @@ def test_update_gives_the_reference_losses_gradients_and_parameters(w_dim):
     for m in ("actor", "critic", "critic_targ"):
         for (n, p), (_, r) in zip(getattr(a, m).named_parameters(), getattr(ref, m).named_parameters(), strict=True):
             torch.testing.assert_close(p, r, msg=f"{m}.{n}")
+
+
+def test_the_train_bench_speedup_is_the_median_of_interleaved_round_ratios():
+    from eqrl_offline.experiments.train_bench import fixed_batch, make_agent, rates
+
+    _, agent = make_agent(4)
+    r = rates(agent, fixed_batch(4, n=32), steps=1, rounds=3)
+    assert r["rounds"] == 3 and r["current"] > 0 and r["reference"] > 0
+    lo, hi = r["speedup_range"]
+    assert lo <= r["speedup"] <= hi

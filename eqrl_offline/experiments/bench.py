@@ -170,9 +170,9 @@ def bench_train(quick: bool, out_dir: Path) -> None:
     doc = {"steps_per_s": v, "loop_steps_per_s": lp, "ratio": v / lp, "projected_hours_500k": 500_000 / v / 3600,
            "batch": 256, "num_qs": 10, "threads": torch.get_num_threads(), "w_dim": w_dim,
            **{k: full[k] for k in ("gflop_per_update", "update_gflop_per_s", "bmm_gflop_per_s", "fraction_of_bmm",
-                                   "speedup_vs_reference")}, "latents": lat}
+                                   "speedup_vs_reference", "speedup_range")}, "latents": lat}
     rows = [f"| {name} ({m['w_dim']}) | {m['updates_per_s']:.1f} | {m['reference_updates_per_s']:.1f} | "
-            f"**{m['speedup_vs_reference']:.2f}x** | {m['gflop_per_update']:.2f} ({m['reference_gflop_per_update']:.2f}) | "
+            f"**{m['speedup_vs_reference']:.2f}x** [{m['speedup_range'][0]:.2f}, {m['speedup_range'][1]:.2f}] | {m['gflop_per_update']:.2f} ({m['reference_gflop_per_update']:.2f}) | "
             f"{m['update_gflop_per_s']:.0f} | {m['bmm_gflop_per_s']:.0f} | {m['fraction_of_bmm']:.2f} |" for name, m in lat.items()]
     parts = ", ".join(f"{k} {100 * f:.0f} %" for k, f in sorted(full["breakdown"].items(), key=lambda kv: -kv[1]))
     _write(out_dir, "train-bench", doc, ["# Train-offline update throughput", "",
@@ -194,6 +194,8 @@ def bench_train(quick: bool, out_dir: Path) -> None:
                                 "updates the targets in two multi-tensor ops. The same losses, gradients and parameters "
                                 "to float tolerance (tests/test_eqrl_agent.py); timed "
                                 "interleaved in one run, each on its own copy of one agent.", "",
+                                f"The speed-up is the median of {full['rounds']} interleaved rounds' ratios (the order "
+                                "alternates), with their range in brackets.", "",
                                 "| latent (w dim) | updates/s | reference updates/s | speed-up | GFLOP/update (reference) | "
                                 "update GFLOP/s | bmm GFLOP/s (critic shapes) | fraction of bmm |", "|---|---|---|---|---|---|---|---|",
                                 *rows, "", f"Where the full-latent update's time goes (torch.profiler, self CPU time): {parts}."])

@@ -68,7 +68,8 @@ def bmm_gflop_per_s(members: int, n: int, d_in: int, hidden: int, seconds: float
 
 def rates(agent, b, steps: int, rounds: int) -> dict[str, float]:
     """Updates/s of the current and the reference update, each on its own copy of ``agent``, interleaved over
-    ``rounds``; medians."""
+    ``rounds`` (the order alternates from round to round, so a drift of the machine's speed hits both alike); medians,
+    and the speed-up as the median of the per-round ratios with their range."""
     from eqrl_offline.experiments.reference_update import reference_agent
 
     fns = updates()
@@ -76,13 +77,15 @@ def rates(agent, b, steps: int, rounds: int) -> dict[str, float]:
     out: dict[str, list[float]] = {k: [] for k in fns}
     for k, f in fns.items():
         f(agents[k], b)
-    for _ in range(rounds):
-        for k, f in fns.items():
+    for r in range(rounds):
+        for k in (list(fns) if r % 2 == 0 else list(fns)[::-1]):
             t0 = time.perf_counter()
             for _ in range(steps):
-                f(agents[k], b)
+                fns[k](agents[k], b)
             out[k].append(steps / (time.perf_counter() - t0))
-    return {k: statistics.median(v) for k, v in out.items()}
+    ratios = [c / r for c, r in zip(out["current"], out["reference"], strict=True)]
+    return {**{k: statistics.median(v) for k, v in out.items()}, "speedup": statistics.median(ratios),
+            "speedup_range": [min(ratios), max(ratios)], "rounds": rounds}
 
 
 def breakdown(agent, b, steps: int) -> dict[str, float]:
@@ -115,10 +118,11 @@ def measure(latent: str, quick: bool) -> dict:
     w_dim = {"full": 200, "tiled": 4}[latent]
     cfg, agent = make_agent(w_dim)
     b = fixed_batch(w_dim)
-    r = rates(agent, b, steps=5 if quick else 15, rounds=2 if quick else 6)
+    r = rates(agent, b, steps=5 if quick else 15, rounds=2 if quick else 24)
     flop, flop_ref = update_gflop(agent, b, "current"), update_gflop(agent, b, "reference")
     bmm = bmm_gflop_per_s(cfg.num_qs, cfg.batch, OBS_DIM + w_dim + 2, cfg.hidden, 0.5 if quick else 2.0)
     return {"w_dim": w_dim, "updates_per_s": r["current"], "reference_updates_per_s": r["reference"],
-            "speedup_vs_reference": r["current"] / r["reference"], "gflop_per_update": flop, "reference_gflop_per_update": flop_ref,
+            "speedup_vs_reference": r["speedup"], "speedup_range": r["speedup_range"], "rounds": r["rounds"],
+            "gflop_per_update": flop, "reference_gflop_per_update": flop_ref,
             "update_gflop_per_s": flop * r["current"], "bmm_gflop_per_s": bmm, "fraction_of_bmm": flop * r["current"] / bmm,
             "breakdown": breakdown(agent, b, 3 if quick else 8)}
