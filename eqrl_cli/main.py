@@ -14,6 +14,7 @@ from .score import score_cmd
 from .sensitivity import sensitivity_cmd
 from .train_base import train_base_cmd
 from .train_offline import train_offline_cmd
+from .train_online import train_online_cmd
 from .viz import viz_app
 
 app = typer.Typer(cls=OneLineErrors, add_completion=False, no_args_is_help=True, pretty_exceptions_enable=False,
@@ -24,6 +25,7 @@ app.command("train-base")(train_base_cmd)
 app.command("eval")(eval_cmd)
 app.command("score")(score_cmd)
 app.command("train-offline")(train_offline_cmd)
+app.command("train-online")(train_online_cmd)
 app.command("recommend")(recommend_cmd)
 app.command("sensitivity")(sensitivity_cmd)
 app.add_typer(viz_app, name="viz")

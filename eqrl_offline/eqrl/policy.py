@@ -28,6 +28,7 @@ class QueryDecision:
     C: np.ndarray
     s: np.ndarray
     q_std: np.ndarray
+    u: np.ndarray | None = None  # the critic input ũ = [w/m, K̄, C̄] per query, kept for a replay (online training)
 
 
 class Scheduler(Protocol):

@@ -181,6 +181,7 @@ def _query(asking: list[_EnvSlot], sampler: FrozenSampler, scheduler: Scheduler,
                 "s": float(d.s[i]), "q_std": float(d.q_std[i]),
                 "latency_s": float(latency_model(k)) if latency_model else wall / len(idx),
                 "batch_wall_s": wall, "batch": len(idx), "plan": chunks[i].astype(np.float32), "nfe": k,
+                **({"u": d.u[i]} if getattr(d, "u", None) is not None else {}),
             })
 
 
