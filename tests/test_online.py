@@ -51,7 +51,7 @@ def test_batches_mix_offline_and_online_transitions_at_the_ratio():
     from eqrl_offline.sim.online import mixed_batch
 
     on, off = Replay(100, 3, 2), Replay(100, 3, 2)
-    for i in range(50):
+    for _ in range(50):
         on.add(np.zeros(3), np.zeros(2), 1.0, np.zeros(3), 1, 0.0)
         off.add(np.zeros(3), np.zeros(2), -1.0, np.zeros(3), 1, 0.0)
     rng = np.random.default_rng(0)
