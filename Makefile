@@ -7,7 +7,7 @@ export HF_HUB_OFFLINE := 1
 export MUJOCO_GL ?= egl
 export PYTHONUNBUFFERED := 1
 
-.PHONY: setup test test-fast lint demo bench bench-quick testbed lerobot-pipeline lerobot-images clean
+.PHONY: setup test test-fast lint demo bench bench-quick testbed lerobot-pipeline lerobot-images online clean
 
 $(STAMP): pyproject.toml
 	@set -e; \
@@ -48,6 +48,9 @@ lerobot-pipeline: $(STAMP)
 
 lerobot-images: $(STAMP)
 	bash scripts/lerobot_images.sh
+
+online: $(STAMP)
+	bash scripts/online.sh
 
 clean:
 	rm -rf demo-out .pytest_cache .ruff_cache

@@ -1,0 +1,186 @@
+"""Offline → online on the testbed (``reports/online-<task>.md/.json/.png``): EQRL and DSRL trained in the closed loop
+from scratch and from their offline adaptors, against the offline adaptors alone.
+
+    python -m eqrl_offline.experiments.online_table --task reach-wall-strict-v3 --store runs/store-reach \\
+        --sampler models/reach-wall-strict-v3-full --out runs/online/reach [--seeds 0,1,2] [--env-steps 8000]
+
+Every run is one CLI command (``eqrl train-offline`` for a missing offline adaptor, ``eqrl train-online``), dispatched
+two at a time (``experiments/runner.py``; ``--engine ray`` for a cluster); a finished run (its folder exists) is skipped
+on a re-run. Starts:
+- ``scratch``: ``train-online`` from a fresh agent (WSRL-style warm-up, no offline data);
+- ``offline``: the offline adaptor alone, not trained online (its deterministic eval, the same at every env step);
+- ``offline-online``: ``train-online --init`` the offline adaptor, with RLPD mixing from the store.
+
+The two questions, with the paper table's tests (Fisher exact on final successes pooled over seeds, a seed-bootstrap
+CI of the difference, "within noise" unless p < 0.05): does offline pretraining reach a success in fewer env steps
+(offline-online against scratch: final success and AUC), and does EQRL online beat DSRL online at lower NFE.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from pathlib import Path
+
+import numpy as np
+
+METHODS = {"eqrl": "metaworld", "dsrl": "dsrl"}
+STARTS = ("scratch", "offline", "offline-online")
+
+
+def _eqrl() -> list[str]:
+    return [str(Path(sys.executable).with_name("eqrl"))]
+
+
+def plan(task: str, store: str, sampler: str, out: Path, seeds: list[int], env_steps: int, eval_every: int,
+         offline_steps: int) -> tuple[list[list[str]], list[list[str]]]:
+    """(offline trainings, online runs) still to do, as commands."""
+    offline, online = [], []
+    common = ["--sim", f"metaworld:{task}", "--sampler", sampler, "--env-steps", str(env_steps), "--envs", "8",
+              "--eval-every", str(eval_every), "--eval-episodes", "20"]
+    for method, preset in METHODS.items():
+        for seed in seeds:
+            ad = out / f"offline-{method}-s{seed}"
+            if not (ad / "config.json").is_file():
+                offline.append([*_eqrl(), "train-offline", store, "--sampler", sampler, "--preset", preset, "--steps",
+                                str(offline_steps), "--seed", str(seed), "--out", str(ad), "--force"])
+            for start in ("scratch", "offline-online"):
+                run = out / f"{method}-{start}-s{seed}"
+                if (run / "curve.json").is_file():
+                    continue
+                extra = ["--init", str(ad), "--offline-store", store] if start == "offline-online" else []
+                online.append([*_eqrl(), "train-online", *common, "--preset", preset, "--seed", str(seed), *extra,
+                               "--out", str(run), "--force"])
+    return offline, online
+
+
+def _curve_mean(curves: list[list[dict]]) -> list[dict]:
+    """Point-by-point mean over seeds (the checkpoints of every seed fall at about the same env steps)."""
+    n = min(len(c) for c in curves)
+    return [{"env_steps": int(np.mean([c[i]["env_steps"] for c in curves])),
+             "success": float(np.mean([c[i]["success"] for c in curves])),
+             "rel_nfe": float(np.mean([c[i]["rel_nfe"] for c in curves]))} for i in range(n)]
+
+
+def collect(task: str, out: Path, seeds: list[int], env_steps: int) -> dict:
+    from eqrl_offline.sim.online import auc
+
+    runs: dict = {}
+    for method in METHODS:
+        runs[method] = {}
+        docs = {start: [json.loads((out / f"{method}-{start}-s{s}" / "curve.json").read_text()) for s in seeds]
+                for start in ("scratch", "offline-online")}
+        # the offline adaptor alone: the offline-online run's eval at env step 0, flat (it is not trained)
+        docs["offline"] = [{"curve": [{**d["curve"][0], "env_steps": p["env_steps"]} for p in d["curve"]]}
+                           for d in docs["offline-online"]]
+        for start in STARTS:
+            curves = [d["curve"] for d in docs[start]]
+            finals = [c[-1] for c in curves]
+            runs[method][start] = {
+                "seeds": seeds, "curve": _curve_mean(curves), "per_seed_curves": curves,
+                "final_success": float(np.mean([f["success"] for f in finals])),
+                "final_rel_nfe": float(np.mean([f["rel_nfe"] for f in finals])),
+                "final_successes": [[round(f["success"] * f["episodes"]), f["episodes"]] for f in finals],
+                "auc": float(np.mean([auc(c) for c in curves])), "auc_per_seed": [auc(c) for c in curves]}
+    return {"task": task, "env_steps": env_steps, "eval_episodes": 20, "runs": runs, "questions": questions(runs)}
+
+
+def _compare(a: dict, b: dict) -> dict:
+    from eqrl_offline.stats import fisher_p, seed_bootstrap_diff_ci, verdict
+
+    sa, na = (sum(x[i] for x in a["final_successes"]) for i in (0, 1))
+    sb, nb = (sum(x[i] for x in b["final_successes"]) for i in (0, 1))
+    p = fisher_p(sa, na, sb, nb)
+    diff = sa / na - sb / nb
+    lo, hi = seed_bootstrap_diff_ci([tuple(x) for x in a["final_successes"]], [tuple(x) for x in b["final_successes"]])
+    return {"success": [sa / na, sb / nb], "diff": diff, "fisher_p": p, "bootstrap_ci": [lo, hi],
+            "verdict": verdict(p, diff), "auc": [a["auc"], b["auc"]], "rel_nfe": [a["final_rel_nfe"], b["final_rel_nfe"]]}
+
+
+def questions(runs: dict) -> dict:
+    return {"offline_pretraining": {m: _compare(runs[m]["offline-online"], runs[m]["scratch"]) for m in METHODS},
+            "online_training": {m: _compare(runs[m]["offline-online"], runs[m]["offline"]) for m in METHODS},
+            "eqrl_vs_dsrl": {s: _compare(runs["eqrl"][s], runs["dsrl"][s]) for s in STARTS}}
+
+
+def write(doc: dict, report_dir: Path, name: str) -> Path:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    from eqrl_offline.fsutil import write_json_atomic
+
+    report_dir.mkdir(parents=True, exist_ok=True)
+    write_json_atomic(report_dir / f"{name}.json", doc)
+    fig, ax = plt.subplots(1, 2, figsize=(9, 3.2))
+    for method, style in (("eqrl", "-"), ("dsrl", "--")):
+        for start, colour in zip(STARTS, ("tab:blue", "tab:grey", "tab:orange"), strict=True):
+            c = doc["runs"][method][start]["curve"]
+            x = [p["env_steps"] for p in c]
+            ax[0].plot(x, [p["success"] for p in c], style, color=colour, label=f"{method} {start}")
+            ax[1].plot(x, [p["rel_nfe"] for p in c], style, color=colour)
+    ax[0].set(xlabel="env steps", ylabel="success (20 held-out episodes, mean over seeds)")
+    ax[1].set(xlabel="env steps", ylabel="Rel. NFE")
+    ax[0].legend(fontsize=6)
+    fig.tight_layout()
+    fig.savefig(report_dir / f"{name}.png", dpi=120)
+    plt.close(fig)
+    q = doc["questions"]
+    lines = [f"# Offline → online: {doc['task']}", "",
+             f"{doc['env_steps']} env steps per online run, seeds {doc['runs']['eqrl']['scratch']['seeds']}, a deterministic "
+             "eval (the mode of every head) on 20 held-out episodes at every checkpoint; `offline` is the offline "
+             "adaptor alone (flat). Figures are means over seeds; tests pool the final successes over seeds.", "",
+             f"![curves]({name}.png)", "",
+             "| method | start | final success | final Rel. NFE | success AUC |", "|---|---|---|---|---|"]
+    for m in METHODS:
+        for s in STARTS:
+            r = doc["runs"][m][s]
+            lines.append(f"| {m} | {s} | {r['final_success']:.2f} | {r['final_rel_nfe']:.3f} | {r['auc']:.3f} |")
+    lines += ["", "| question | comparison | success | Fisher p | seed-bootstrap CI | verdict | Rel. NFE |",
+              "|---|---|---|---|---|---|---|"]
+    for qname, label in (("offline_pretraining", "offline-online vs scratch"), ("online_training", "offline-online vs offline")):
+        for m, c in q[qname].items():
+            lines.append(f"| {qname} | {m}: {label} | {c['success'][0]:.2f} vs {c['success'][1]:.2f} | {c['fisher_p']:.3f} | "
+                         f"[{c['bootstrap_ci'][0]:+.2f}, {c['bootstrap_ci'][1]:+.2f}] | {c['verdict']} | "
+                         f"{c['rel_nfe'][0]:.3f} vs {c['rel_nfe'][1]:.3f} |")
+    for s, c in q["eqrl_vs_dsrl"].items():
+        lines.append(f"| eqrl_vs_dsrl | {s}: eqrl vs dsrl | {c['success'][0]:.2f} vs {c['success'][1]:.2f} | "
+                     f"{c['fisher_p']:.3f} | [{c['bootstrap_ci'][0]:+.2f}, {c['bootstrap_ci'][1]:+.2f}] | {c['verdict']} | "
+                     f"{c['rel_nfe'][0]:.3f} vs {c['rel_nfe'][1]:.3f} |")
+    (report_dir / f"{name}.md").write_text("\n".join(lines) + "\n")
+    return report_dir / f"{name}.md"
+
+
+def main() -> None:
+    from eqrl_offline.experiments.runner import Dispatcher
+    from eqrl_offline.naming import task_slug
+    from eqrl_offline.ranges import parse_int_set
+
+    ap = argparse.ArgumentParser()
+    ap.add_argument("--task", required=True)
+    ap.add_argument("--store", required=True)
+    ap.add_argument("--sampler", required=True)
+    ap.add_argument("--out", required=True)
+    ap.add_argument("--seeds", default="0,1,2")
+    ap.add_argument("--env-steps", type=int, default=8000)
+    ap.add_argument("--eval-every", type=int, default=2000)
+    ap.add_argument("--offline-steps", type=int, default=3000)
+    ap.add_argument("--report-dir", default="reports")
+    ap.add_argument("--engine", default="local", choices=["local", "ray"])
+    ap.add_argument("--address", default=None)
+    a = ap.parse_args()
+    seeds = parse_int_set(a.seeds, "--seeds", min_value=0)
+    out = Path(a.out)
+    run = Dispatcher(a.engine, a.address)
+    offline, online = plan(a.task, a.store, a.sampler, out, seeds, a.env_steps, a.eval_every, a.offline_steps)
+    run(offline)
+    run(online)
+    doc = collect(a.task, out, seeds, a.env_steps)
+    doc["runs_per_h"] = run.runs_per_h()
+    print(write(doc, Path(a.report_dir), f"online-{task_slug(a.task)}"))
+
+
+if __name__ == "__main__":
+    main()

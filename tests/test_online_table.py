@@ -1,0 +1,58 @@
+"""The offline → online driver: which runs it still plans, and the report it derives from the runs' curves (the
+schema of reports/online-<task>.json, the flat offline start, the significance of each question)."""
+
+from __future__ import annotations
+
+import json
+
+import pytest
+
+
+def _curve(successes, nfe):
+    return [{"env_steps": 1000 * i, "success": s, "rel_nfe": nfe, "episodes": 20} for i, s in enumerate(successes)]
+
+
+def _fake_runs(out):
+    rising, flat = [0.5, 0.6, 0.8, 0.9, 0.95], [0.5, 0.5, 0.55, 0.5, 0.5]
+    for method, nfe in (("eqrl", 0.2), ("dsrl", 0.5)):
+        for seed in (0, 1):
+            for start, s in (("scratch", flat), ("offline-online", [0.9, 0.95, 1.0, 1.0, 1.0] if method == "eqrl" else rising)):
+                d = out / f"{method}-{start}-s{seed}"
+                d.mkdir(parents=True)
+                (d / "curve.json").write_text(json.dumps({"curve": _curve(s, nfe)}))
+
+
+def test_the_report_has_every_method_and_start_and_tests_each_question(tmp_path):
+    from eqrl_offline.experiments.online_table import collect, write
+
+    _fake_runs(tmp_path / "runs")
+    doc = collect("reach-wall-strict-v3", tmp_path / "runs", [0, 1], 4000)
+    assert set(doc["runs"]) == {"eqrl", "dsrl"} and all(set(v) == {"scratch", "offline", "offline-online"} for v in doc["runs"].values())
+    e = doc["runs"]["eqrl"]
+    assert e["scratch"]["seeds"] == [0, 1] and len(e["scratch"]["curve"]) == 5
+    assert [p["success"] for p in e["offline"]["curve"]] == [0.9] * 5  # the offline adaptor alone: its eval, flat
+    assert e["offline-online"]["final_success"] == 1.0 and e["offline-online"]["final_successes"] == [[20, 20], [20, 20]]
+    assert e["scratch"]["auc"] == pytest.approx((0.5 + 0.525 + 0.525 + 0.5) / 4)  # trapezoids over 4 intervals
+    q = doc["questions"]
+    assert q["offline_pretraining"]["eqrl"]["verdict"] == "better"  # 40/40 against 20/40
+    assert q["online_training"]["eqrl"]["verdict"] == "within noise"  # 40/40 against 36/40
+    assert q["eqrl_vs_dsrl"]["offline-online"]["rel_nfe"] == [0.2, 0.5]
+    md = write(doc, tmp_path / "reports", "online-reach-wall-strict")
+    assert md.is_file() and (tmp_path / "reports" / "online-reach-wall-strict.png").is_file()
+    assert json.loads((tmp_path / "reports" / "online-reach-wall-strict.json").read_text())["task"] == "reach-wall-strict-v3"
+
+
+def test_finished_runs_and_existing_offline_adaptors_are_not_planned_again(tmp_path):
+    from eqrl_offline.experiments.online_table import plan
+
+    out = tmp_path / "runs"
+    (out / "offline-eqrl-s0").mkdir(parents=True)
+    (out / "offline-eqrl-s0" / "config.json").write_text("{}")
+    (out / "eqrl-scratch-s0").mkdir()
+    (out / "eqrl-scratch-s0" / "curve.json").write_text("{}")
+    offline, online = plan("reach-wall-strict-v3", "STORE", "SAMPLER", out, [0], 800, 200, 30)
+    assert [c[c.index("--out") + 1] for c in offline] == [str(out / "offline-dsrl-s0")]
+    outs = [c[c.index("--out") + 1] for c in online]
+    assert outs == [str(out / n) for n in ("eqrl-offline-online-s0", "dsrl-scratch-s0", "dsrl-offline-online-s0")]
+    init = next(c for c in online if c[c.index("--out") + 1].endswith("eqrl-offline-online-s0"))
+    assert init[init.index("--init") + 1] == str(out / "offline-eqrl-s0") and "--offline-store" in init
