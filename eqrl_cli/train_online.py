@@ -32,6 +32,7 @@ def train_online_cmd(
     eval_episodes: Annotated[int, typer.Option("--eval-episodes", help="held-out episodes per checkpoint eval")] = 20,
     max_steps: Annotated[int, typer.Option("--max-steps", help="env steps per episode at most")] = 500,
     seed: Annotated[int | None, typer.Option("--seed", min=0)] = None,
+    resume: Annotated[bool, typer.Option("--resume", help="continue an interrupted run in --out exactly")] = False,
     force: Force = False,
     raw_units: RawUnits = False,
     camera: Cameras = [],  # noqa: B006
@@ -44,7 +45,8 @@ def train_online_cmd(
     from eqrl_offline.errors import EqrlError
     from eqrl_offline.sim.cameras import parse_camera_map
     from eqrl_offline.sim.metaworld_env import parse_sim
-    from eqrl_offline.sim.online import OnlineSpec, run_to_folder
+    from eqrl_offline.sim.online import OnlineSpec
+    from eqrl_offline.sim.online_io import run_to_folder
 
     kind, task = parse_sim(sim)
     if kind != "metaworld":
@@ -68,6 +70,6 @@ def train_online_cmd(
         out.print(f"env steps {p['env_steps']:>7}  grad steps {p['grad_steps']:>6}  success {p['success']:.2f}  "
                   f"rel NFE {p['rel_nfe']:.3f}  K {p['mean_K']:.1f}  C {p['mean_C']:.1f}")
 
-    doc = run_to_folder(spec, out_dir, force=force, on_point=on_point, method=preset)
+    doc = run_to_folder(spec, out_dir, force=force, on_point=on_point, method=preset, resume=resume)
     out.print(f"final success {doc['final_success']:.2f}, success AUC {doc['auc']:.3f} over {doc['env_steps']} env steps "
               f"-> {out_dir}")

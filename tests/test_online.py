@@ -125,3 +125,36 @@ def test_train_online_refuses_bad_input_in_one_line(tmp_path):
         assert r.exit_code == 2 and len(errors) == 1 and want in errors[0], (extra, r.output)
     r = CliRunner().invoke(app, ["train-online", "--sim", "aloha:insertion", "--sampler", str(SAMPLER), "--out", str(tmp_path / "o")])
     assert r.exit_code == 2 and "online training runs on Meta-World" in r.output
+
+
+@pytest.mark.slow
+def test_an_interrupted_run_keeps_its_last_checkpoint_and_resumes_exactly(tmp_path):
+    from eqrl_offline.eqrl.config import build_config
+    from eqrl_offline.sim.online import OnlineSpec
+    from eqrl_offline.sim.online_io import run_to_folder
+
+    def spec():
+        cfg = build_config("metaworld", overrides=["warmup_queries=8", "batch=16"])
+        return OnlineSpec("reach-wall-strict-v3", str(SAMPLER), cfg, env_steps=900, envs=2, eval_every=300,
+                          eval_episodes=2, max_steps=120)
+
+    whole = run_to_folder(spec(), tmp_path / "whole")
+    seen = []
+
+    def stop_after_two(p):
+        seen.append(p)
+        if len(seen) == 2:
+            raise KeyboardInterrupt
+
+    with pytest.raises(KeyboardInterrupt):
+        run_to_folder(spec(), tmp_path / "cut", on_point=stop_after_two)
+    cut = json.loads((tmp_path / "cut" / "config.json").read_text())
+    assert cut["final"] is False and cut["env_steps"] == seen[1]["env_steps"] and not (tmp_path / "cut" / "curve.json").exists()
+    r = CliRunner().invoke(app, ["eval", "--sim", "metaworld:reach-wall-strict", "--sampler", str(SAMPLER), "--method",
+                                 f"x={tmp_path / 'cut'}", "--episodes", "1", "--out", str(tmp_path / "ev")])
+    assert r.exit_code == 2 and "unfinished" in r.output  # eval takes it only with --allow-partial
+    resumed = run_to_folder(spec(), tmp_path / "cut", resume=True)
+    assert resumed["curve"] == whole["curve"] and resumed["grad_steps"] == whole["grad_steps"]
+    assert (tmp_path / "cut" / "adaptor.safetensors").read_bytes() == (tmp_path / "whole" / "adaptor.safetensors").read_bytes()
+    with pytest.raises(Exception, match="nothing to --resume"):
+        run_to_folder(spec(), tmp_path / "cut", resume=True)

@@ -137,14 +137,19 @@ def auc(curve: list[dict]) -> float:
 
 @dataclass
 class OnlineRun:
-    """What a run produced: the curve (one point per checkpoint), counters, and the final agent."""
+    """Everything a run is: the agent, its replays and RNG, the counters and the curve (one point per checkpoint).
+    ``sim/online_io.py`` saves and restores all of it, so ``--resume`` continues exactly."""
 
     agent: EQRLAgent
-    curve: list[dict]
-    env_steps: int
-    grad_steps: int
-    episodes: int
+    replay: Replay
+    offline: Replay | None
+    rng: np.random.Generator
     meta: dict
+    curve: list[dict] = field(default_factory=list)
+    env_steps: int = 0
+    grad_steps: int = 0
+    episodes: int = 0
+    next_eval: int = 0
 
 
 def _start_agent(spec: OnlineSpec, sampler, obs_dim: int) -> tuple[EQRLAgent, str]:
@@ -207,9 +212,10 @@ def evaluate_point(agent: EQRLAgent, sampler, make_env: Callable, reset: Callabl
 
 
 def train_online(spec: OnlineSpec, on_point: Callable[[dict], None] | None = None,
-                 on_checkpoint: Callable[[int, EQRLAgent, dict], None] | None = None) -> OnlineRun:
-    """Train the adaptor in the closed loop until ``env_steps``; a curve point (and ``on_checkpoint``) at env step 0
-    and every ``eval_every`` env steps after."""
+                 on_checkpoint: Callable[[OnlineRun], None] | None = None,
+                 restore: Callable[[OnlineRun], None] | None = None) -> OnlineRun:
+    """Train the adaptor in the closed loop until ``env_steps``; a curve point (then ``on_checkpoint``) at env step 0
+    and every ``eval_every`` env steps after. ``restore`` puts a saved run's state back before the first wave (resume)."""
     from eqrl_offline.sampler import load_sampler
     from eqrl_offline.sim.evaluate import eval_seeds, sim_profile
 
@@ -226,87 +232,59 @@ def train_online(spec: OnlineSpec, on_point: Callable[[dict], None] | None = Non
     torch.manual_seed(cfg.seed)
     rng = np.random.default_rng(cfg.seed)
     agent, start = _start_agent(spec, sampler, sampler.obs_dim)
-    offline = _offline_replay(spec, sampler, agent, rng) if spec.offline_store is not None else None
-    replay = Replay(cfg.replay_size, sampler.obs_dim, agent.u_dim)
+    offline = _offline_replay(spec, sampler, agent, rng) if spec.offline_store is not None and restore is None else None
+    if spec.offline_store is not None and restore is not None:
+        offline = Replay(spec.offline_transitions, sampler.obs_dim, agent.u_dim)  # filled by restore
+    run = OnlineRun(agent, Replay(cfg.replay_size, sampler.obs_dim, agent.u_dim), offline, rng,
+                    {"start": start, "sampler_id": sampler.sampler_id, "latent_shape": list(sampler.latent_shape),
+                     "obs_dim": sampler.obs_dim, "action_dim": sampler.action_dim, "horizon": sampler.horizon})
+    if restore is not None:
+        restore(run)
     pool = [profile.make_env() for _ in range(spec.envs)]
     handed = iter(range(10**12))
     make = lambda: _Kept(pool[next(handed) % spec.envs])  # noqa: E731 - one of the pool's envs per slot
     held_out = eval_seeds(spec.eval_episodes, 0)
-    run = OnlineRun(agent, [], 0, 0, 0, {"start": start, "sampler_id": sampler.sampler_id,
-                                         "latent_shape": list(sampler.latent_shape), "obs_dim": sampler.obs_dim,
-                                         "action_dim": sampler.action_dim, "horizon": sampler.horizon})
     sched = CollectSchedule(agent, sampler.latent_shape)
     # updates start once the online replay holds warmup_queries transitions (WSRL's warm-up); with offline data
     # beside it (RLPD) as soon as it holds its share of one batch
-    warmup = (max(1, int(round((1 - spec.offline_ratio) * cfg.batch))) if offline is not None
+    warmup = (max(1, int(round((1 - spec.offline_ratio) * cfg.batch))) if run.offline is not None
               else min(cfg.warmup_queries, cfg.replay_size))
 
     def point() -> None:
         p = {"env_steps": run.env_steps, "grad_steps": run.grad_steps, "episodes": run.episodes,
              **evaluate_point(agent, sampler, make, profile.reset, held_out, spec.envs, spec.max_steps, profile.control_hz)}
         run.curve.append(p)
-        if on_checkpoint is not None:
-            on_checkpoint(run.env_steps, agent, run.meta)
+        if on_checkpoint is not None:  # published before it is shown: an interrupt from here on keeps this point
+            on_checkpoint(run)
         if on_point is not None:
             on_point(p)
 
     try:
-        point()
-        next_eval = spec.eval_every
+        if not run.curve:
+            run.next_eval = spec.eval_every  # set before the point: its checkpoint saves the run as it goes on
+            point()
         while run.env_steps < spec.env_steps:
             wave = [(run.episodes + i, TRAIN_SEED_BASE + 10_000 * cfg.seed + run.episodes + i) for i in range(spec.envs)]
             results = run_episodes(make, profile.reset, sampler, sched, [wave], spec.max_steps,
                                    latent_seed=cfg.seed, log_steps=True)
-            progress = run.env_steps / spec.env_steps
-            trs = [t for r in results for t in macro_transitions(r, cfg, progress)]
+            trs = [t for r in results for t in macro_transitions(r, cfg, run.env_steps / spec.env_steps)]
             if start == "warmup" and run.episodes == 0 and trs:  # WSRL: normalization from the first wave, before updates
                 states = np.stack([s["obs"] for r in results for s in r.steps])
                 agent.obs_mean = torch.as_tensor(states.mean(0), dtype=torch.float32)
                 agent.obs_std = torch.as_tensor(states.std(0), dtype=torch.float32).clamp_min(1e-2)
             for t in trs:
-                replay.add(**t)
+                run.replay.add(**t)
             run.episodes += len(results)
             run.env_steps += sum(r.length for r in results)
-            if replay.size >= warmup:
+            if run.replay.size >= warmup:
                 for _ in range(int(round(spec.utd * len(trs)))):
-                    sac_update(agent, mixed_batch(replay, offline, spec.offline_ratio, cfg.batch, rng))
+                    sac_update(agent, mixed_batch(run.replay, run.offline, spec.offline_ratio, cfg.batch, rng))
                     run.grad_steps += 1
-            while run.env_steps >= next_eval:
+            if run.env_steps >= run.next_eval or run.env_steps >= spec.env_steps:
+                while run.next_eval <= run.env_steps:
+                    run.next_eval += spec.eval_every
                 point()
-                next_eval += spec.eval_every
-        if run.curve[-1]["env_steps"] != run.env_steps:
-            point()
     finally:
         for e in pool:
             e.close()
     return run
-
-
-def run_to_folder(spec: OnlineSpec, out: Path, force: bool = False, on_point: Callable[[dict], None] | None = None,
-                  method: str = "") -> dict:
-    """Train and publish ``out`` by one rename: the final adaptor (``eqrl eval --method NAME=OUT`` reads it), one
-    adaptor per checkpoint under ``checkpoints/<env steps>/``, and ``curve.json``. Returns the curve document."""
-    import json
-
-    from eqrl_offline.eqrl.policy_io import save_adaptor
-    from eqrl_offline.fsutil import atomic_dir, check_out
-
-    validate(spec)
-    check_out(Path(out), force, kind="dir")
-    with atomic_dir(Path(out), force=force) as tmp:
-        def keep(env_steps: int, agent: EQRLAgent, meta: dict) -> None:
-            d = tmp / "checkpoints" / f"{env_steps:09d}"
-            d.mkdir(parents=True)
-            save_adaptor(d, agent, {**meta, "env_steps": env_steps, "step": env_steps, "final": True, "online": True})
-
-        run = train_online(spec, on_point=on_point, on_checkpoint=keep)
-        save_adaptor(tmp, run.agent, {**run.meta, "env_steps": run.env_steps, "grad_steps": run.grad_steps,
-                                      "step": run.grad_steps, "final": True, "online": True})
-        doc = {"task": spec.task, "method": method or spec.cfg.preset, "start": run.meta["start"],
-               "env_steps": run.env_steps, "grad_steps": run.grad_steps, "episodes": run.episodes, "seed": spec.cfg.seed,
-               "settings": {"envs": spec.envs, "utd": spec.utd, "eval_every": spec.eval_every,
-                            "eval_episodes": spec.eval_episodes, "init": spec.init, "offline_store": spec.offline_store,
-                            "offline_ratio": spec.offline_ratio if spec.offline_store else 0.0, "max_steps": spec.max_steps},
-               "curve": run.curve, "final_success": run.curve[-1]["success"], "auc": auc(run.curve)}
-        (tmp / "curve.json").write_text(json.dumps(doc, indent=2) + "\n")
-    return doc
