@@ -16,3 +16,16 @@ for t in ${ONLINE_TASKS:-reach-wall pick-place-wall}; do
     --sampler "models/$t-strict-v3-full" --out "$OUT/$t" --seeds "${ONLINE_SEEDS:-0,1,2}" --env-steps "$STEPS" \
     --eval-every "$EVERY"
 done
+# DSRL online at cheaper fixed cells (the strongest simple online baseline), then reports/online-dsrl-cells
+CELLS=${ONLINE_CELLS:-"reach-wall:3,20 reach-wall:2,20 pick-place-wall:5,20"}
+for cell in $CELLS; do
+  t=${cell%%:*}; kc=${cell#*:}; k=${kc%%,*}; c=${kc#*,}
+  for s in $(echo "${ONLINE_SEEDS:-0,1,2}" | tr , ' '); do
+    d="$OUT/cells/$t-dsrl-$k-$c-s$s"
+    [ -f "$d/curve.json" ] || .venv/bin/eqrl train-online --sim "metaworld:$t-strict-v3" --sampler "models/$t-strict-v3-full" \
+      --preset dsrl --set k0=$k --set c0=$c --env-steps "$STEPS" --envs 8 --eval-every "$EVERY" --eval-episodes 20 \
+      --seed "$s" --out "$d" --force
+  done
+done
+.venv/bin/python -m eqrl_offline.experiments.online_table --task x --store x --sampler x --out "$OUT" \
+  --seeds "${ONLINE_SEEDS:-0,1,2}" --cells-report "$CELLS"

@@ -56,3 +56,20 @@ def test_finished_runs_and_existing_offline_adaptors_are_not_planned_again(tmp_p
     assert outs == [str(out / n) for n in ("eqrl-offline-online-s0", "dsrl-scratch-s0", "dsrl-offline-online-s0")]
     init = next(c for c in online if c[c.index("--out") + 1].endswith("eqrl-offline-online-s0"))
     assert init[init.index("--init") + 1] == str(out / "offline-eqrl-s0") and "--offline-store" in init
+
+
+def test_the_cells_report_puts_dsrl_at_a_cheaper_cell_beside_eqrl_online(tmp_path):
+    from eqrl_offline.experiments.online_table import cells_report, collect
+
+    _fake_runs(tmp_path / "runs")
+    reports = tmp_path / "reports"
+    reports.mkdir()
+    (reports / "online-reach-wall-strict.json").write_text(json.dumps(collect("reach-wall-strict-v3", tmp_path / "runs", [0, 1], 4000)))
+    for s in (0, 1):
+        d = tmp_path / "runs" / "cells" / f"reach-wall-dsrl-3-20-s{s}"
+        d.mkdir(parents=True)
+        (d / "curve.json").write_text(json.dumps({"curve": _curve([1.0, 0.5], 0.15)}))  # ends at 10 of 20
+    cells_report(tmp_path / "runs", [("reach-wall", 3, 20)], [0, 1], reports)
+    rows = json.loads((reports / "online-dsrl-cells.json").read_text())["rows"]
+    assert [(r["eqrl_start"], r["dsrl_success"], r["eqrl_success"]) for r in rows] == [("scratch", 0.5, 0.5), ("offline-online", 0.5, 1.0)]
+    assert rows[1]["verdict"] == "better" and rows[0]["verdict"] == "within noise" and rows[0]["dsrl_rel_nfe"] == 0.15

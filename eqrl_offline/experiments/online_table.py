@@ -170,9 +170,15 @@ def main() -> None:
     ap.add_argument("--report-dir", default="reports")
     ap.add_argument("--engine", default="local", choices=["local", "ray"])
     ap.add_argument("--address", default=None)
+    ap.add_argument("--cells-report", default=None, help="TASK:K,C ... : only write reports/online-dsrl-cells from "
+                                                         "the DSRL runs at those cells under --out/cells")
     a = ap.parse_args()
     seeds = parse_int_set(a.seeds, "--seeds", min_value=0)
     out = Path(a.out)
+    if a.cells_report:
+        cells = [(t, *(int(v) for v in kc.split(","))) for t, kc in (x.split(":") for x in a.cells_report.split())]
+        print(cells_report(out, cells, seeds, Path(a.report_dir)))
+        return
     run = Dispatcher(a.engine, a.address)
     offline, online = plan(a.task, a.store, a.sampler, out, seeds, a.env_steps, a.eval_every, a.offline_steps)
     run(offline)
@@ -180,6 +186,40 @@ def main() -> None:
     doc = collect(a.task, out, seeds, a.env_steps)
     doc["runs_per_h"] = run.runs_per_h()
     print(write(doc, Path(a.report_dir), f"online-{task_slug(a.task)}"))
+
+
+
+def cells_report(out: Path, cells: list[tuple[str, int, int]], seeds: list[int], report_dir: Path) -> Path:
+    """DSRL trained online at cheaper fixed cells (``scripts/online.sh``'s second part), against EQRL online from each
+    start: the strongest simple online baseline beside each EQRL figure (Fisher exact, final successes pooled)."""
+    from eqrl_offline.fsutil import write_json_atomic
+    from eqrl_offline.stats import fisher_p, verdict
+
+    rows = []
+    for task, k, c in cells:
+        finals = [json.loads((out / "cells" / f"{task}-dsrl-{k}-{c}-s{s}" / "curve.json").read_text())["curve"][-1]
+                  for s in seeds]
+        ds, dn = sum(round(f["success"] * f["episodes"]) for f in finals), sum(f["episodes"] for f in finals)
+        d_nfe = float(np.mean([f["rel_nfe"] for f in finals]))
+        eq = json.loads((report_dir / f"online-{task}-strict.json").read_text())["runs"]["eqrl"]
+        for start in ("scratch", "offline-online"):
+            es = sum(x[0] for x in eq[start]["final_successes"])
+            en = sum(x[1] for x in eq[start]["final_successes"])
+            p = fisher_p(es, en, ds, dn)
+            rows.append({"task": task, "cell": [k, c], "dsrl_success": ds / dn, "dsrl_rel_nfe": d_nfe, "eqrl_start": start,
+                         "eqrl_success": es / en, "eqrl_rel_nfe": eq[start]["final_rel_nfe"], "fisher_p": p,
+                         "verdict": verdict(p, es / en - ds / dn)})
+    doc = {"seeds": seeds, "rows": rows}
+    write_json_atomic(report_dir / "online-dsrl-cells.json", doc)
+    lines = ["# DSRL online at cheaper cells against EQRL online", "",
+             f"Final success over seeds {seeds} × 20 held-out episodes, 8000 env steps each (`make online`).", "",
+             "| task | DSRL cell | DSRL success (Rel. NFE) | EQRL start | EQRL success (Rel. NFE) | Fisher p | EQRL is |",
+             "|---|---|---|---|---|---|---|"]
+    for r in rows:
+        lines.append(f"| {r['task']} | ({r['cell'][0]}, {r['cell'][1]}) | {r['dsrl_success']:.2f} ({r['dsrl_rel_nfe']:.3f}) | "
+                     f"{r['eqrl_start']} | {r['eqrl_success']:.2f} ({r['eqrl_rel_nfe']:.3f}) | {r['fisher_p']:.3f} | {r['verdict']} |")
+    (report_dir / "online-dsrl-cells.md").write_text("\n".join(lines) + "\n")
+    return report_dir / "online-dsrl-cells.md"
 
 
 if __name__ == "__main__":
