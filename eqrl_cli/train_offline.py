@@ -36,20 +36,14 @@ def train_offline_cmd(
     from eqrl_offline.eqrl.config import build_config
     from eqrl_offline.eqrl.resume import resume_run
     from eqrl_offline.eqrl.train import new_run, train
-    from eqrl_offline.errors import EqrlError
-    from eqrl_offline.fsutil import check_out, clean_stale, publish, tmp_sibling
+    from eqrl_offline.fsutil import check_run_out, clean_stale, publish, tmp_sibling
     from eqrl_offline.sampler import load_sampler
     from eqrl_offline.sampler.flow import check_store_matches
 
     torch.set_num_threads(1)
     overrides = list(set_) + ([f"train_steps={steps}"] if steps is not None else []) + ([f"seed={seed}"] if seed is not None else [])
     cfg = build_config(preset, config, overrides)
-    if resume and force:
-        raise EqrlError("--resume", "and --force contradict each other; --resume continues --out, --force replaces it")
-    if resume and not out_dir.is_dir():
-        raise EqrlError(out_dir, "does not exist; nothing to --resume")
-    if not resume:
-        check_out(out_dir, force, resume_hint=True, kind="dir")
+    check_run_out(out_dir, resume, force)
     st = Store(store)
     smp = load_sampler(sampler, device=device, raw_units=raw_units)
     if hasattr(smp, "cfg"):

@@ -162,6 +162,17 @@ def check_out(out: Path, force: bool, flag: str = "--out", resume_hint: bool = F
         raise EqrlError(out, f"cannot be written: {probe} refuses new files ({e.strerror}) (from {flag})") from None
 
 
+def check_run_out(out: Path, resume: bool, force: bool) -> None:
+    """A training run's ``--out`` before any work: ``--resume`` needs the folder and excludes ``--force``; a new run
+    needs a new folder unless ``--force``."""
+    if resume and force:
+        raise EqrlError("--resume", "and --force contradict each other; --resume continues --out, --force replaces it")
+    if resume and not Path(out).is_dir():
+        raise EqrlError(out, "does not exist; nothing to --resume")
+    if not resume:
+        check_out(out, force, resume_hint=True, kind="dir")
+
+
 @contextlib.contextmanager
 def atomic_dir(out: Path, force: bool = False, flag: str = "--out") -> Iterator[Path]:
     """Yield a temporary sibling of ``out``; on success it is published at ``out`` (the old one kept until the swap).

@@ -18,6 +18,7 @@ import pyarrow as pa
 import pyarrow.compute as pc
 import pyarrow.parquet as pq
 
+from eqrl_offline.data.lerobot_io import _read_parquet
 from eqrl_offline.errors import EqrlError
 
 IMAGES_FILE = "images.parquet"
@@ -30,11 +31,7 @@ def _video_episode_meta(root: Path, key: str) -> dict[int, tuple[int, int, float
     cols = [f"videos/{key}/chunk_index", f"videos/{key}/file_index", f"videos/{key}/from_timestamp"]
     out = {}
     for f in sorted((root / "meta" / "episodes").glob("chunk-*/file-*.parquet")):
-        names = pq.read_schema(f).names
-        missing = [c for c in cols if c not in names]
-        if missing:
-            raise EqrlError(f, f"column {missing[0]!r} missing; a video feature needs its file and offset per episode")
-        t = pq.read_table(f, columns=["episode_index", *cols]).to_pydict()
+        t = _read_parquet(f, ["episode_index", *cols]).to_pydict()  # names a missing column or a corrupt file
         for e, c, i, ts in zip(t["episode_index"], *(t[c] for c in cols), strict=True):
             out[int(e)] = (int(c), int(i), float(ts))
     return out

@@ -40,7 +40,7 @@ STATE_T = "train_state.safetensors"
 STATE_J = "train_state.json"
 
 
-def _link_tree(src: Path, dst: Path) -> None:
+def link_tree(src: Path, dst: Path) -> None:
     """Hard-link every file of ``src`` into ``dst`` (same tree shape); checkpoints never change once written."""
     for root, _, files in os.walk(src):
         rel = Path(root).relative_to(src)
@@ -52,20 +52,37 @@ def _link_tree(src: Path, dst: Path) -> None:
                 shutil.copy2(Path(root) / f, dst / rel / f)
 
 
+def state_tensors(agent, replays: dict) -> tuple[dict[str, torch.Tensor], dict]:
+    """What exact resume needs as tensors: every replay's arrays (prefixed by its name), the optimizers' moments, the
+    torch RNG; and the optimizers' other state (for the JSON beside them)."""
+    tensors = {f"{name}.{k}": v for name, rep in replays.items() for k, v in rep.tensors().items()}
+    opt_meta = {}
+    for name, opt in agent.optimizers().items():
+        t, opt_meta[name] = flatten_optimizer(name, opt)
+        tensors |= t
+    tensors["torch_rng"] = torch.get_rng_state()
+    return tensors, opt_meta
+
+
+def load_state_tensors(agent, replays: dict, tensors: dict[str, torch.Tensor], opt_meta: dict,
+                       positions: dict[str, int]) -> None:
+    """Put back what :func:`state_tensors` saved (``positions``: every replay's write position)."""
+    for name, opt in agent.optimizers().items():
+        restore_optimizer(name, opt, tensors, opt_meta[name])
+    for name, rep in replays.items():
+        rep.load({k.removeprefix(f"{name}."): v for k, v in tensors.items() if k.startswith(f"{name}.")}, positions[name])
+    torch.set_rng_state(tensors["torch_rng"])
+
+
 def save_run(run: Run, out: Path, checkpoint: bool) -> None:
     """Publish the adaptor and everything ``--resume`` needs (and, with ``checkpoint``, ``checkpoints/step-N``)."""
     out = Path(out)
     with atomic_dir(out, force=run.replace_out) as tmp:
         if (out / "checkpoints").is_dir():
-            _link_tree(out / "checkpoints", tmp / "checkpoints")
+            link_tree(out / "checkpoints", tmp / "checkpoints")
         agent, meta = run.agent, run.meta()
         save_adaptor(tmp, agent, meta)
-        tensors = {f"replay.{k}": v for k, v in run.replay.tensors().items()}
-        opt_meta = {}
-        for name, opt in agent.optimizers().items():
-            t, opt_meta[name] = flatten_optimizer(name, opt)
-            tensors |= t
-        tensors["torch_rng"] = torch.get_rng_state()
+        tensors, opt_meta = state_tensors(agent, {"replay": run.replay})
         save_file(tensors, tmp / STATE_T)
         state = {"step": run.step, "rounds": run.rounds, "replay_pos": run.replay.pos, "optimizers": opt_meta,
                  "numpy_rng": run.rng.bit_generator.state, "running": agent.running.state(), "mdp": run.mdp.state(),
@@ -113,10 +130,7 @@ def resume_run(run: Run, out: Path) -> None:
         raise EqrlError(out, f"train state cannot be read ({type(e).__name__}: {str(e)[:120]})") from None
     agent = run.agent
     load_agent_tensors(agent, weights, out / WEIGHTS)
-    for name, opt in agent.optimizers().items():
-        restore_optimizer(name, opt, tensors, state["optimizers"][name])
-    run.replay.load({k.removeprefix("replay."): v for k, v in tensors.items() if k.startswith("replay.")}, state["replay_pos"])
-    torch.set_rng_state(tensors["torch_rng"])
+    load_state_tensors(agent, {"replay": run.replay}, tensors, state["optimizers"], {"replay": state["replay_pos"]})
     run.rng.bit_generator.state = state["numpy_rng"]
     agent.running.load(state["running"])
     run.mdp.load(state["mdp"])

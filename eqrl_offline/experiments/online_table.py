@@ -20,7 +20,6 @@ from __future__ import annotations
 
 import argparse
 import json
-import sys
 from pathlib import Path
 
 import numpy as np
@@ -30,7 +29,9 @@ STARTS = ("scratch", "offline", "offline-online")
 
 
 def _eqrl() -> list[str]:
-    return [str(Path(sys.executable).with_name("eqrl"))]
+    from eqrl_offline.experiments.paper_table import eqrl_cmd
+
+    return eqrl_cmd()
 
 
 def plan(task: str, store: str, sampler: str, out: Path, seeds: list[int], env_steps: int, eval_every: int,

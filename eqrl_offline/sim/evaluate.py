@@ -77,11 +77,12 @@ class SimProfile:
 
 
 def sim_profile(sim: str, task: str, inputs: InputSpec | None = None, cameras: dict[str, str] | None = None,
-                text: str | None = None) -> SimProfile:
+                text: str | None = None, probe: bool = True) -> SimProfile:
     """The simulator's profile; for a policy that takes camera frames or the task string (``inputs``) its envs render
     the cameras (``cameras``: feature -> scene camera, the rest by name) and give the task string ``text`` (default:
     the one ``record`` writes). A probe env renders every camera once here, so a renderer that cannot start (no EGL,
-    a size past the off-screen buffer) is refused before any rollout."""
+    a size past the off-screen buffer) is refused before any rollout; ``probe=False`` takes ``cameras`` as the mapping
+    a probe already resolved and checked (eval's workers, after :func:`prepare`)."""
     if sim == "aloha":
         from eqrl_offline.sim.aloha_env import ALOHA_HZ, ALOHA_MAX_STEPS, check_aloha, make_aloha, reset_aloha
 
@@ -92,8 +93,12 @@ def sim_profile(sim: str, task: str, inputs: InputSpec | None = None, cameras: d
         return SimProfile(lambda: make_aloha(task), reset_aloha, ALOHA_HZ, ALOHA_MAX_STEPS, action_dim=14, obs_dim=21)
     if inputs is None or inputs.empty:
         return SimProfile(lambda: make_metaworld(task), reset_seeded, CONTROL_HZ, action_dim=4, obs_dim=39)
-    probe = make_metaworld(task)
     text = task_text(task) if text is None else text
+    if not probe:
+        mapping = dict(cameras or {})
+        return SimProfile(lambda: CameraEnv(make_metaworld(task), mapping, inputs, text), reset_seeded, CONTROL_HZ,
+                          action_dim=4, obs_dim=39, cameras=mapping)
+    probe = make_metaworld(task)
     try:
         mapping = resolve_cameras(inputs, dict(cameras or {}), scene_cameras(probe), f"metaworld:{task}")
         cam = CameraEnv(probe, mapping, inputs, text)
@@ -154,7 +159,7 @@ def prepare(spec: EvalSpec) -> tuple[EvalSpec, dict]:
     profile = sim_profile(spec.sim, spec.task, sampler.input_spec, spec.cameras, spec.task_text)
     if sampler.input_spec.empty and spec.cameras:
         raise EqrlError("--camera", f"sampler {sampler.sampler_id} takes no camera frames")
-    spec = replace(spec, max_steps=min(spec.max_steps, profile.max_steps))
+    spec = replace(spec, max_steps=min(spec.max_steps, profile.max_steps), cameras=profile.cameras)  # resolved, checked
     for what, mine, env in (("action", sampler.action_dim, profile.action_dim), ("state", sampler.obs_dim, profile.obs_dim)):
         if env is not None and mine != env:
             raise EqrlError("--sampler", f"{spec.sampler_dir}: sampler {sampler.sampler_id} has {what} dim {mine}; "
@@ -180,7 +185,7 @@ def run_job(job: EvalJob, on_done: OnDone | None = None) -> dict[str, list[Episo
     torch.set_num_threads(job.torch_threads)
     sampler = load_sampler(spec.sampler_dir, device=spec.device, raw_units=spec.raw_units)
     a, b = job.latency
-    profile = sim_profile(spec.sim, spec.task, sampler.input_spec, spec.cameras, spec.task_text)
+    profile = sim_profile(spec.sim, spec.task, sampler.input_spec, spec.cameras, spec.task_text, probe=False)
     out: dict[str, list[EpisodeResult]] = {}
     for m in spec.methods:
         sched = build_scheduler(m, sampler, spec.allow_partial)

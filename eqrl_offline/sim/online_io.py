@@ -17,17 +17,20 @@ import json
 from collections.abc import Callable
 from pathlib import Path
 
-import torch
 from safetensors.torch import load_file, save_file
 
-from eqrl_offline.checkpoint import flatten_optimizer, restore_optimizer
 from eqrl_offline.eqrl.config import config_dict
 from eqrl_offline.eqrl.policy_io import CONFIG, WEIGHTS, load_agent_tensors, read_adaptor_config, save_adaptor
+from eqrl_offline.eqrl.resume import link_tree, load_state_tensors, state_tensors
 from eqrl_offline.errors import EqrlError
-from eqrl_offline.fsutil import atomic_dir, check_out
+from eqrl_offline.fsutil import atomic_dir, check_run_out
 from eqrl_offline.sim.online import OnlineRun, OnlineSpec, auc, train_online, validate
 
 STATE_T, STATE_J = "online_state.safetensors", "online_state.json"
+
+
+def _replays(run: OnlineRun) -> dict:
+    return {"replay": run.replay, **({"offline": run.offline} if run.offline is not None else {})}
 
 
 def _settings(spec: OnlineSpec) -> dict:
@@ -46,11 +49,10 @@ def curve_doc(spec: OnlineSpec, run: OnlineRun, method: str) -> dict:
 
 def save(run: OnlineRun, spec: OnlineSpec, out: Path, replace: bool, final: bool, method: str) -> None:
     """Publish ``out`` whole: the adaptor, the resume state, every checkpoint so far (and at the end curve.json)."""
-    from eqrl_offline.eqrl.resume import _link_tree
 
     with atomic_dir(out, force=replace) as tmp:
         if (out / "checkpoints").is_dir():
-            _link_tree(out / "checkpoints", tmp / "checkpoints")
+            link_tree(out / "checkpoints", tmp / "checkpoints")
         meta = {**run.meta, "env_steps": run.env_steps, "grad_steps": run.grad_steps, "step": run.env_steps,
                 "final": final, "online": True, "online_settings": _settings(spec), "method": method}
         save_adaptor(tmp, run.agent, meta)
@@ -59,14 +61,7 @@ def save(run: OnlineRun, spec: OnlineSpec, out: Path, replace: bool, final: bool
             ck.mkdir(parents=True)
             save_adaptor(ck, run.agent, {**meta, "final": True, "checkpoint": True})
             (ck / STATE_J).write_text(json.dumps({"running": run.agent.running.state()}))
-        tensors = {f"replay.{k}": v for k, v in run.replay.tensors().items()}
-        if run.offline is not None:
-            tensors |= {f"offline.{k}": v for k, v in run.offline.tensors().items()}
-        opt = {}
-        for name, o in run.agent.optimizers().items():
-            t, opt[name] = flatten_optimizer(name, o)
-            tensors |= t
-        tensors["torch_rng"] = torch.get_rng_state()
+        tensors, opt = state_tensors(run.agent, _replays(run))
         save_file(tensors, tmp / STATE_T)
         (tmp / STATE_J).write_text(json.dumps({
             "replay_pos": run.replay.pos, "offline_pos": run.offline.pos if run.offline is not None else None,
@@ -101,13 +96,8 @@ def restorer(spec: OnlineSpec, out: Path) -> Callable[[OnlineRun], None]:
             raise
         except Exception as e:  # noqa: BLE001 - a damaged state file is bad input, named
             raise EqrlError(out, f"online state cannot be read ({type(e).__name__}: {str(e)[:120]})") from None
-        for name, o in run.agent.optimizers().items():
-            restore_optimizer(name, o, tensors, state["optimizers"][name])
-        run.replay.load({k.removeprefix("replay."): v for k, v in tensors.items() if k.startswith("replay.")}, state["replay_pos"])
-        if run.offline is not None:
-            run.offline.load({k.removeprefix("offline."): v for k, v in tensors.items() if k.startswith("offline.")},
-                             state["offline_pos"])
-        torch.set_rng_state(tensors["torch_rng"])
+        load_state_tensors(run.agent, _replays(run), tensors, state["optimizers"],
+                           {"replay": state["replay_pos"], "offline": state["offline_pos"]})
         run.rng.bit_generator.state = state["numpy_rng"]
         run.agent.running.load(state["running"])
         run.curve, run.env_steps, run.grad_steps = state["curve"], state["env_steps"], state["grad_steps"]
@@ -121,12 +111,7 @@ def run_to_folder(spec: OnlineSpec, out: Path, force: bool = False, on_point: Ca
     """Train (or ``resume``) and publish ``out`` at every checkpoint; returns the curve document."""
     out = Path(out)
     validate(spec)
-    if resume and force:
-        raise EqrlError("--resume", "and --force contradict each other; --resume continues --out, --force replaces it")
-    if resume and not out.is_dir():
-        raise EqrlError(out, "does not exist; nothing to --resume")
-    if not resume:
-        check_out(out, force, resume_hint=True, kind="dir")
+    check_run_out(out, resume, force)
     restore = restorer(spec, out) if resume else None
     state = {"replace": resume}  # a first publish replaces only the folder --force allowed, or the one resumed
 
