@@ -143,7 +143,7 @@ def test_strict_wall_task_fails_and_ends_at_the_first_wall_contact():
     env.close()
 
 
-@pytest.mark.parametrize("task", ["reach-wall-strict-v3", "pick-place-wall-strict-v3"])
+@pytest.mark.parametrize("task", ["reach-wall-strict-v3", "push-wall-strict-v3", "pick-place-wall-strict-v3"])
 def test_both_wall_sides_succeed_and_their_average_runs_into_the_wall(task):
     """The premise of the testbed: each strategy works, the mean of the two fails."""
     from eqrl_offline.sim.strategies import WallSideExpert

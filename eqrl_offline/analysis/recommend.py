@@ -24,8 +24,8 @@ VARIANT = "best_of_draws_drift"
 # variant best_of_draws_drift); tests/test_recommend.py checks these against the committed reports.
 SHIPPED_FIDELITY = {
     "peg-insert-side": 0.892, "assembly": 0.886, "pick-out-of-hole": 0.903,
-    "reach-wall-strict-full": 0.865, "push-wall-strict-full": 0.688, "pick-place-wall-strict-full": 0.787,
-    "reach-wall-strict-tiled": 0.639, "push-wall-strict-tiled": 0.756, "pick-place-wall-strict-tiled": 0.894,
+    "reach-wall-strict-full": 0.865, "push-wall-strict-full": 0.966, "pick-place-wall-strict-full": 0.787,
+    "reach-wall-strict-tiled": 0.639, "push-wall-strict-tiled": 0.550, "pick-place-wall-strict-tiled": 0.894,
 }
 
 

@@ -54,14 +54,17 @@ class WallSideExpert:
     BRANCH_Y = WALL_Y[0] - 0.07  # B: in front of the wall's middle
     # How far in front of the wall the diagonal ends, and where B is. The fingers reach about 2.5 cm ahead of the
     # hand; pushing at table height, the wrist reaches about 5 cm ahead of the puck, so push-wall keeps further back.
-    CLEARANCE = {"push-wall-v3": (0.07, 0.14)}
+    # push-wall's (5 cm, 12 cm) and its 4.5 cm margin are as tight as its expert stays at 100 % (30 of 30 seeds; 4 cm
+    # drops it to 93 %): with the earlier (7 cm, 14 cm) and 5.5 cm, long open-loop chunks cost nothing and C did not
+    # matter (criterion (d) of reports/testbed.md failed at a 0.04 spread).
+    CLEARANCE = {"push-wall-v3": (0.05, 0.12)}
 
     def __init__(self, task: str, margin: float | None = None, low: float = 0.06, grasp_steps: int = 8):
         from eqrl_offline.sim.metaworld_env import base_task
 
         check_strategy("wall-side", task)
         task = base_task(task)
-        margin = (0.055 if task == "push-wall-v3" else 0.045) if margin is None else margin
+        margin = 0.045 if margin is None else margin
         self.task, self.margin, self.low, self.grasp_steps = task, margin, low, grasp_steps
         self.mode = 0
         self.phase = "reach"
