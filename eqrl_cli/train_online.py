@@ -28,6 +28,8 @@ def train_online_cmd(
     utd: Annotated[float, typer.Option("--utd", help="SAC updates per collected query")] = 1.0,
     env_steps: Annotated[int, typer.Option("--env-steps", help="environment steps to train for")] = 20_000,
     envs: Annotated[int, typer.Option("--envs", help="envs stepped together (one wave of episodes per collection)")] = 8,
+    workers: Annotated[int, typer.Option("--workers", help="processes the collection waves run over (at most --envs); "
+                                         "a run is deterministic for its number of workers")] = 1,
     eval_every: Annotated[int, typer.Option("--eval-every", help="env steps between checkpoints (each evaluated)")] = 5_000,
     eval_episodes: Annotated[int, typer.Option("--eval-episodes", help="held-out episodes per checkpoint eval")] = 20,
     max_steps: Annotated[int, typer.Option("--max-steps", help="env steps per episode at most")] = 500,
@@ -60,7 +62,8 @@ def train_online_cmd(
         raise EqrlError("--offline-ratio", "mixes offline transitions into every batch; it needs --offline-store")
     torch.set_num_threads(1)
     cfg = build_config(preset, config, list(set_) + ([f"seed={seed}"] if seed is not None else []))
-    spec = OnlineSpec(task, str(sampler), cfg, env_steps=env_steps, envs=envs, utd=utd, eval_every=eval_every,
+    spec = OnlineSpec(task, str(sampler), cfg, env_steps=env_steps, envs=envs, workers=workers, utd=utd,
+                      eval_every=eval_every,
                       eval_episodes=eval_episodes, init=str(init) if init else None,
                       offline_store=str(offline_store) if offline_store else None, offline_ratio=offline_ratio,
                       offline_transitions=offline_transitions,

@@ -83,7 +83,8 @@ def test_the_query_loop_exists_once():
     hits = [str(f.relative_to(ROOT)) for f in ROOT.rglob("*.py") if ".commit = " in f.read_text() or "s.commit" in f.read_text()]
     assert hits == ["sim/elastic_loop.py"], hits
     users = sorted(str(f.relative_to(ROOT)) for f in ROOT.rglob("*.py") if "run_episodes(" in f.read_text())
-    assert users == ["sim/branching.py", "sim/elastic_loop.py", "sim/evaluate.py", "sim/online.py", "viz/trajectory.py"], users
+    assert users == ["sim/branching.py", "sim/elastic_loop.py", "sim/evaluate.py", "sim/online.py", "sim/online_pool.py",
+                     "viz/trajectory.py"], users
 
 
 def test_every_subpackage_is_found_for_the_wheel():

@@ -113,12 +113,30 @@ def test_the_same_seed_gives_the_same_curve(tmp_path):
     assert (tmp_path / "a" / "adaptor.safetensors").read_bytes() == (tmp_path / "b" / "adaptor.safetensors").read_bytes()
 
 
+@pytest.mark.slow
+def test_collection_over_worker_processes_is_deterministic_and_trains(tmp_path):
+    docs = []
+    for name in ("a", "b"):
+        r = CliRunner().invoke(app, ["train-online", *ARGS, "--preset", "metaworld", "--workers", "2",
+                                     "--out", str(tmp_path / name)])
+        assert r.exit_code == 0, r.output
+        docs.append(json.loads((tmp_path / name / "curve.json").read_text()))
+    a, b = docs
+    assert a["curve"] == b["curve"] and a["grad_steps"] == b["grad_steps"] > 0 and a["env_steps"] >= 600
+    assert a["settings"]["workers"] == 2 and a["episodes"] % 2 == 0
+    assert (tmp_path / "a" / "adaptor.safetensors").read_bytes() == (tmp_path / "b" / "adaptor.safetensors").read_bytes()
+    # the main agent never acts during collection, yet its running q_std statistics saw every collected query
+    state = json.loads((tmp_path / "a" / "online_state.json").read_text())
+    assert state["running"]["count"] >= state["replay_pos"] > 0
+
+
 def test_train_online_refuses_bad_input_in_one_line(tmp_path):
     base = ["train-online", "--sim", "metaworld:reach-wall-strict", "--sampler", str(SAMPLER), "--out", str(tmp_path / "o")]
     cases = [(["--env-steps", "0"], "--env-steps: 0"), (["--utd", "0"], "--utd"), (["--envs", "0"], "--envs"),
              (["--offline-ratio", "0.3"], "needs --offline-store"),
              (["--offline-store", str(tmp_path / "nope")], "no such store folder"),
-             (["--init", str(tmp_path / "nope")], "no such adaptor folder")]
+             (["--init", str(tmp_path / "nope")], "no such adaptor folder"),
+             (["--workers", "3", "--envs", "2"], "at most one worker per env"), (["--workers", "0"], "--workers")]
     for extra, want in cases:
         r = CliRunner().invoke(app, [*base, *extra])
         errors = [ln for ln in r.output.splitlines() if ln.startswith("error:")]

@@ -49,6 +49,7 @@ class OnlineSpec:
     cfg: EQRLConfig
     env_steps: int = 20_000
     envs: int = 8
+    workers: int = 1  # processes the collection waves run over (sim/online_pool.py); 1: this process
     utd: float = 1.0  # SAC updates per collected query
     eval_every: int = 5_000
     eval_episodes: int = 20
@@ -65,13 +66,15 @@ def validate(spec: OnlineSpec) -> None:
     """Every option checked before any work."""
     for name, v, lo in (("--env-steps", spec.env_steps, 1), ("--envs", spec.envs, 1), ("--eval-every", spec.eval_every, 1),
                         ("--eval-episodes", spec.eval_episodes, 1), ("--offline-transitions", spec.offline_transitions, 1),
-                        ("--max-steps", spec.max_steps, 1)):
+                        ("--max-steps", spec.max_steps, 1), ("--workers", spec.workers, 1)):
         if v < lo:
             raise EqrlError(name, f"{v}; expected an integer >= {lo}")
     if not spec.utd > 0:
         raise EqrlError("--utd", f"{spec.utd}; expected a number > 0 (SAC updates per collected query)")
     if not 0.0 <= spec.offline_ratio < 1.0:
         raise EqrlError("--offline-ratio", f"{spec.offline_ratio}; expected a fraction in [0, 1)")
+    if spec.workers > spec.envs:
+        raise EqrlError("--workers", f"{spec.workers} workers for {spec.envs} envs; expected at most one worker per env")
 
 
 class CollectSchedule:
@@ -241,6 +244,11 @@ def train_online(spec: OnlineSpec, on_point: Callable[[dict], None] | None = Non
     if restore is not None:
         restore(run)
     pool = [profile.make_env() for _ in range(spec.envs)]
+    workers = None
+    if spec.workers > 1:
+        from eqrl_offline.sim.online_pool import CollectPool
+
+        workers = CollectPool(spec, profile.cameras, spec.workers)
     handed = iter(range(10**12))
     make = lambda: _Kept(pool[next(handed) % spec.envs])  # noqa: E731 - one of the pool's envs per slot
     held_out = eval_seeds(spec.eval_episodes, 0)
@@ -265,8 +273,11 @@ def train_online(spec: OnlineSpec, on_point: Callable[[dict], None] | None = Non
             point()
         while run.env_steps < spec.env_steps:
             wave = [(run.episodes + i, TRAIN_SEED_BASE + 10_000 * cfg.seed + run.episodes + i) for i in range(spec.envs)]
-            results = run_episodes(make, profile.reset, sampler, sched, [wave], spec.max_steps,
-                                   latent_seed=cfg.seed, log_steps=True)
+            if workers is not None:
+                results = workers.collect(agent, wave, cfg.seed, rng)
+            else:
+                results = run_episodes(make, profile.reset, sampler, sched, [wave], spec.max_steps,
+                                       latent_seed=cfg.seed, log_steps=True)
             trs = [t for r in results for t in macro_transitions(r, cfg, run.env_steps / spec.env_steps)]
             if start == "warmup" and run.episodes == 0 and trs:  # WSRL: normalization from the first wave, before updates
                 states = np.stack([s["obs"] for r in results for s in r.steps])
@@ -287,4 +298,6 @@ def train_online(spec: OnlineSpec, on_point: Callable[[dict], None] | None = Non
     finally:
         for e in pool:
             e.close()
+        if workers is not None:
+            workers.close()
     return run

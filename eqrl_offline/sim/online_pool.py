@@ -1,0 +1,142 @@
+"""``eqrl train-online --workers N``: the collection waves over N worker processes.
+
+Each worker holds the frozen sampler and its share of the envs (``envs`` split as evenly as it goes). At every wave the
+main process sends each worker the acting state (actor and critic weights, observation normalization, running q_std
+statistics), a torch seed drawn from the run's generator, and its slice of the wave's episodes. Workers act as in
+training (every head sampled, ``online.CollectSchedule``) through the one elastic loop and send their episodes back.
+The main process then feeds every query's q_std into its running statistics, in episode order, and goes on as with
+one process: transitions, updates and evals stay there.
+
+With ``--workers 1`` the wave runs in the main process (the path of the committed online reports). A run with N
+workers is deterministic for that N, but not equal to one process: each worker's running statistics see only its own
+queries during a wave, and its sampling draws come from its own seed.
+"""
+
+from __future__ import annotations
+
+import multiprocessing as mp
+from dataclasses import dataclass
+
+import numpy as np
+import torch
+
+from eqrl_offline.errors import EqrlError
+
+
+@dataclass
+class _Setup:
+    spec: object  # online.OnlineSpec
+    cameras: dict[str, str]
+    envs: int
+
+
+def acting_state(agent) -> dict:
+    """What a worker needs to act as ``agent`` does: weights, normalization, running statistics."""
+    return {"actor": {k: v.detach().clone() for k, v in agent.actor.state_dict().items()},
+            "critic": {k: v.detach().clone() for k, v in agent.critic.state_dict().items()},
+            "obs_mean": agent.obs_mean.clone(), "obs_std": agent.obs_std.clone(), "running": agent.running.state()}
+
+
+def load_acting_state(agent, state: dict) -> None:
+    agent.actor.load_state_dict(state["actor"])
+    agent.critic.load_state_dict(state["critic"])
+    agent.obs_mean, agent.obs_std = state["obs_mean"], state["obs_std"]
+    agent.running.load(state["running"])
+
+
+def _worker(setup: _Setup, conn) -> None:
+    import signal
+
+    from eqrl_offline.eqrl.agent import EQRLAgent
+    from eqrl_offline.sampler import load_sampler
+    from eqrl_offline.sim.elastic_loop import run_episodes
+    from eqrl_offline.sim.evaluate import sim_profile
+    from eqrl_offline.sim.online import CollectSchedule, _Kept
+
+    signal.signal(signal.SIGINT, signal.SIG_IGN)  # the parent handles Ctrl-C and ends the workers
+    torch.set_num_threads(1)
+    spec = setup.spec
+    try:
+        sampler = load_sampler(spec.sampler_dir, raw_units=spec.raw_units)
+        profile = sim_profile("metaworld", spec.task, sampler.input_spec, setup.cameras, probe=False)
+        envs = [profile.make_env() for _ in range(setup.envs)]
+        agent = EQRLAgent(spec.cfg, sampler.obs_dim, int(np.prod(sampler.latent_shape)),
+                          np.zeros(sampler.obs_dim), np.ones(sampler.obs_dim))
+        sched = CollectSchedule(agent, sampler.latent_shape)
+        conn.send(("ready", None))
+    except BaseException as e:  # noqa: BLE001 - report to the parent, which decides
+        conn.send(("error", f"{type(e).__name__}: {e}"))
+        return
+    handed = iter(range(10**12))
+    try:
+        while True:
+            msg = conn.recv()
+            if msg is None:
+                break
+            state, episodes, latent_seed, torch_seed = msg
+            load_acting_state(agent, state)
+            torch.manual_seed(torch_seed)
+            try:
+                res = run_episodes(lambda: _Kept(envs[next(handed) % len(envs)]), profile.reset, sampler, sched,
+                                   [episodes], spec.max_steps, latent_seed=latent_seed, log_steps=True)
+                conn.send(("ok", res))
+            except BaseException as e:  # noqa: BLE001
+                conn.send(("error", f"{type(e).__name__}: {e}"))
+    finally:
+        for e in envs:
+            e.close()
+
+
+class CollectPool:
+    """N worker processes that run the waves of :func:`~eqrl_offline.sim.online.train_online`."""
+
+    def __init__(self, spec, cameras: dict[str, str], workers: int):
+        if workers > spec.envs:
+            raise EqrlError("--workers", f"{workers} workers for {spec.envs} envs; expected at most one worker per env")
+        ctx = mp.get_context("spawn")
+        shares = [spec.envs // workers + (i < spec.envs % workers) for i in range(workers)]
+        self.shares = shares
+        self.conns, self.procs = [], []
+        for n in shares:
+            parent, child = ctx.Pipe()
+            p = ctx.Process(target=_worker, args=(_Setup(spec, dict(cameras), n), child), daemon=True)
+            p.start()
+            self.conns.append(parent)
+            self.procs.append(p)
+        for c in self.conns:
+            self._receive(c)
+
+    def _receive(self, conn):
+        while not conn.poll(1.0):
+            dead = [p for p in self.procs if p.exitcode not in (None, 0)]
+            if dead:
+                raise EqrlError("--workers", f"an online worker died with exit code {dead[0].exitcode}")
+        kind, payload = conn.recv()
+        if kind == "error":
+            raise EqrlError("online worker", payload)
+        return payload
+
+    def collect(self, agent, wave: list, latent_seed: int, rng: np.random.Generator) -> list:
+        """The wave's episodes, each worker its slice (acting as ``agent`` does now), sorted by episode; then every
+        query's q_std into ``agent``'s running statistics, in that order."""
+        state = acting_state(agent)
+        start = 0
+        for conn, n in zip(self.conns, self.shares, strict=True):
+            conn.send((state, wave[start:start + n], latent_seed, int(rng.integers(2**31))))
+            start += n
+        results = sorted((r for conn in self.conns for r in self._receive(conn)), key=lambda r: r.episode)
+        for r in results:
+            if r.queries:
+                agent.running.update(torch.tensor([q["q_std"] for q in r.queries], dtype=torch.float32))
+        return results
+
+    def close(self) -> None:
+        for c in self.conns:
+            try:
+                c.send(None)
+            except (BrokenPipeError, OSError):
+                pass
+        for p in self.procs:
+            p.join(timeout=5)
+            if p.is_alive():
+                p.terminate()
