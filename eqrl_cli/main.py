@@ -13,6 +13,7 @@ from .report import report_app
 from .score import score_cmd
 from .sensitivity import sensitivity_cmd
 from .train_base import train_base_cmd
+from .train_classifier import train_classifier_cmd
 from .train_offline import train_offline_cmd
 from .train_online import train_online_cmd
 from .viz import viz_app
@@ -26,6 +27,7 @@ app.command("eval")(eval_cmd)
 app.command("score")(score_cmd)
 app.command("train-offline")(train_offline_cmd)
 app.command("train-online")(train_online_cmd)
+app.command("train-classifier")(train_classifier_cmd)
 app.command("recommend")(recommend_cmd)
 app.command("sensitivity")(sensitivity_cmd)
 app.add_typer(viz_app, name="viz")

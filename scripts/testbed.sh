@@ -59,8 +59,8 @@ for t in $SENS; do
     --rollouts $SRO --workers 2 --report-dir "$R" | tail -1
 done
 # one success-NFE frontier (reports/frontier-<task>.md) on the fixed-schedule table's own episodes (eval seed 0):
-# the training-free peers (BID, AAC), the EQRL adaptor above (mode schedule, and sampled), EQRL of two more training
-# seeds, and DSRL at (10, 20) and at the two cheaper cells on the K path, (5, 20) and (3, 20); about 15 min per task
+# the training-free peers (BID, AAC, DVAC, classifier-steps), the EQRL adaptor above (mode schedule, and sampled), EQRL of two more training
+# seeds, and DSRL at (10, 20) and at the two cheaper cells on the K path, (5, 20) and (3, 20); about 22 min per task
 FRONT=${TESTBED_FRONTIER_TASKS:-"reach-wall"}
 for t in $FRONT; do
   task=$t-strict; store=$W/store-$task; model=models/$task-v3-full; A=$W/eqrl-$task-full
@@ -75,6 +75,14 @@ for t in $FRONT; do
     $E train-offline "$store" --sampler "$model" --steps $SSTEPS --seed $seed --out "$A-s$seed" --force >/dev/null
     M+=(--method "eqrl-s$seed=mode:$A-s$seed")
   done
+  # classifier-steps: a step classifier fit offline to the scores (labels from the best draw, and from the mean)
+  for lab in best mean; do
+    $E train-classifier "$store" --scores "$W/scores-$task-full.parquet" --label $lab --out "$W/cls-$task-$lab" \
+      --force >/dev/null
+  done
+  for q in 0.5 0.9 0.99; do M+=(--method "classifier-steps-best:$q=classifier-steps:$q:$W/cls-$task-best"); done
+  M+=(--method "classifier-steps-mean:0.99=classifier-steps:0.99:$W/cls-$task-mean")
+  for d in 10,3,0.00005 10,3,0.0001 10,3,0.0003 10,3,0.001 5,3,0.0003; do M+=(--method "dvac:$d"); done
   $E eval --sim metaworld:$task-v3 --sampler "$model" --episodes $EP --seeds 0 --workers 2 --no-steps \
     --out "$W/frontier-$task" --reference none --force "${M[@]}" --method bid:4,10,5 --method bid:4,10,20 \
     --method bid:4,2,20 --method aac:4,10,0.003 --method aac:4,10,0.03 --method aac:4,10,0.3 | tail -1

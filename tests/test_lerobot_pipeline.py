@@ -29,6 +29,25 @@ def test_the_shipped_lerobot_policy_is_a_lerobot_train_folder():
     assert not list(POLICY.glob("*.pt")) and not list(POLICY.glob("*.pkl"))
 
 
+def test_the_ddim_policys_denoising_trace_is_its_scheduler_estimates_ending_at_its_chunk():
+    """DVAC reads the clean-sample estimate of every DDIM step (``pred_original_sample``), post-processed like the
+    chunk; the last one is the chunk, and the scheduler's own ``step`` is back afterwards."""
+    import numpy as np
+
+    from eqrl_offline.sampler import load_sampler
+
+    s = load_sampler(POLICY)
+    sched = s.policy.diffusion.noise_scheduler
+    rng = np.random.default_rng(0)
+    obs = rng.standard_normal((2, s.obs_dim)).astype(np.float32)
+    w = s.gaussian_latent(rng, 2)
+    chunk = s.sample(obs, w, 4)
+    same, est = s.sample_trace(obs, w, 4)
+    assert est.shape == (2, 4, s.horizon, s.action_dim) and np.array_equal(same, chunk)
+    assert np.allclose(est[:, -1], chunk, atol=1e-4) and np.abs(est[:, 0] - chunk).max() > 1e-3
+    assert "step" not in vars(sched)  # the recording hook is gone
+
+
 @pytest.mark.slow
 def test_lerobot_policy_runs_the_whole_pipeline(tmp_path):
     out = tmp_path / "lr"

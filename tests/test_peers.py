@@ -7,7 +7,13 @@ import numpy as np
 import pytest
 import torch
 
-from eqrl_offline.eqrl.peers import AacSchedule, BidSchedule, agreement_length, backward_coherence
+from eqrl_offline.eqrl.peers import (
+    AacSchedule,
+    BidSchedule,
+    DvacSchedule,
+    agreement_length,
+    backward_coherence,
+)
 from eqrl_offline.sampler.interface import FrozenSampler
 from eqrl_offline.sim.elastic_loop import run_episodes
 from eqrl_offline.sim.methods import build_scheduler, parse_method
@@ -96,3 +102,62 @@ def test_peer_methods_refuse_bad_knobs():
     for bad in ("bid:1,10,5", "bid:4,10", "aac:4,10,0", "aac:4,10,x", "aac:4,10,0.1,20,5"):
         with pytest.raises(EqrlError, match="is not of the form"):
             parse_method(bad)
+
+
+class TraceSampler(SpreadSampler):
+    """SpreadSampler's chunk, and at denoising step i the clean estimate Â_i[t] = 0 for t < AGREE and i for t >= AGREE:
+    the last M steps agree on the first AGREE actions and differ (variance > 0) from there."""
+
+    supports_trace = True
+
+    def _generate_trace(self, obs, w, k, inputs=None):
+        t = torch.arange(self.horizon, dtype=torch.float32)
+        later = (t[None, None, :, None] >= self.AGREE).float()
+        est = later * torch.arange(k, dtype=torch.float32)[None, :, None, None].expand(len(obs), k, self.horizon, 1)
+        return self._generate(obs, w, k), est
+
+
+def test_dvac_executes_while_the_last_denoising_steps_agree_and_spends_k():
+    s = TraceSampler()
+    dvac = build_scheduler(parse_method("dvac:4,3,0.01,2,25"), s)
+    assert isinstance(dvac, DvacSchedule)
+    res = run_episodes(lambda: Line(), lambda env, seed: np.zeros(1), s, dvac, [[(0, 0), (1, 1)]], max_steps=36,
+                       log_steps=False)
+    for r in res:
+        assert [q["C"] for q in r.queries] == [12, 12, 12] and {q["nfe"] for q in r.queries} == {4}
+    assert summarize(res, fps=10.0)["rel_nfe"] == pytest.approx(4 / 12)
+    # the knob: a threshold above the variance of {1, 2, 3} (2/3) executes up to C_max
+    assert DvacSchedule(4, 3, 1.0, 2, 25, sampler=s).chunk_length(s.sample_trace(np.zeros((1, 1)), np.zeros((1, 1)), 4)[1]).tolist() == [25]
+    # C_min holds when the steps disagree from the first action
+    est = np.random.default_rng(0).standard_normal((2, 4, 30, 1))
+    assert DvacSchedule(4, 2, 1e-6, 3, 25).chunk_length(est).tolist() == [3, 3]
+
+
+def test_dvac_is_refused_for_a_sampler_without_denoising_steps_and_for_bad_knobs():
+    from eqrl_offline.errors import EqrlError
+    from eqrl_offline.sim.methods import check_methods
+
+    with pytest.raises(EqrlError, match="does not expose"):
+        check_methods([parse_method("dvac:4,3,0.01,5,25")], SpreadSampler())
+    check_methods([parse_method("dvac:4,3,0.01,5,25")], TraceSampler())
+    for bad in ("dvac:4,1,0.01", "dvac:2,3,0.01", "dvac:4,3,0", "dvac:4,3", "dvac:4,3,0.1,20,5"):
+        with pytest.raises(EqrlError, match="is not of the form"):
+            parse_method(bad)
+
+
+def test_the_flow_samplers_denoising_trace_ends_at_its_chunk():
+    from pathlib import Path
+
+    from eqrl_offline.sampler.flow import load_flow_sampler
+
+    s = load_flow_sampler(Path(__file__).resolve().parents[1] / "models" / "reach-wall-strict-v3-full")
+    rng = np.random.default_rng(0)
+    obs = rng.standard_normal((3, s.obs_dim)).astype(np.float32)
+    w = s.gaussian_latent(rng, 3)
+    chunk = s.sample(obs, w, 5)
+    nfe = s.nfe
+    same, est = s.sample_trace(obs, w, 5)
+    assert est.shape == (3, 5, s.horizon, s.action_dim) and s.nfe == 2 * nfe  # the same K NFE per row
+    assert np.array_equal(same, chunk) and np.allclose(est[:, -1], chunk, atol=1e-5)
+    # the estimates move: the first step's clean estimate is not the chunk
+    assert np.abs(est[:, 0] - chunk).max() > 1e-3

@@ -1,5 +1,5 @@
 """One success–NFE frontier per task (``eqrl report frontier``): the fixed cells of the fixed-schedule table, the
-training-free peers (BID, AAC; ``eqrl/peers.py``) and the adaptors of eval logs, on the same held-out episodes.
+training-free peers (BID, AAC, DVAC, classifier-steps; ``eqrl/peers.py``, ``eqrl/step_classifier.py``) and the adaptors of eval logs, on the same held-out episodes.
 
 NFE is amortized NFE per executed action, ΣNFE / ΣC, with everything a method spends (a peer's N samples count N·K).
 A point is on the frontier when no other point has at least its success at no more NFE (and is better in one). Beside
@@ -17,7 +17,7 @@ from eqrl_offline.stats import fisher_p, verdict
 
 
 def kind_of(name: str) -> str:
-    if name.startswith(("bid:", "aac:")):
+    if name.startswith(("bid:", "aac:", "dvac:", "classifier-steps")):
         return "peer"
     if name.startswith("fixed:") or name in ("base", "base-zero"):
         return "fixed"

@@ -10,6 +10,12 @@ from N Gaussian latents (one batched sampler call, N·K NFE per query) and diffe
       C = clip(max{c : σ²(t) ≤ τ for every t < c}, C_min, C_max),
   short chunks where the samples disagree (a mode choice ahead), long ones where they agree.
 
+- :class:`DvacSchedule` (denoising-variance adaptive chunking, DVAC-style): one chunk at K steps, no extra samples.
+  With Â_i the sampler's clean-chunk estimate at denoising step i (``FrozenSampler.sample_trace``; Â_{K−1} is the
+  chunk) and σ²(t) the mean over action dims of the variance of Â_{K−M}[t], ..., Â_{K−1}[t] (the last M steps),
+      C = clip(max{c : σ²(t) ≤ τ for every t < c}, C_min, C_max):
+  execute for as long as the last denoising steps agree on the actions; K NFE per query.
+
 The elastic loop (``sim/elastic_loop.py``) asks ``decide`` for the N latents of every env (the rows repeated N times),
 samples them, and lets ``pick`` choose each env's chunk and C. The NFE a query spends is ``samples`` × K.
 """
@@ -42,6 +48,11 @@ def agreement_length(chunks: np.ndarray, tau: float) -> np.ndarray:
     over = var > tau
     first = np.where(over.any(axis=1), over.argmax(axis=1), var.shape[1])
     return first
+
+
+def _check_length_rule(kind: str, tau: float, c_min: int, c_max: int) -> None:
+    if not (tau > 0 and 1 <= c_min <= c_max):
+        raise EqrlError("--method", f"{kind} needs tau > 0 and 1 <= C_min <= C_max, got {tau}, {c_min}, {c_max}")
 
 
 @dataclass
@@ -77,8 +88,7 @@ class AacSchedule:
     def __post_init__(self):
         if self.samples < 2:
             raise EqrlError("--method", f"aac needs at least 2 samples, got {self.samples}")
-        if not (self.tau > 0 and 1 <= self.c_min <= self.c_max):
-            raise EqrlError("--method", f"aac needs tau > 0 and 1 <= C_min <= C_max, got {self.tau}, {self.c_min}, {self.c_max}")
+        _check_length_rule("aac", self.tau, self.c_min, self.c_max)
         self._base = FixedSchedule(self.K, self.c_max, "gaussian", self.sampler)
 
     def decide(self, obs: np.ndarray, rng: np.random.Generator) -> QueryDecision:
@@ -87,3 +97,36 @@ class AacSchedule:
     def pick(self, chunks: np.ndarray, prev: list[np.ndarray | None]) -> tuple[np.ndarray, np.ndarray]:
         c = np.clip(agreement_length(chunks, self.tau), self.c_min, self.c_max)
         return np.zeros(len(chunks), dtype=int), c
+
+
+@dataclass
+class DvacSchedule:
+    K: int
+    last: int
+    tau: float
+    c_min: int = 5
+    c_max: int = 40
+    sampler: object = None
+    name: str = ""
+    samples = 1
+
+    def __post_init__(self):
+        if not 2 <= self.last <= self.K:
+            raise EqrlError("--method", f"dvac needs 2 <= M <= K (the last M denoising steps), got M = {self.last}, K = {self.K}")
+        _check_length_rule("dvac", self.tau, self.c_min, self.c_max)
+        if self.sampler is not None and not getattr(self.sampler, "supports_trace", False):
+            raise EqrlError("--method", f"dvac reads the denoising steps, which {type(self.sampler).__name__} does not "
+                                        "expose (the built-in flow sampler and LeRobot's DDIM diffusion policy do)")
+        self._base = FixedSchedule(self.K, self.c_max, "gaussian", self.sampler)
+
+    @property
+    def trace_steps(self) -> int:
+        return self.last
+
+    def decide(self, obs: np.ndarray, rng: np.random.Generator) -> QueryDecision:
+        return self._base.decide(obs, rng)
+
+    def chunk_length(self, estimates: np.ndarray) -> np.ndarray:
+        """(B, K, H, A) clean-chunk estimates -> C per env from the spread of the last M of them."""
+        c = agreement_length(estimates[:, -self.last:], self.tau)
+        return np.clip(c, self.c_min, self.c_max)

@@ -44,7 +44,8 @@ def write_frontier(out_dir: Path, name: str, doc: dict) -> Path:
     lines = [f"# Success–NFE frontier: {doc['task']}", "",
              f"Closed-loop success on the same held-out episodes (eval seeds {doc['seeds']}) of the fixed cells of "
              f"`{doc['table']}`, the training-free peers and the adaptors of {', '.join(f'`{e}`' for e in doc['evals'])}. "
-             "NFE counts everything a method spends per executed action (BID and AAC draw N chunks: N·K per query). "
+             "NFE counts everything a method spends per executed action (BID and AAC draw N chunks: N·K per query; DVAC reads the "
+             "K denoising steps of its one chunk and classifier-steps picks K per query, so both spend K). "
              "Against the best fixed cell at no more NFE: two-sided Fisher exact p; 'better' / 'worse' only at p < 0.05.", "",
              "| method | kind | NFE | success [95% CI] | on the frontier | best fixed cell at ≤ its NFE | vs that cell |",
              "|---|---|---|---|---|---|---|"]

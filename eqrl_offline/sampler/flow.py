@@ -129,6 +129,20 @@ def euler_sample(net: VelocityNet, obs_n: torch.Tensor, x1: torch.Tensor, k: int
     return x
 
 
+def euler_trace(net: VelocityNet, obs_n: torch.Tensor, x1: torch.Tensor, k: int) -> tuple[torch.Tensor, torch.Tensor]:
+    """The steps of :func:`euler_sample`, and at each the clean-chunk estimate  Â_i = x_i − τ_i v_θ(o, τ_i, x_i)
+    (x_τ = τ ε + (1 − τ) A, so A = x_τ − τ v at the exact velocity): (B, H, A), (B, K, H, A); Â_{K−1} = x_K."""
+    x = x1
+    dt = 1.0 / k
+    est = []
+    for i in range(k):
+        t = 1.0 - i * dt
+        v = net(obs_n, torch.full((x.shape[0],), t, device=x.device), x)
+        est.append(x - t * v)
+        x = x - dt * v
+    return x, torch.stack(est, dim=1)
+
+
 def flow_matching_loss(net: VelocityNet, obs_n: torch.Tensor, act_n: torch.Tensor, mask: torch.Tensor,
                        eps: torch.Tensor, tau: torch.Tensor) -> torch.Tensor:
     """‖v_θ(o, τ, x_τ) − (ε − A)‖² over valid chunk steps, with x_τ = τ ε + (1 − τ) A."""
@@ -166,6 +180,13 @@ class FlowSampler(FrozenSampler):
         obs_n = (obs - self.norm.obs_mean) / self.norm.obs_std
         x = euler_sample(self.net, obs_n, noise_from_latent(w, self.cfg), k)
         return x * self.norm.act_std + self.norm.act_mean
+
+    supports_trace = True
+
+    def _generate_trace(self, obs: torch.Tensor, w: torch.Tensor, k: int, inputs=None) -> tuple[torch.Tensor, torch.Tensor]:
+        obs_n = (obs - self.norm.obs_mean) / self.norm.obs_std
+        x, est = euler_trace(self.net, obs_n, noise_from_latent(w, self.cfg), k)
+        return x * self.norm.act_std + self.norm.act_mean, est * self.norm.act_std + self.norm.act_mean
 
     def save(self, out: Path) -> None:
         save_checkpoint(out, self.cfg, self.net, self.norm)

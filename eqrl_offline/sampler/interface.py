@@ -45,11 +45,42 @@ class FrozenSampler(ABC):
     def _generate(self, obs: torch.Tensor, w: torch.Tensor, k: int, inputs: Inputs | None = None) -> torch.Tensor:
         """(B, obs_dim), (B, *latent_shape), K, the frames / task of those rows -> (B, H, A) in action units."""
 
+    def _generate_trace(self, obs: torch.Tensor, w: torch.Tensor, k: int,
+                        inputs: Inputs | None = None) -> tuple[torch.Tensor, torch.Tensor]:
+        """The chunk and the sampler's estimate of the clean chunk at each of its K denoising steps, (B, K, H, A),
+        in action units (the last estimate is the chunk). Only samplers with ``supports_trace`` implement it."""
+        raise NotImplementedError(f"{type(self).__name__} does not expose its denoising steps")
+
+    supports_trace: bool = False
+
     def sample(self, obs: np.ndarray | torch.Tensor, w: np.ndarray | torch.Tensor, k: int,
                inputs: Inputs | None = None) -> np.ndarray:
         """Generate one chunk per row with K denoising steps from latent w. Deterministic given (obs, inputs, w, K).
 
         ``inputs`` are the rows' camera frames and task strings when the policy takes them (``input_spec``)."""
+        obs_t, w_t = self._checked(obs, w, k, inputs)
+        with torch.no_grad():
+            out = self._generate(obs_t, w_t, int(k), inputs) if not self.input_spec.empty else self._generate(obs_t, w_t, int(k))
+        self._count(k, obs_t.shape[0])
+        return out.float().cpu().numpy()
+
+    def sample_trace(self, obs: np.ndarray | torch.Tensor, w: np.ndarray | torch.Tensor, k: int,
+                     inputs: Inputs | None = None) -> tuple[np.ndarray, np.ndarray]:
+        """As :meth:`sample`, and beside the chunk (B, H, A) the clean-chunk estimates of every denoising step
+        (B, K, H, A): what a denoising-variance rule (DVAC, ``eqrl/peers.py``) reads. Same NFE as ``sample``."""
+        if not self.supports_trace:
+            raise NotImplementedError(f"{type(self).__name__} does not expose its denoising steps")
+        obs_t, w_t = self._checked(obs, w, k, inputs)
+        with torch.no_grad():
+            out, est = self._generate_trace(obs_t, w_t, int(k), inputs)
+        self._count(k, obs_t.shape[0])
+        return out.float().cpu().numpy(), est.float().cpu().numpy()
+
+    def _count(self, k: int, rows: int) -> None:
+        self.nfe += int(k) * rows
+        self.queries += rows
+
+    def _checked(self, obs, w, k: int, inputs: Inputs | None) -> tuple[torch.Tensor, torch.Tensor]:
         if int(k) < 1:
             raise ValueError(f"K must be >= 1, got {k}")
         obs_t = torch.as_tensor(np.asarray(obs, dtype=np.float32), device=self.device)
@@ -59,11 +90,7 @@ class FrozenSampler(ABC):
         if tuple(w_t.shape[1:]) != tuple(self.latent_shape) or w_t.shape[0] != obs_t.shape[0]:
             raise ValueError(f"w has shape {tuple(w_t.shape)}; expected ({obs_t.shape[0]}, {', '.join(map(str, self.latent_shape))})")
         check_against(self.input_spec, inputs, obs_t.shape[0])
-        with torch.no_grad():
-            out = self._generate(obs_t, w_t, int(k), inputs) if not self.input_spec.empty else self._generate(obs_t, w_t, int(k))
-        self.nfe += int(k) * obs_t.shape[0]
-        self.queries += obs_t.shape[0]
-        return out.float().cpu().numpy()
+        return obs_t, w_t
 
     def gaussian_latent(self, rng: np.random.Generator, batch: int) -> np.ndarray:
         """w ~ N(0, I) of ``latent_shape``, drawn from an explicit generator (the base policy's own prior)."""

@@ -122,6 +122,38 @@ class LeRobotChunkSampler(FrozenSampler):
             batch.update(self.extra_inputs(obs))
         return batch
 
+    @property
+    def supports_trace(self) -> bool:
+        return self.kind == "diffusion"  # DDIM's scheduler returns its clean-sample estimate at every step
+
+    def _generate_trace(self, obs: torch.Tensor, w: torch.Tensor, k: int,
+                        inputs: Inputs | None = None) -> tuple[torch.Tensor, torch.Tensor]:
+        """The chunk, and DDIM's ``pred_original_sample`` of each of the K steps through the same post-processing."""
+        sched = self.policy.diffusion.noise_scheduler
+        est: list[torch.Tensor] = []
+        step = sched.step
+
+        def recording_step(*args, **kwargs):
+            out = step(*args, **kwargs)
+            est.append(out.pred_original_sample)
+            return out
+
+        sched.step = recording_step
+        try:
+            chunk = self._generate(obs, w, k, inputs)
+        finally:
+            del sched.step  # the class's own method again
+        cfg = self.policy.config  # the slice of the denoised sequence that ``generate_actions`` returns
+        start = cfg.n_obs_steps - 1
+        end = start + cfg.n_action_steps
+        return chunk, torch.stack([self._to_units(e[:, start:end]) for e in est], dim=1)
+
+    def _to_units(self, out: torch.Tensor) -> torch.Tensor:
+        out = out[:, : self.horizon, : self.action_dim]
+        if self.postprocessor is not None:  # back to dataset units (LeRobot's unnormalizer)
+            out = self.postprocessor(out)
+        return self.postprocess(out) if self.postprocess is not None else out
+
     def _generate(self, obs: torch.Tensor, w: torch.Tensor, k: int, inputs: Inputs | None = None) -> torch.Tensor:
         noise = self.full_noise(w)
         batch = self._batch(obs, inputs)
@@ -134,10 +166,7 @@ class LeRobotChunkSampler(FrozenSampler):
             self.policy.diffusion.num_inference_steps = k
             self.policy.reset()  # empty the select_action queues: predict from this batch alone
             out = self.policy.predict_action_chunk(batch, noise=noise)
-        out = out[:, : self.horizon, : self.action_dim]
-        if self.postprocessor is not None:  # back to dataset units (LeRobot's unnormalizer)
-            out = self.postprocessor(out)
-        return self.postprocess(out) if self.postprocess is not None else out
+        return self._to_units(out)
 
 
 PROCESSOR_FILES = ("policy_preprocessor.json", "policy_postprocessor.json")

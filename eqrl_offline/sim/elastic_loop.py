@@ -11,6 +11,7 @@ others go on.
 
 from __future__ import annotations
 
+import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
 
@@ -167,6 +168,9 @@ def _query(asking: list[_EnvSlot], sampler: FrozenSampler, scheduler: Scheduler,
     if getattr(scheduler, "samples", 1) > 1:
         _query_multi(asking, sampler, scheduler, rng, latency_model)
         return
+    if getattr(scheduler, "trace_steps", 0):
+        _query_trace(asking, sampler, scheduler, rng, latency_model)
+        return
     obs = np.stack([s.obs for s in asking]).astype(np.float32)
     d = scheduler.decide(obs, rng)
     calls: list[tuple[np.ndarray, float]] = []
@@ -207,6 +211,27 @@ def _query_multi(asking: list[_EnvSlot], sampler: FrozenSampler, scheduler, rng:
             "j": len(s.result.queries), "t": s.result.length, "K": k, "C": c, "L": 0, "s": 0.0, "q_std": 0.0,
             "latency_s": float(latency_model(n * k)) if latency_model else wall / len(asking),
             "batch_wall_s": wall, "batch": len(asking) * n, "plan": s.plan.astype(np.float32), "nfe": n * k,
+        })
+
+
+def _query_trace(asking: list[_EnvSlot], sampler: FrozenSampler, scheduler, rng: np.random.Generator,
+                 latency_model: Callable[[int], float] | None) -> None:
+    """A query whose C comes from the denoising steps themselves (``scheduler.chunk_length`` of the clean-chunk
+    estimates, ``FrozenSampler.sample_trace``): one chunk per env at one K, K NFE."""
+    obs = np.stack([s.obs for s in asking]).astype(np.float32)
+    d = scheduler.decide(obs, rng)
+    k = int(d.K[0])
+    t0 = time.perf_counter()
+    chunks, est = sampler.sample_trace(obs, d.w, k, inputs=_policy_inputs(asking, sampler))
+    wall = time.perf_counter() - t0
+    cs = scheduler.chunk_length(est)
+    for i, s in enumerate(asking):
+        c = int(min(cs[i], sampler.horizon))
+        s.plan, s.cursor, s.commit = chunks[i], 0, c
+        s.result.queries.append({
+            "j": len(s.result.queries), "t": s.result.length, "K": k, "C": c, "L": 0, "s": 0.0, "q_std": 0.0,
+            "latency_s": float(latency_model(k)) if latency_model else wall / len(asking),
+            "batch_wall_s": wall, "batch": len(asking), "plan": chunks[i].astype(np.float32), "nfe": k,
         })
 
 

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import json
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -22,7 +23,9 @@ class MethodSpec:
     latent: str = "gaussian"
     adaptor: str | None = None
     schedule: str = "sample"  # an adaptor's z^K, z^C at eval: sampled as in training, or the mode of every head
-    peer: tuple | None = None  # a training-free peer (eqrl/peers.py): ("bid", N, K, C) or ("aac", N, K, tau, C_min, C_max)
+    peer: tuple | None = None  # a training-free peer (eqrl/peers.py): ("bid", N, K, C), ("aac", N, K, tau, C_min,
+    # C_max) or ("dvac", K, M, tau, C_min, C_max)
+    classifier: tuple[str, float] | None = None  # classifier-steps: (folder, level q) (eqrl/step_classifier.py)
 
 
 def parse_method(text: str, base_k: int = 10, base_c: int = 20) -> MethodSpec:
@@ -40,8 +43,11 @@ def parse_method(text: str, base_k: int = 10, base_c: int = 20) -> MethodSpec:
         if k < 1 or c < 1:
             raise EqrlError("--method", f"{text!r}: K and C must be >= 1")
         return MethodSpec(f"fixed:{k},{c}", k, c)
-    if text.startswith(("bid:", "aac:")):
+    if text.startswith(("bid:", "aac:", "dvac:")):
         return _parse_peer(text)
+    head, _, rest = text.partition("=")
+    if rest and (head == "classifier-steps" or head.startswith("classifier-steps:") or rest.startswith("classifier-steps")):
+        return _parse_classifier(text)
     if "=" in text:
         name, path = text.split("=", 1)
         if not name:
@@ -53,17 +59,53 @@ def parse_method(text: str, base_k: int = 10, base_c: int = 20) -> MethodSpec:
         if not Path(path).is_dir():
             raise EqrlError(path, f"adaptor folder for method {name!r} does not exist")
         return MethodSpec(name, adaptor=path, schedule=schedule)
-    raise EqrlError("--method", f"{text!r} is not base, base-zero, fixed:K,C, bid:N,K,C, aac:N,K,TAU[,CMIN,CMAX] or "
-                                "NAME=ADAPTOR_DIR")
+    raise EqrlError("--method", f"{text!r} is not base, base-zero, fixed:K,C, bid:N,K,C, aac:N,K,TAU[,CMIN,CMAX], "
+                                "dvac:K,M,TAU[,CMIN,CMAX], classifier-steps[:Q]=DIR or NAME=ADAPTOR_DIR")
+
+
+def _parse_classifier(text: str) -> MethodSpec:
+    """``classifier-steps[:Q]=DIR`` or ``NAME=classifier-steps[:Q]:DIR``: K per state from the step classifier in DIR
+    at level Q (0.5 by default), C = its C0."""
+    from eqrl_offline.eqrl.step_classifier import is_step_classifier
+
+    head, rest = text.split("=", 1)
+    if head == "classifier-steps" or head.startswith("classifier-steps:"):
+        name, level, path = head, head[len("classifier-steps"):], rest
+    else:  # NAME=classifier-steps[:Q]:DIR (a level is a number; anything else after the colon is the folder)
+        name, tail = head, rest[len("classifier-steps"):].removeprefix(":")
+        first, _, after = tail.partition(":")
+        level, path = (f":{first}", after) if after and _is_number(first) else ("", tail)
+    try:
+        q = float(level[1:]) if level.startswith(":") else 0.5
+        if (level and not level.startswith(":")) or not 0.0 < q <= 1.0:
+            raise ValueError
+    except ValueError:
+        raise EqrlError("--method", f"{text!r} is not of the form classifier-steps[:Q]=DIR or "
+                                    "NAME=classifier-steps[:Q]:DIR, with 0 < Q <= 1") from None
+    if not is_step_classifier(Path(path)):
+        raise EqrlError(path or text, "is not a step classifier folder (config.json of kind eqrl-step-classifier, "
+                                      "written by 'eqrl train-classifier')")
+    c0 = int(json.loads((Path(path) / "config.json").read_text())["c0"])
+    return MethodSpec(name, C=c0, classifier=(path, q))
+
+
+def _is_number(text: str) -> bool:
+    try:
+        float(text)
+    except ValueError:
+        return False
+    return True
 
 
 def _parse_peer(text: str) -> MethodSpec:
     """``bid:N,K,C`` (N samples at K steps, the one coherent with the previous chunk, C executed) or
     ``aac:N,K,TAU[,CMIN,CMAX]`` (N samples at K steps, C from where their spread first exceeds TAU, in [5, 40] by
-    default)."""
+    default) or ``dvac:K,M,TAU[,CMIN,CMAX]`` (one sample at K steps, C from where the last M denoising steps' clean
+    estimates first disagree by more than TAU)."""
     kind, args = text.split(":", 1)
     parts = args.split(",")
-    want = {"bid": "bid:N,K,C (e.g. bid:4,10,5)", "aac": "aac:N,K,TAU[,CMIN,CMAX] (e.g. aac:4,10,0.01)"}[kind]
+    want = {"bid": "bid:N,K,C (e.g. bid:4,10,5)", "aac": "aac:N,K,TAU[,CMIN,CMAX] (e.g. aac:4,10,0.01)",
+            "dvac": "dvac:K,M,TAU[,CMIN,CMAX] (e.g. dvac:10,3,0.001), with 2 <= M <= K"}[kind]
     try:
         if kind == "bid":
             if len(parts) != 3:
@@ -74,11 +116,17 @@ def _parse_peer(text: str) -> MethodSpec:
             return MethodSpec(f"bid:{n},{k},{c}", k, c, peer=("bid", n, k, c))
         if len(parts) not in (3, 5):
             raise ValueError
-        n, k, tau = int(parts[0]), int(parts[1]), float(parts[2])
+        a, b, tau = int(parts[0]), int(parts[1]), float(parts[2])
         cmin, cmax = (int(parts[3]), int(parts[4])) if len(parts) == 5 else (5, 40)
-        if n < 2 or k < 1 or not tau > 0 or not 1 <= cmin <= cmax:
+        if not tau > 0 or not 1 <= cmin <= cmax:
             raise ValueError
-        return MethodSpec(text, k, cmax, peer=("aac", n, k, tau, cmin, cmax))
+        if kind == "dvac":
+            if not 2 <= b <= a:
+                raise ValueError
+            return MethodSpec(text, a, cmax, peer=("dvac", a, b, tau, cmin, cmax))
+        if a < 2 or b < 1:
+            raise ValueError
+        return MethodSpec(text, b, cmax, peer=("aac", a, b, tau, cmin, cmax))
     except ValueError:
         raise EqrlError("--method", f"{text!r} is not of the form {want}, with N >= 2, K and C >= 1, TAU > 0") from None
 
@@ -103,14 +151,23 @@ def check_methods(specs: list[MethodSpec], sampler) -> None:
         seen.add(m.name)
         if m.adaptor is None and m.C > sampler.horizon:
             raise EqrlError("--method", f"{m.name}: C = {m.C} exceeds the sampler's horizon H = {sampler.horizon}")
+        if m.classifier is not None:
+            build_scheduler(m, sampler)  # refuses a classifier of another sampler before any rollout
+        if m.peer is not None and m.peer[0] == "dvac" and not getattr(sampler, "supports_trace", False):
+            raise EqrlError("--method", f"{m.name}: dvac reads the denoising steps, which this sampler "
+                                        f"({type(sampler).__name__}) does not expose")
 
 
 def build_scheduler(spec: MethodSpec, sampler, allow_partial: bool = False):
+    if spec.classifier is not None:
+        from eqrl_offline.eqrl.step_classifier import ClassifierSteps
+
+        return ClassifierSteps(spec.classifier[0], spec.classifier[1], sampler=sampler, name=spec.name)
     if spec.peer is not None:
-        from eqrl_offline.eqrl.peers import AacSchedule, BidSchedule
+        from eqrl_offline.eqrl.peers import AacSchedule, BidSchedule, DvacSchedule
 
         kind, *args = spec.peer
-        cls = BidSchedule if kind == "bid" else AacSchedule
+        cls = {"bid": BidSchedule, "aac": AacSchedule, "dvac": DvacSchedule}[kind]
         return cls(*args, sampler=sampler, name=spec.name)
     if spec.adaptor is None:
         return FixedSchedule(spec.K, spec.C, spec.latent, sampler=sampler, name=spec.name)
