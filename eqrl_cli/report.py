@@ -7,7 +7,7 @@ from pathlib import Path
 import typer
 
 from .common import handles_errors, out
-from .options import file_label
+from .options import existing, file_label
 
 report_app = typer.Typer(no_args_is_help=True, help="Reports from eval logs and score tables.")
 
@@ -20,6 +20,8 @@ def schedule_cmd(
     adaptor: Path = typer.Option(None, "--adaptor", help="offline: adaptor dir"),
     sampler: Path = typer.Option(None, "--sampler", help="offline: sampler dir"),
     scores: Path = typer.Option(None, "--scores", help="offline: scores.parquet of the store (proxy hardness)"),
+    classifier: Path = typer.Option(None, "--classifier", help="offline: a step classifier ('eqrl train-classifier') "
+                                    "whose K per state joins the peers' signals"),
 ) -> None:
     """Per difficulty decile and task phase: mean K, mean C, amortized NFE, success; Spearman s~K, s~C."""
     from eqrl_offline.analysis.schedule import write_offline_schedule_report, write_schedule_report
@@ -30,9 +32,13 @@ def schedule_cmd(
     if (source / "manifest.json").is_file():
         if adaptor is None or sampler is None or scores is None:
             raise EqrlError(source, "a store needs --adaptor, --sampler and --scores for offline schedule diagnostics")
-        t = write_offline_schedule_report(source, adaptor, sampler, scores, out_dir)
+        if classifier is not None:
+            existing(classifier, "--classifier", "classifier folder")
+        t = write_offline_schedule_report(source, adaptor, sampler, scores, out_dir, classifier=classifier)
         c = t["correlations"]
         out.print(f"offline: Spearman s~K {c['s_K']:+.2f}, s~C {c['s_C']:+.2f}, q_std~proxy hardness {c['q_std_vs_proxy_hardness']:+.2f}")
+        for name, v in t["peer_signals"].items():
+            out.print(f"  {name}: Spearman with proxy hardness {v['vs_proxy_hardness']:+.2f}, with q_std {v['vs_q_std']:+.2f}")
         return
     doc = write_schedule_report(source, out_dir)
     for m, t in doc["methods"].items():

@@ -57,6 +57,9 @@ for t in $SENS; do
   $E train-offline "$store" --sampler "$model" --out "$W/eqrl-$task-full" --steps $SSTEPS --seed 0 --force >/dev/null
   $E sensitivity --sim metaworld:$task-v3 --sampler "$model" --adaptor "$W/eqrl-$task-full" --episodes $SEP \
     --rollouts $SRO --workers 2 --report-dir "$R" | tail -1
+  # the adaptor's schedule at the scored states, and the training-free peers' signals there (AAC, DVAC)
+  $E report schedule "$store" --adaptor "$W/eqrl-$task-full" --sampler "$model" --scores "$W/scores-$task-full.parquet" \
+    --report-dir "$R" | head -1
 done
 # one success-NFE frontier (reports/frontier-<task>.md) on the fixed-schedule table's own episodes (eval seed 0):
 # the training-free peers (BID, AAC, DVAC, classifier-steps), the EQRL adaptor above (mode schedule, and sampled), EQRL of two more training

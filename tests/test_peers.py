@@ -161,3 +161,19 @@ def test_the_flow_samplers_denoising_trace_ends_at_its_chunk():
     assert np.array_equal(same, chunk) and np.allclose(est[:, -1], chunk, atol=1e-5)
     # the estimates move: the first step's clean estimate is not the chunk
     assert np.abs(est[:, 0] - chunk).max() > 1e-3
+
+
+def test_the_peers_offline_signals_are_the_spreads_they_read():
+    from eqrl_offline.analysis.peer_signals import peer_signals
+
+    s = TraceSampler()
+    states = np.zeros((5, 1), np.float32)
+    sig = peer_signals(s, states, k0=4, c0=24, samples=4, last=3, seed=0)
+    # DVAC: the last 3 of 4 steps' estimates are 1, 2, 3 from step 12 on (variance 2/3), 0 before: mean over 24 steps
+    assert sig["dvac_var"] == pytest.approx(np.full(5, (2 / 3) * 12 / 24))
+    # AAC: the samples agree for 12 steps, then differ by their latent (a positive spread)
+    assert (sig["aac_spread"] > 0).all() and "classifier_K" not in sig
+    # within the agreeing prefix both signals are exactly 0
+    short = peer_signals(s, states, k0=4, c0=10)
+    assert (short["aac_spread"] == 0).all() and (short["dvac_var"] == 0).all()
+    assert "dvac_var" not in peer_signals(SpreadSampler(), states, k0=4, c0=24)  # no trace, no DVAC signal

@@ -123,3 +123,12 @@ def test_offline_schedule_against_proxy_hardness(store3, tmp_path):
     rho = spearmanr(q, hard["h"].to_numpy()).statistic
     assert hard.height == n and doc["correlations"]["q_std_vs_proxy_hardness"] == pytest.approx(rho, abs=1e-9)
     assert all(1 <= b["mean_K"] <= 5 and 2 <= b["mean_C"] <= 12 for b in doc["deciles_q_std"])
+    # the peers' signals at the same states, against the same proxy hardness
+    from eqrl_offline.analysis.peer_signals import peer_signals
+
+    sig = peer_signals(smp, st.states()[hard["row"].to_numpy()], 3, 6, seed=0)
+    assert set(doc["peer_signals"]) == {"aac_spread", "dvac_var"}
+    for name, v in sig.items():
+        assert doc["peer_signals"][name]["vs_proxy_hardness"] == pytest.approx(spearmanr(v, hard["h"].to_numpy()).statistic, abs=1e-9)
+        assert doc["peer_signals"][name]["mean"] == pytest.approx(float(v.mean()))
+    assert "aac_spread" in r.output and "Spearman with proxy hardness" in r.output

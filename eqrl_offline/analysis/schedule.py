@@ -101,8 +101,11 @@ def proxy_hardness(scores: pl.DataFrame, k: int, c: int) -> pl.DataFrame:
         pl.col("mse").std().alias("proxy_hardness"), pl.col("mse").mean().alias("proxy_error")).sort("row")
 
 
-def offline_schedule_tables(store_path: Path, adaptor: Path, sampler_path: Path, scores_path: Path, raw_units: bool = False) -> dict:
-    """The adaptor's schedule at every scored expert state, binned by q_std and by the proxy's own hardness."""
+def offline_schedule_tables(store_path: Path, adaptor: Path, sampler_path: Path, scores_path: Path, raw_units: bool = False,
+                            classifier: Path | None = None) -> dict:
+    """The adaptor's schedule at every scored expert state, binned by q_std and by the proxy's own hardness; beside it
+    the training-free peers' signals at those states (``analysis/peer_signals.py``) against both."""
+    from eqrl_offline.analysis.peer_signals import peer_signals
     from eqrl_offline.data.store import Store
     from eqrl_offline.eqrl.policy import load_adaptor_scheduler
     from eqrl_offline.sampler import load_sampler
@@ -110,6 +113,11 @@ def offline_schedule_tables(store_path: Path, adaptor: Path, sampler_path: Path,
     store = Store(store_path)
     sampler = load_sampler(sampler_path, raw_units=raw_units)
     sched = load_adaptor_scheduler(adaptor, sampler, name=Path(adaptor).name)
+    clf = None
+    if classifier is not None:
+        from eqrl_offline.eqrl.step_classifier import ClassifierSteps
+
+        clf = ClassifierSteps(str(classifier), 0.5, sampler=sampler, name="classifier-steps")
     cfg = sched.agent.cfg
     hard = proxy_hardness(read_scores(scores_path), cfg.k0, cfg.c0)
     check_log(hard, str(scores_path))
@@ -117,9 +125,20 @@ def offline_schedule_tables(store_path: Path, adaptor: Path, sampler_path: Path,
     d = sched.decide(store.states()[rows], np.random.default_rng(0))
     q = hard.with_columns(pl.Series("K", d.K), pl.Series("C", d.C), pl.Series("s", d.s), pl.Series("q_std", d.q_std),
                           pl.lit(float("nan")).alias("episode_success"))
-    agree = float(spearmanr(q["q_std"].to_numpy(), q["proxy_hardness"].to_numpy()).statistic) if q.height > 2 else 0.0
+    agree = _rho(q["q_std"].to_numpy(), q["proxy_hardness"].to_numpy())
+    signals = peer_signals(sampler, store.states()[rows], cfg.k0, cfg.c0, seed=0, classifier=clf)
+    peers = {name: {"vs_proxy_hardness": _rho(v, q["proxy_hardness"].to_numpy()), "vs_q_std": _rho(v, q["q_std"].to_numpy()),
+                    "mean": float(np.mean(v))} for name, v in signals.items()}
     return {"deciles_proxy_hardness": decile_bins(q, "proxy_hardness").to_dicts(), "deciles_q_std": decile_bins(q, "q_std").to_dicts(),
-            "correlations": {**correlations(q), "q_std_vs_proxy_hardness": agree}, "queries": q.height}
+            "correlations": {**correlations(q), "q_std_vs_proxy_hardness": agree}, "peer_signals": peers, "queries": q.height}
+
+
+def _rho(x: np.ndarray, y: np.ndarray) -> float:
+    """Spearman's ρ over the finite pairs (0 when either side is constant or there are fewer than 3)."""
+    ok = np.isfinite(x) & np.isfinite(y)
+    if ok.sum() < 3 or np.ptp(x[ok]) == 0 or np.ptp(y[ok]) == 0:
+        return 0.0
+    return float(spearmanr(x[ok], y[ok]).statistic)
 
 
 def write_schedule_report(eval_dir: Path, out_dir: Path) -> dict:
@@ -136,8 +155,8 @@ def write_schedule_report(eval_dir: Path, out_dir: Path) -> dict:
 
 
 def write_offline_schedule_report(store_path: Path, adaptor: Path, sampler_path: Path, scores_path: Path, out_dir: Path,
-                                  raw_units: bool = False) -> dict:
+                                  raw_units: bool = False, classifier: Path | None = None) -> dict:
     """``schedule-offline-<store>-<adaptor>.md/.json``: the adaptor along the scored expert states."""
-    t = offline_schedule_tables(store_path, adaptor, sampler_path, scores_path, raw_units)
+    t = offline_schedule_tables(store_path, adaptor, sampler_path, scores_path, raw_units, classifier)
     write_offline_report(t, f"{Path(store_path).name}-{Path(adaptor).name}", str(adaptor), str(store_path), Path(out_dir))
     return t

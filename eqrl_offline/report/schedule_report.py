@@ -86,6 +86,13 @@ def write_offline_report(t: dict, name: str, adaptor: str, store_path: str, out_
              f"- Spearman(q_std, proxy hardness) = {t['correlations']['q_std_vs_proxy_hardness']:+.2f} "
              "(do critic difficulty and proxy hardness agree?)",
              f"- Spearman(s, K) = {t['correlations']['s_K']:+.2f}, Spearman(s, C) = {t['correlations']['s_C']:+.2f}", ""]
+    if t.get("peer_signals"):
+        lines += ["The training-free peers' signals at the same states, at (K0, C0) (`analysis/peer_signals.py`: AAC's "
+                  "spread across 4 chunks, DVAC's variance over the last 3 denoising steps, a step classifier's K):", "",
+                  "| signal | mean | Spearman vs proxy hardness | Spearman vs q_std |", "|---|---|---|---|"]
+        for signal, v in t["peer_signals"].items():
+            lines.append(f"| {signal} | {v['mean']:.4g} | {v['vs_proxy_hardness']:+.2f} | {v['vs_q_std']:+.2f} |")
+        lines.append("")
     for by in ("proxy_hardness", "q_std"):
         lines += [f"| {by} decile | range | states | mean K | mean C | ΣK/ΣC |", "|---|---|---|---|---|---|"]
         for r in t[f"deciles_{by}"]:
