@@ -21,7 +21,6 @@ K per query; the classifier itself (an MLP on the state) is not counted.
 from __future__ import annotations
 
 import json
-import shutil
 from dataclasses import asdict, dataclass
 from pathlib import Path
 
@@ -123,25 +122,16 @@ def fit(states: np.ndarray, labels: np.ndarray, classes: int, cfg: ClassifierCon
 def train_step_classifier(states: np.ndarray, scores: pl.DataFrame, meta: dict, out: Path, cfg: ClassifierConfig,
                           force: bool = False) -> dict:
     """Labels from the scores, the fit, and the folder (safetensors + JSON) published by one rename."""
-    from eqrl_offline.fsutil import clean_stale, publish, tmp_sibling, write_json_atomic
+    from eqrl_offline.fsutil import atomic_dir, write_json_atomic
 
     rows, labels, ks = step_labels(scores, cfg.c0, int(meta["horizon"]), cfg.delta, cfg.label)
     net, fit_info = fit(states[rows], labels, len(ks), cfg)
     doc = {"kind": KIND, "ks": ks, "c0": cfg.c0, "obs_dim": int(states.shape[1]), "sampler_id": meta["sampler_id"],
            "store_fingerprint": meta["store_fingerprint"], "config": asdict(cfg), "states": int(len(rows)),
            "label_counts": {str(k): int((labels == i).sum()) for i, k in enumerate(ks)}, **fit_info}
-    out = Path(out)
-    out.parent.mkdir(parents=True, exist_ok=True)
-    clean_stale(out)
-    tmp = tmp_sibling(out)
-    shutil.rmtree(tmp, ignore_errors=True)
-    tmp.mkdir()
-    try:
+    with atomic_dir(Path(out), force=force) as tmp:
         save_file({k: v.contiguous() for k, v in net.state_dict().items()}, tmp / WEIGHTS)
         write_json_atomic(tmp / CONFIG, doc)
-        publish(tmp, out, replace=force)
-    finally:
-        shutil.rmtree(tmp, ignore_errors=True)
     return doc
 
 
@@ -162,12 +152,14 @@ def train_from_files(store_path: Path, scores_path: Path, out: Path, cfg: Classi
     return train_step_classifier(st.states(), read_scores(Path(scores_path)), meta, out, cfg, force=force)
 
 
-def is_step_classifier(path: Path) -> bool:
+def step_classifier_config(path: Path) -> dict | None:
+    """The folder's config.json when it is a step classifier's, else None."""
     p = Path(path) / CONFIG
     try:
-        return p.is_file() and json.loads(p.read_text()).get("kind") == KIND
+        doc = json.loads(p.read_text()) if p.is_file() else None
     except (OSError, ValueError):
-        return False
+        return None
+    return doc if isinstance(doc, dict) and doc.get("kind") == KIND else None
 
 
 def load_step_classifier(path: Path) -> tuple[StepNet, dict]:

@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import json
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -66,7 +65,7 @@ def parse_method(text: str, base_k: int = 10, base_c: int = 20) -> MethodSpec:
 def _parse_classifier(text: str) -> MethodSpec:
     """``classifier-steps[:Q]=DIR`` or ``NAME=classifier-steps[:Q]:DIR``: K per state from the step classifier in DIR
     at level Q (0.5 by default), C = its C0."""
-    from eqrl_offline.eqrl.step_classifier import is_step_classifier
+    from eqrl_offline.eqrl.step_classifier import step_classifier_config
 
     head, rest = text.split("=", 1)
     if head == "classifier-steps" or head.startswith("classifier-steps:"):
@@ -82,11 +81,11 @@ def _parse_classifier(text: str) -> MethodSpec:
     except ValueError:
         raise EqrlError("--method", f"{text!r} is not of the form classifier-steps[:Q]=DIR or "
                                     "NAME=classifier-steps[:Q]:DIR, with 0 < Q <= 1") from None
-    if not is_step_classifier(Path(path)):
+    doc = step_classifier_config(Path(path))
+    if doc is None:
         raise EqrlError(path or text, "is not a step classifier folder (config.json of kind eqrl-step-classifier, "
                                       "written by 'eqrl train-classifier')")
-    c0 = int(json.loads((Path(path) / "config.json").read_text())["c0"])
-    return MethodSpec(name, C=c0, classifier=(path, q))
+    return MethodSpec(name, C=int(doc["c0"]), classifier=(path, q))
 
 
 def _is_number(text: str) -> bool:
