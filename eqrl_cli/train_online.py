@@ -54,6 +54,12 @@ def train_online_cmd(
     if kind != "metaworld":
         raise EqrlError("--sim", f"{sim!r}: online training runs on Meta-World")
     existing(sampler, "--sampler", "sampler folder")
+    from eqrl_offline.sampler.train import sampler_task
+
+    trained_on = sampler_task(sampler)
+    if trained_on is not None and parse_sim(f"metaworld:{trained_on}")[1] != task:
+        raise EqrlError("--sim", f"{sim!r}: the sampler {sampler} was trained on {trained_on} (its metrics.json); "
+                                 "online training needs the task its sampler was trained for")
     if init is not None:
         existing(init, "--init", "adaptor folder")
     if offline_store is not None:

@@ -15,7 +15,7 @@ else
 fi
 mkdir -p $W $R
 echo "== throughput benchmarks -> $R"
-$PY -m eqrl_offline.experiments.bench ingest sampler score train eval scale $Q --report-dir $R
+$PY -m eqrl_offline.experiments.bench ingest sampler score train eval scale online $Q --report-dir $R
 PAPER_TASKS=()
 for t in $TASKS; do
   store=$W/store-$t; base=models/$t-v3-base
@@ -40,16 +40,24 @@ $E eval --sim metaworld:peg-insert-side --sampler $base --method base --method d
 $E report schedule $W/eval-methods --report-dir $R
 $E viz trajectory $W/eval-methods --episode 0 --method dsrl --method eqrl --out $R/peg-insert-side.rrd --force
 [ "$MODE" = quick ] || $PY scripts/render_viz_frame.py $W/eval-methods --method eqrl --episode 0 --out docs/viz-frame.png
-echo "== the paper's comparison on ${TASKS// /, }"
+echo "== the paper's comparison on ${TASKS// /, } (the iid-noise regime: reports/paper-table-iid.md)"
 $PY -m eqrl_offline.experiments.paper_table "${PAPER_TASKS[@]}" --seeds $PSEEDS --steps $((STEPS * 2 / 3)) \
-  --episodes $PEP --ckpt-episodes $CKEP --work $W/paper --report-dir $R --fresh
+  --episodes $PEP --ckpt-episodes $CKEP --work $W/paper --report-dir $R --name paper-table-iid --fresh
 for t in $TASKS; do  # offline schedule diagnostics of every task's seed-0 EQRL adaptor; closed loop for the other two
   P=$W/paper/$t-v3/seed${PSEEDS%%,*}
   $E report schedule $W/store-$t --adaptor $P/eqrl --sampler models/$t-v3-base --scores $W/scores-$t.parquet --report-dir $R
   [ $t = peg-insert-side ] || $E report schedule $P/eval --report-dir $R
 done
 echo "== the testbed in the paper's regime (reports/testbed.md; scripts/testbed.sh)"
-if [ "$MODE" = quick ]; then bash scripts/testbed.sh quick; else bash scripts/testbed.sh full; fi
+if [ "$MODE" = quick ]; then bash scripts/testbed.sh quick; TB=runs/testbed-quick; else bash scripts/testbed.sh full; TB=runs/testbed; fi
+echo "== the paper's comparison on the testbed, with the training-free peers (reports/paper-table.md; about 2 h here)"
+TB_TASKS=()
+for t in reach-wall push-wall pick-place-wall; do
+  task=$t-strict
+  TB_TASKS+=(--task "$task-v3=$TB/store-$task=models/$task-v3-full=$TB/scores-$task-full.parquet")
+done
+$PY -m eqrl_offline.experiments.paper_table "${TB_TASKS[@]}" --seeds $PSEEDS --steps $((STEPS * 2 / 3)) \
+  --episodes $PEP --ckpt-episodes $CKEP --calib-episodes $((CKEP)) --work $W/paper-testbed --report-dir $R --table-label full --peers --fresh
 echo "== make demo (reports/demo.md)"
 DEMO_OUT=$W/demo DEMO_STEPS=$((STEPS * 2 / 3)) DEMO_EPISODES=$EP bash scripts/demo.sh
 cp $W/demo/demo.md $R/demo.md

@@ -47,7 +47,7 @@ done
 # ground-truth compute sensitivity (reports/compute-sensitivity-<task>.md): an EQRL adaptor (metaworld preset, seed 0)
 # per task on the full-latent sampler, then every query of 20 held-out base episodes (eval seed 3) branched at
 # (2, 20), (10, 20), (15, 20), (10, 5), (10, 40), 8 rollouts each; about 6 min per task here
-SENS=${TESTBED_SENS_TASKS:-"reach-wall pick-place-wall"}
+SENS=${TESTBED_SENS_TASKS:-"reach-wall push-wall pick-place-wall"}
 if [ "$MODE" = quick ]; then SEP=3; SRO=2; SSTEPS=200; else SEP=20; SRO=8; SSTEPS=3000; fi
 for t in $SENS; do
   task=$t-strict; store=$W/store-$task; model=models/$task-v3-full

@@ -138,6 +138,10 @@ def test_method_parsing():
     assert parse_method("fixed:3,10").K == 3 and parse_method("base").C == 20 and parse_method("base-zero").latent == "zero"
     with pytest.raises(EqrlError, match="fixed:K,C"):
         parse_method("fixed:3")
+    z = parse_method("fixed-zero:2,10")  # the cell with w = 0 (the mode of the latent prior)
+    assert (z.name, z.K, z.C, z.latent) == ("fixed-zero:2,10", 2, 10, "zero") and parse_method("fixed:2,10").latent == "gaussian"
+    with pytest.raises(EqrlError, match="fixed-zero:K,C"):
+        parse_method("fixed-zero:2")
     with pytest.raises(EqrlError, match="does not exist"):
         parse_method("eqrl=/no/such/dir")
     with pytest.raises(EqrlError, match="does not exist"):

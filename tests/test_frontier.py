@@ -21,7 +21,8 @@ def _write(tmp_path, methods, seeds=(0,), task="reach-wall-strict-v3"):
                                  "cells": [_cell(1, 20, 0.02), _cell(2, 20, 0.74), _cell(10, 20, 0.96), _cell(10, 40, 0.78)]}))
     ev = tmp_path / "ev"
     ev.mkdir()
-    ms = {n: {"success": s, "ci": [s - 0.1, s + 0.1], "rel_nfe": nfe, "episodes": 50} for n, (s, nfe) in methods.items()}
+    ms = {n: {"success": s, "ci": [s - 0.1, s + 0.1], "rel_nfe": nfe, "episodes": 50, "mean_K": 20 * nfe, "mean_C": 20.0}
+          for n, (s, nfe) in methods.items()}
     env = [1_000_000 + 10_000 * seeds[0] + i for i in range(50)]
     (ev / "summary.json").write_text(json.dumps({"task": task, "eval_seeds": list(seeds), "env_seeds": env, "methods": ms}))
     return table, ev
@@ -61,3 +62,14 @@ def test_frontier_cli_writes_the_report_and_refuses_another_seeds_eval(tmp_path)
     r = CliRunner().invoke(app, ["report", "frontier", str(table), "--eval", str(ev2), "--report-dir", str(tmp_path / "r2")])
     assert r.exit_code == 2 and "same held-out episodes" in r.output and len(r.output.strip().splitlines()) == 1
     assert not (tmp_path / "r2").exists()
+
+
+def test_points_carry_their_mean_schedule_and_land_on_the_fixed_grid_between_its_cells(tmp_path):
+    from eqrl_offline.report.frontier_report import grid_positions
+
+    table, ev = _write(tmp_path, {"eqrl": (0.90, 0.2)})
+    pts = {p["name"]: p for p in frontier(table, [ev])["points"]}
+    assert (pts["fixed:10,40"]["mean_K"], pts["fixed:10,40"]["mean_C"]) == (10.0, 40.0)
+    assert (pts["eqrl"]["mean_K"], pts["eqrl"]["mean_C"]) == pytest.approx((4.0, 20.0))
+    # K axis (1, 2, 10): K = 2 is index 1, K = sqrt(20) halfway (in log) between 2 and 10; outside, the ends
+    assert grid_positions([2.0, 20 ** 0.5, 0.5, 15.0], [1, 2, 10]) == pytest.approx([1.0, 1.5, 0.0, 2.0])

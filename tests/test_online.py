@@ -136,7 +136,8 @@ def test_train_online_refuses_bad_input_in_one_line(tmp_path):
              (["--offline-ratio", "0.3"], "needs --offline-store"),
              (["--offline-store", str(tmp_path / "nope")], "no such store folder"),
              (["--init", str(tmp_path / "nope")], "no such adaptor folder"),
-             (["--workers", "3", "--envs", "2"], "at most one worker per env"), (["--workers", "0"], "--workers")]
+             (["--workers", "3", "--envs", "2"], "at most one worker per env"), (["--workers", "0"], "--workers"),
+             (["--sim", "metaworld:push-wall-strict"], "was trained on reach-wall-strict-v3")]
     for extra, want in cases:
         r = CliRunner().invoke(app, [*base, *extra])
         errors = [ln for ln in r.output.splitlines() if ln.startswith("error:")]
@@ -176,3 +177,14 @@ def test_an_interrupted_run_keeps_its_last_checkpoint_and_resumes_exactly(tmp_pa
     assert (tmp_path / "cut" / "adaptor.safetensors").read_bytes() == (tmp_path / "whole" / "adaptor.safetensors").read_bytes()
     with pytest.raises(Exception, match="nothing to --resume"):
         run_to_folder(spec(), tmp_path / "cut", resume=True)
+
+
+def test_a_sampler_knows_the_task_its_data_was_recorded_on(tmp_path):
+    from types import SimpleNamespace
+
+    from eqrl_offline.sampler.train import recorded_task, sampler_task
+
+    assert sampler_task(SAMPLER) == "reach-wall-strict-v3"  # shipped: metrics.json says it
+    assert recorded_task(SimpleNamespace(manifest={"source": str(REPO / "datasets" / "push-wall-strict-v3")})) == "push-wall-strict-v3"
+    assert recorded_task(SimpleNamespace(manifest={"source": str(tmp_path)})) is None  # not recorded by eqrl record
+    assert recorded_task(SimpleNamespace(manifest={})) is None and sampler_task(tmp_path) is None

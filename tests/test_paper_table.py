@@ -59,6 +59,8 @@ def test_report_of_three_tasks(tmp_path):
     assert doc["tasks"]["a-v3"]["best_fixed_cell_at_eqrl_nfe"]["K"] == 2 and "best_fixed_cell_at_eqrl_nfe" not in doc["tasks"]["b-v3"]
     assert "(eval seed 0 only) is (K, C) = (2, 10) at 0.94." in md
     assert "At or above EQRL's success: steps-only (0.60), chunks-only (0.60)" in md
+    # time under the measured profile and under π0-desktop side by side, each against DSRL's
+    assert "| base | 0.70 [0.65, 0.75] (-0.10) | 0.68 | 0.500 (+0.0%) | 3.00 (+50.0%) | 3.50 (+40.0%) |" in md
 
 
 @pytest.mark.parametrize("spec", ["a-v3=store", "a-v3=store=sampler=scores=extra", "a-v3==sampler"])
@@ -109,3 +111,101 @@ def test_every_row_gets_fisher_p_seed_ci_and_a_verdict_against_eqrl(tmp_path):
     assert doc["significance_over_tasks"]["steps-only"]["p_value"] < 0.05
     md = (tmp_path / "paper-table.md").read_text()
     assert "p = " in md and "Cochran–Mantel–Haenszel" in md and "| steps-only | -0.060 |" in md
+
+
+def test_peer_pick_takes_the_best_setting_at_eqrls_nfe_else_the_cheapest():
+    from eqrl_offline.experiments.peer_rows import pick
+
+    calib = {"dvac:10,3,0.001": {"success": 0.9, "rel_nfe": 0.26}, "dvac:5,3,0.003": {"success": 0.8, "rel_nfe": 0.20},
+             "dvac:5,3,0.01": {"success": 0.8, "rel_nfe": 0.15}, "dvac:3,2,0.01": {"success": 0.5, "rel_nfe": 0.10},
+             "bid:2,3,20": {"success": 0.9, "rel_nfe": 0.30}, "bid:2,5,40": {"success": 0.7, "rel_nfe": 0.25}}
+    picks = pick(calib, 0.21)
+    assert set(picks) == {"dvac", "bid"}  # no AAC or classifier setting was run
+    # 0.26 is over EQRL's NFE; of the two at 0.8 the cheaper wins
+    assert picks["dvac"]["method"] == "dvac:5,3,0.01" and picks["dvac"]["fits_nfe"] is True
+    assert len(picks["dvac"]["calibration"]) == 4
+    assert picks["bid"] == {"method": "bid:2,5,40", "fits_nfe": False, "calibration": picks["bid"]["calibration"]}
+    assert pick(calib, 0.30)["bid"]["method"] == "bid:2,3,20"
+
+
+def test_peer_grid_names_the_classifier_folder_only_when_there_is_one(tmp_path):
+    from eqrl_offline.experiments.paper_table import evaluated
+    from eqrl_offline.experiments.peer_rows import PEER_GRID, grid_methods
+    from eqrl_offline.sim.methods import parse_method
+
+    bare = grid_methods(None)
+    assert not any(m.startswith("classifier-steps") for m in bare) and all(v is None for v in bare.values())
+    for m in bare:  # every setting of the grid is a valid --method
+        assert parse_method(m).name == m
+    full = grid_methods(tmp_path / "cls")
+    assert {m for m in full if m.startswith("classifier")} == set(PEER_GRID["classifier-steps"])
+    assert full["classifier-steps:0.9"] == str(tmp_path / "cls")
+    # an eval log of these methods is reused without taking the classifier folder for an adaptor
+    methods = {"dvac:5,3,0.003": None, "classifier-steps:0.9": str(tmp_path / "cls")}
+    doc = {"methods": {m: {"episodes": 20, "success": 0.5} for m in methods}, "eval_seeds": [3],
+           "info": {"adaptors": {}, "schedules": {}}}
+    (tmp_path / "summary.json").write_text(json.dumps(doc))
+    assert evaluated(tmp_path, methods, 20, 3) == doc["methods"]
+    assert evaluated(tmp_path, methods, 50, 3) is None
+
+
+def test_report_lists_each_peer_with_its_tuned_setting(tmp_path):
+    t = _task((0.9, 0.25), (0.8, 0.5), (0.85, 0.3))
+    t["methods"]["dvac"] = _method(0.82, 0.22)
+    t["eqrl_closed_loop_nfe"] = 0.25
+    t["peers"] = {"dvac": {"method": "dvac:5,3,0.003", "fits_nfe": True, "calibration_seed": 3, "calibration_episodes": 20,
+                           "calibration": [{"method": "dvac:5,3,0.003", "success": 0.85, "rel_nfe": 0.21},
+                                           {"method": "dvac:10,3,0.001", "success": 0.9, "rel_nfe": 0.26}]}}
+    tasks = {"a-v3": t}
+    write_report(tasks, {"a-v3": verdict(t["methods"])}, mean_over_tasks(tasks), {}, tmp_path, "note")
+    doc = json.loads((tmp_path / "paper-table.json").read_text())
+    assert doc["tasks"]["a-v3"]["peers"]["dvac"]["method"] == "dvac:5,3,0.003"
+    assert doc["tasks"]["a-v3"]["methods"]["dvac"]["rel_nfe"] == pytest.approx(0.22)
+    md = (tmp_path / "paper-table.md").read_text()
+    assert "| dvac | 0.82" in md and "Rel. NFE ≤ EQRL's closed-loop 0.250 on eval seed 3" in md
+    assert "- dvac: `dvac:5,3,0.003`, Rel. NFE 0.220" in md
+    assert "dvac:5,3,0.003 0.85 @ 0.210, dvac:10,3,0.001 0.90 @ 0.260" in md
+
+
+def test_bad_calibration_episodes_are_refused_in_one_line(monkeypatch, capsys):
+    from eqrl_offline.experiments import paper_table
+
+    monkeypatch.setattr("sys.argv", ["paper_table", "--task", "a=b=c", "--peers", "--calib-episodes", "0"])
+    with pytest.raises(SystemExit) as e:
+        paper_table.main()
+    assert e.value.code == 2 and "--calib-episodes 0: expected >= 1" in capsys.readouterr().err
+
+
+def test_a_labelled_fixed_schedule_table_and_a_named_report(tmp_path):
+    cells = [{"K": 2, "C": 10, "success": 0.94, "rel_nfe": 0.2}, {"K": 10, "C": 20, "success": 0.96, "rel_nfe": 0.5}]
+    (tmp_path / "base-schedule-a-full.json").write_text(json.dumps({"task": "a-v3", "cells": cells}))
+    assert best_fixed_cell(tmp_path, "a-v3", 0.25) is None  # the unlabelled table is not there
+    best = best_fixed_cell(tmp_path, "a-v3", 0.25, "full")
+    assert (best["K"], best["C"], best["table"]) == (2, 10, "base-schedule-a-full")
+    tasks = {"a-v3": _task((0.9, 0.25), (0.8, 0.5), (0.85, 0.3))}
+    write_report(tasks, {"a-v3": verdict(tasks["a-v3"]["methods"])}, mean_over_tasks(tasks), {"a-v3": best}, tmp_path,
+                 "note", name="paper-table-iid")
+    md = (tmp_path / "paper-table-iid.md").read_text()
+    assert "[fixed-schedule table](base-schedule-a-full.md)" in md and "paper-table-iid-learning-curves.png" in md
+    assert (tmp_path / "paper-table-iid.json").is_file() and not (tmp_path / "paper-table.json").exists()
+
+
+def test_the_table_says_what_online_training_changed_where_an_online_report_sits_beside_it(tmp_path):
+    online = {"task": "a-v3", "env_steps": 8000, "runs": {
+        "eqrl": {"scratch": {"final_success": 0.8, "final_rel_nfe": 0.092}, "offline": {"final_success": 0.98, "final_rel_nfe": 0.337}},
+        "dsrl": {"scratch": {"final_success": 1.0, "final_rel_nfe": 0.5}}}}
+    (tmp_path / "online-a.json").write_text(json.dumps(online))
+    tasks = {"a-v3": _task((0.9, 0.25), (0.8, 0.5), (0.85, 0.3)), "b-v3": _task((0.6, 0.4), (0.7, 0.5), (0.5, 0.3))}
+    write_report(tasks, {t: verdict(d["methods"]) for t, d in tasks.items()}, mean_over_tasks(tasks), {}, tmp_path, "n")
+    md = (tmp_path / "paper-table.md").read_text()
+    assert md.count("Online ([online-a.md](online-a.md), 8000 env steps per run") == 1
+    assert "eqrl scratch 0.80 at 0.092; eqrl offline 0.98 at 0.337; dsrl scratch 1.00 at 0.500." in md
+
+
+def test_peers_on_a_task_that_is_not_in_the_table_is_refused(monkeypatch, capsys):
+    from eqrl_offline.experiments import paper_table
+
+    monkeypatch.setattr("sys.argv", ["paper_table", "--task", "a-v3=b=c", "--peers", "a-v3,z-v3"])
+    with pytest.raises(SystemExit) as e:
+        paper_table.main()
+    assert e.value.code == 2 and "--peers 'a-v3,z-v3': expected tasks among the --task ones (a-v3)" in capsys.readouterr().err

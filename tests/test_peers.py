@@ -177,3 +177,59 @@ def test_the_peers_offline_signals_are_the_spreads_they_read():
     short = peer_signals(s, states, k0=4, c0=10)
     assert (short["aac_spread"] == 0).all() and (short["dvac_var"] == 0).all()
     assert "dvac_var" not in peer_signals(SpreadSampler(), states, k0=4, c0=24)  # no trace, no DVAC signal
+
+
+class _PointMassFlow(torch.nn.Module):
+    """The velocity of a flow onto one chunk ``a`` in openpi's convention (x_t = t·noise + (1 − t)·a, so
+    v = (x_t − a) / t), called the way π0 / SmolVLA call theirs: ``euler_integrate`` over ``self.denoise_step``."""
+
+    def __init__(self, a: torch.Tensor):
+        super().__init__()
+        self.register_buffer("a", a)
+
+    def denoise_step(self, prefix_pad_masks, past_key_values, x_t, timestep):
+        return (x_t - self.a) / timestep.view(-1, 1, 1)
+
+    def sample_actions(self, noise, num_steps):
+        from lerobot.policies.common.flow_matching import euler_integrate
+
+        return euler_integrate(lambda x, t: self.denoise_step(prefix_pad_masks=None, past_key_values=None, x_t=x,
+                                                              timestep=t), noise, num_steps)
+
+
+class _TinyPi0(torch.nn.Module):
+    name = "pi0"
+
+    def __init__(self, a: torch.Tensor):
+        from types import SimpleNamespace
+
+        from lerobot.configs.types import FeatureType, PolicyFeature
+
+        super().__init__()
+        self.model = _PointMassFlow(a)
+        self.config = SimpleNamespace(
+            chunk_size=a.shape[1], max_action_dim=a.shape[2], image_features={},
+            output_features={"action": PolicyFeature(type=FeatureType.ACTION, shape=(2,))},
+            input_features={"observation.state": PolicyFeature(type=FeatureType.STATE, shape=(3,))})
+
+    def predict_action_chunk(self, batch, noise, num_steps):
+        return self.model.sample_actions(noise, num_steps)
+
+
+def test_a_pi0_style_sampler_exposes_its_clean_estimates_and_dvac_reads_them():
+    from eqrl_offline.sampler.lerobot_adapters import LeRobotChunkSampler
+
+    a = torch.randn(1, 6, 4, generator=torch.Generator().manual_seed(0))
+    s = LeRobotChunkSampler(_TinyPi0(a), latent="full")
+    assert s.supports_trace and s.latent_shape == (6, 4)
+    w = np.random.default_rng(1).standard_normal((2, 6, 4)).astype(np.float32)
+    obs = np.zeros((2, 3), np.float32)
+    chunk, est = s.sample_trace(obs, w, 5)
+    # one estimate per Euler step, each x_t − t·v = a exactly (a point mass has no variance), the last the chunk;
+    # in action units: the first 2 of the 4 padded action dims
+    assert est.shape == (2, 5, 6, 2) and chunk.shape == (2, 6, 2)
+    np.testing.assert_allclose(est, np.broadcast_to(a[:, :, :2].numpy(), est.shape), atol=1e-5)
+    np.testing.assert_allclose(est[:, -1], chunk, atol=1e-6)
+    np.testing.assert_allclose(chunk, s.sample(obs, w, 5), atol=1e-6)  # the same chunk as without the trace
+    assert "denoise_step" not in s.policy.model.__dict__  # the model's own method again
+    assert s.nfe == 20 and DvacSchedule(5, 3, 1e-6, 2, 6, sampler=s).chunk_length(est).tolist() == [6, 6]

@@ -17,7 +17,7 @@ from eqrl_offline.stats import fisher_p, verdict
 
 
 def kind_of(name: str) -> str:
-    if name.startswith(("bid:", "aac:", "dvac:", "classifier-steps")):
+    if name.startswith(("bid:", "aac:", "dvac:", "classifier-steps", "fixed-zero:")):
         return "peer"
     if name.startswith("fixed:") or name in ("base", "base-zero"):
         return "fixed"
@@ -38,7 +38,8 @@ def frontier_points(table: Path, evals: list[Path]) -> tuple[list[dict], dict]:
     if "cells" not in t:
         raise EqrlError(table, "not a fixed-schedule table (no 'cells'; make one with 'eqrl eval --fixed-grid')")
     points = [{"name": f"fixed:{c['K']},{c['C']}", "kind": "fixed", "success": c["success"], "ci": c["ci"],
-               "nfe": c["rel_nfe"], "episodes": c["episodes"], "source": str(table)} for c in t["cells"]]
+               "nfe": c["rel_nfe"], "episodes": c["episodes"], "source": str(table), "mean_K": float(c["K"]),
+               "mean_C": float(c["C"])} for c in t["cells"]]
     seen = {p["name"] for p in points}
     for d in evals:
         s = _load(Path(d) / "summary.json")
@@ -52,7 +53,8 @@ def frontier_points(table: Path, evals: list[Path]) -> tuple[list[dict], dict]:
                 continue
             seen.add(name)
             points.append({"name": name, "kind": kind_of(name), "success": m["success"], "ci": m["ci"],
-                           "nfe": m["rel_nfe"], "episodes": m["episodes"], "source": str(d)})
+                           "nfe": m["rel_nfe"], "episodes": m["episodes"], "source": str(d),
+                           "mean_K": m.get("mean_K"), "mean_C": m.get("mean_C")})
     return points, {"task": t.get("task"), "seeds": t.get("seeds"), "sampler": t.get("sampler")}
 
 

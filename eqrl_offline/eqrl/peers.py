@@ -116,7 +116,7 @@ class DvacSchedule:
         _check_length_rule("dvac", self.tau, self.c_min, self.c_max)
         if self.sampler is not None and not getattr(self.sampler, "supports_trace", False):
             raise EqrlError("--method", f"dvac reads the denoising steps, which {type(self.sampler).__name__} does not "
-                                        "expose (the built-in flow sampler and LeRobot's DDIM diffusion policy do)")
+                                        "expose (the built-in flow sampler, LeRobot's DDIM diffusion policy, π0, π0.5 and SmolVLA do)")
         self._base = FixedSchedule(self.K, self.c_max, "gaussian", self.sampler)
 
     @property

@@ -1,6 +1,6 @@
 """Benchmarks behind ``make bench``: every figure measured in one run, written to reports/*.md + .json.
 
-    python -m eqrl_offline.experiments.bench ingest|sampler|score|train|eval [--quick]
+    python -m eqrl_offline.experiments.bench ingest|sampler|score|train|eval|scale|online [--quick]
 """
 
 from __future__ import annotations
@@ -307,8 +307,39 @@ def bench_runs(tmp: Path, quick: bool) -> dict:
             "projected_runs_per_h": {str(k): project_runs_per_h(ray_d.records, ray_d.wall, 2, k, 2) for k in (4, 16)}}
 
 
+def bench_online(quick: bool, out_dir: Path) -> None:
+    """``train-online`` env steps/s with its collection waves in this process (1 worker) and over 2 worker processes
+    (``--workers 2``), the same run otherwise: EQRL from scratch on reach-wall-strict, 4 envs, SAC updates included."""
+    from eqrl_offline.eqrl.config import build_config
+    from eqrl_offline.sim.online import OnlineSpec
+    from eqrl_offline.sim.online_io import run_to_folder
+
+    torch.set_num_threads(1)
+    sampler, steps = "models/reach-wall-strict-v3-full", 800 if quick else 3000
+    out = {}
+    with tempfile.TemporaryDirectory() as tmp:
+        for w in (1, 2):
+            spec = OnlineSpec("reach-wall-strict-v3", sampler, build_config("metaworld", None, ["seed=0"]), env_steps=steps,
+                              envs=4, workers=w, eval_every=steps, eval_episodes=4, max_steps=200)
+            t0 = time.perf_counter()
+            doc = run_to_folder(spec, Path(tmp) / f"w{w}")
+            out[w] = {"seconds": time.perf_counter() - t0, "env_steps": doc["env_steps"], "grad_steps": doc["grad_steps"]}
+    rate = {w: r["env_steps"] / r["seconds"] for w, r in out.items()}
+    doc = {"env_steps": out[1]["env_steps"], "env_steps_per_s_1_worker": rate[1], "env_steps_per_s_2_workers": rate[2],
+           "speedup": rate[2] / rate[1], "runs": {str(w): r for w, r in out.items()}}
+    _write(out_dir, "online-bench", doc, [
+        "# train-online throughput", "",
+        f"EQRL (metaworld preset) from scratch on reach-wall-strict-v3 with the full-latent sampler: {steps} env steps over "
+        "4 envs, one SAC update per query, the evals at step 0 and at the end (4 episodes each) included, measured in one "
+        "run on this machine (worker start-up included).", "",
+        "| workers | env steps/s | wall (s) | gradient steps |", "|---|---|---|---|",
+        *[f"| {w} | {rate[w]:.0f} | {r['seconds']:.1f} | {r['grad_steps']} |" for w, r in out.items()], "",
+        f"Speed-up {doc['speedup']:.2f}x on 2 cores. The SAC updates run in the main process between collection waves, "
+        "so they do not parallelize; a run is deterministic for its number of workers, not across them."])
+
+
 BENCHES = {"ingest": bench_ingest, "sampler": bench_sampler, "score": bench_score, "train": bench_train, "eval": bench_eval,
-           "scale": bench_scale}
+           "scale": bench_scale, "online": bench_online}
 
 
 def main() -> None:

@@ -50,8 +50,9 @@ def evaluated(out: Path, methods: dict[str, str | None], episodes: int, seed: in
     same = (set(doc["methods"]) == set(methods) and doc["eval_seeds"] == [seed]
             and all(m["episodes"] == episodes for m in doc["methods"].values()))
     recorded = doc.get("info", {}).get("adaptors", {})
-    current = {n: adaptor_digest(a.removeprefix("mode:")) for n, a in methods.items() if a}
-    schedules = {n: "mode" if a.startswith("mode:") else "sample" for n, a in methods.items() if a}
+    adaptors = {n: a for n, a in methods.items() if a and not n.startswith("classifier-steps")}  # a classifier is none
+    current = {n: adaptor_digest(a.removeprefix("mode:")) for n, a in adaptors.items()}
+    schedules = {n: "mode" if a.startswith("mode:") else "sample" for n, a in adaptors.items()}
     same_schedules = doc.get("info", {}).get("schedules") == schedules  # an older log did not record them
     return doc["methods"] if same and recorded == current and same_schedules else None
 
@@ -239,6 +240,21 @@ def task_table(task: str, store: str, sampler: str, seeds: list[int], steps: int
             "cells": {m: list(c) for m, c in cells.items()}, "eqrl_closed_loop_nfe": eqrl_nfe}
 
 
+def add_peers(t: dict, task: str, store: str, sampler: str, scores: str | None, seeds: list[int], episodes: int,
+              calib_episodes: int, work: Path, dispatch: Dispatcher, reuse: bool) -> None:
+    """The training-free peers' rows (``experiments/peer_rows.py``), each at the knob setting tuned to EQRL's
+    closed-loop NFE on a calibration seed, added to a task's table with their significance against EQRL."""
+    from eqrl_offline.experiments.peer_rows import peer_rows
+
+    cell = t.get("proxy_fixed_cell")
+    per_seed, picks = peer_rows(task, store, sampler, scores, seeds, episodes, calib_episodes, work,
+                                t["eqrl_closed_loop_nfe"], dispatch, reuse, tuple(cell) if cell else None)
+    for family, rows in per_seed.items():
+        t["methods"][family] = method_row(rows, [])
+    t["peers"] = picks
+    add_significance(t["methods"])
+
+
 def band_of(adaptor: Path) -> dict:
     """The NFE band an adaptor trained under (None when its budget was off) and the K/C its bounds can reach."""
     from eqrl_offline.eqrl.config import config_from_dict
@@ -292,12 +308,13 @@ def verdict(ms: dict) -> dict:
             "ablations_below": bool(all(ms[a]["success"] < e["success"] for a in ABLATIONS if a in ms))}
 
 
-def best_fixed_cell(out_dir: Path, task: str, max_nfe: float) -> dict | None:
-    """The fixed (K, C) with K/C ≤ ``max_nfe`` of best closed-loop success in the task's fixed-schedule table: a cell
-    chosen in hindsight, from simulation (contrast: ``proxy_fixed_cell``, chosen offline)."""
-    path = out_dir / f"{base_schedule_name(task)}.json"
+def best_fixed_cell(out_dir: Path, task: str, max_nfe: float, label: str | None = None) -> dict | None:
+    """The fixed (K, C) with K/C ≤ ``max_nfe`` of best closed-loop success in the task's fixed-schedule table
+    (``base-schedule-<task>[-<label>].json``): a cell chosen in hindsight, from simulation (contrast:
+    ``proxy_fixed_cell``, chosen offline)."""
+    path = out_dir / f"{base_schedule_name(task, label)}.json"
     cells = [c for c in json.loads(path.read_text())["cells"] if c["rel_nfe"] <= max_nfe] if path.is_file() else []
-    return max(cells, key=lambda c: (c["success"], -c["rel_nfe"])) if cells else None
+    return {**max(cells, key=lambda c: (c["success"], -c["rel_nfe"])), "table": path.stem} if cells else None
 
 
 def mean_over_tasks(tasks: dict) -> dict:
@@ -317,6 +334,14 @@ def main() -> None:
     ap.add_argument("--ckpt-episodes", type=int, default=20)
     ap.add_argument("--work", default="runs/paper")
     ap.add_argument("--report-dir", default="reports")
+    ap.add_argument("--peers", nargs="?", const="all", default=None, metavar="TASKS",
+                    help="add the training-free peers (AAC, BID, DVAC, classifier-steps, the proxy's cell at w = 0) as rows, "
+                         "each knob tuned to EQRL's closed-loop NFE on a calibration seed; on every task, or on TASKS "
+                         "(comma-separated)")
+    ap.add_argument("--calib-episodes", type=int, default=20, help="--peers: episodes per setting on the calibration seed")
+    ap.add_argument("--name", default="paper-table", help="the report's file name (NAME.md / NAME.json)")
+    ap.add_argument("--table-label", default=None, help="the fixed-schedule tables are base-schedule-<task>-LABEL.json "
+                                                        "(eval --fixed-grid --label), for the hindsight best cell")
     ap.add_argument("--fresh", action="store_true", help="redo every run (default: skip adaptors already trained to --steps "
                                                           "and eval logs of the same adaptors, methods, episodes and seed)")
     ap.add_argument("--reuse", action="store_true", help=argparse.SUPPRESS)  # the default now; kept for old scripts
@@ -326,6 +351,8 @@ def main() -> None:
     a = ap.parse_args()
     if a.width < 1:
         ap.error(f"--width {a.width}: expected >= 1")
+    if a.calib_episodes < 1:
+        ap.error(f"--calib-episodes {a.calib_episodes}: expected >= 1")
     if a.address and a.engine != "ray":
         ap.error("--address is for --engine ray")
     try:
@@ -333,17 +360,23 @@ def main() -> None:
     except ValueError:
         ap.error(f"--seeds {a.seeds!r}: expected integers like 0,1,2")
     specs = []
+    peer_tasks = None if a.peers in (None, "all") else set(a.peers.split(","))
     for spec in a.task:  # every spec checked before any run
         parts = spec.split("=")
         if len(parts) not in (3, 4) or not all(parts):
             ap.error(f"--task {spec!r}: expected TASK=STORE=SAMPLER or TASK=STORE=SAMPLER=SCORES")
         specs.append(parts)
+    if peer_tasks and not peer_tasks <= {p[0] for p in specs}:
+        ap.error(f"--peers {a.peers!r}: expected tasks among the --task ones ({', '.join(p[0] for p in specs)})")
     tasks = {}
     dispatch = Dispatcher(a.engine, a.address, a.width)
     for task, store, sampler, *scores in specs:
         try:
             tasks[task] = task_table(task, store, sampler, seeds, a.steps, a.episodes, a.ckpt_episodes, Path(a.work), dispatch,
                                      not a.fresh, scores[0] if scores else None)
+            if a.peers and (peer_tasks is None or task in peer_tasks):
+                add_peers(tasks[task], task, store, sampler, scores[0] if scores else None, seeds, a.episodes,
+                          a.calib_episodes, Path(a.work), dispatch, not a.fresh)
         except RunFailed as e:
             raise SystemExit(f"paper_table: {e}") from None
         print(f"{task}: {len(dispatch.records)} runs so far, {dispatch.runs_per_h():.0f} runs/h ({a.engine})", flush=True)
@@ -354,8 +387,8 @@ def main() -> None:
                 "Differences in parentheses are against DSRL; the last column is against EQRL.")
         out_dir = Path(a.report_dir)
         verdicts = {t: verdict(d["methods"]) for t, d in tasks.items()}
-        best = {t: best_fixed_cell(out_dir, t, d["methods"]["eqrl"]["rel_nfe"]) for t, d in tasks.items()}
-        write_report(tasks, verdicts, mean_over_tasks(tasks), best, out_dir, note, significance_over_tasks(tasks))
+        best = {t: best_fixed_cell(out_dir, t, d["methods"]["eqrl"]["rel_nfe"], a.table_label) for t, d in tasks.items()}
+        write_report(tasks, verdicts, mean_over_tasks(tasks), best, out_dir, note, significance_over_tasks(tasks), a.name)
 
 
 if __name__ == "__main__":

@@ -11,7 +11,8 @@ from eqrl_offline.fsutil import write_json_atomic, write_text_atomic
 from eqrl_offline.report.eval_report import base_schedule_name
 from eqrl_offline.report.format import deltas
 
-UNTRAINED = ("base", "proxy-fixed", "eqrl-sampled")  # no learning curve of their own
+PEERS = ("aac", "bid", "dvac", "classifier-steps", "proxy-fixed-zero")  # training-free rows (experiments/peer_rows.py)
+UNTRAINED = ("base", "proxy-fixed", "eqrl-sampled", *PEERS)  # no learning curve of their own
 ABLATIONS = ("steps-only", "chunks-only", "budget-only", "matched-nfe-dsrl")
 PAPER = {"LIBERO-4Tasks": {"DSRL": (0.95, 0.86, 0.500), "EQRL": (0.96, 0.90, 0.303)},
          "ALOHA-Cube": {"DSRL": (0.94, 0.81, 0.200), "EQRL": (1.00, 0.82, 0.160)},
@@ -67,17 +68,55 @@ def vs_eqrl(r: dict) -> str:
 
 def method_rows(ms: dict) -> list[str]:
     ref = ms["dsrl"]
-    lines = ["| method | final success [95% CI] | success AUC | Rel. NFE | modeled time (s) | mean K / C | "
-             "vs EQRL: Δ success [seed CI], Fisher p |", "|---|---|---|---|---|---|---|"]
+    lines = ["| method | final success [95% CI] | success AUC | Rel. NFE | modeled time (s): measured | π0-desktop | "
+             "mean K / C | vs EQRL: Δ success [seed CI], Fisher p |", "|---|---|---|---|---|---|---|---|"]
     for m, r in ms.items():
         ds, dn, dt = deltas(r, ref) if m != "dsrl" else ("", "", "")
+        pi0 = r.get("time_s_by_profile", {}).get("pi0-desktop")
+        ref_pi0 = ref.get("time_s_by_profile", {}).get("pi0-desktop")
+        pi0_s = "" if pi0 is None else f"{pi0:.2f}" + (f" ({pi0 / ref_pi0 - 1:+.1%})" if ref_pi0 and m != "dsrl" else "")
         lines.append(f"| {m} | {r['success']:.2f} [{r['ci'][0]:.2f}, {r['ci'][1]:.2f}]{ds} | {r['auc']:.2f} | "
-                     f"{r['rel_nfe']:.3f}{dn} | {r['time_s']:.2f}{dt} | {r['mean_K']:.1f} / {r['mean_C']:.1f} | {vs_eqrl(r)} |")
+                     f"{r['rel_nfe']:.3f}{dn} | {r['time_s']:.2f}{dt} | {pi0_s} | {r['mean_K']:.1f} / {r['mean_C']:.1f} | "
+                     f"{vs_eqrl(r)} |")
     return lines
 
 
+def peer_lines(peers: dict, ms: dict, eqrl_nfe: float | None) -> list[str]:
+    """What each training-free row ran: its knob setting, tuned to EQRL's closed-loop NFE on the calibration seed."""
+    if not peers:
+        return []
+    p0 = next(iter(peers.values()))
+    out = [f"The training-free rows ({', '.join(peers)}) each run the setting of their knob grid with the best success at "
+           f"Rel. NFE ≤ EQRL's closed-loop {eqrl_nfe:.3f} on eval seed {p0['calibration_seed']} "
+           f"({p0['calibration_episodes']} episodes per setting, a seed no row is scored on); NFE counts every sample drawn:"]
+    for family, p in peers.items():
+        tried = ", ".join(f"{t['method']} {t['success']:.2f} @ {t['rel_nfe']:.3f}" for t in
+                          sorted(p["calibration"], key=lambda t: t["rel_nfe"]))
+        over = "" if p["fits_nfe"] else " (**no setting fits EQRL's NFE; the cheapest one**)"
+        out.append(f"- {family}: `{p['method']}`{over}, Rel. NFE {ms[family]['rel_nfe']:.3f} on the held-out episodes. "
+                   f"Calibration (success @ Rel. NFE): {tried}.")
+    return out
+
+
+def online_lines(out_dir: Path, task: str) -> list[str]:
+    """What online training changed on this task, from ``online-<task>.json`` in the same folder (``eqrl
+    train-online``'s report, ``experiments/online_table.py``), when there is one."""
+    import json
+
+    from eqrl_offline.naming import task_slug
+
+    path = out_dir / f"online-{task_slug(task)}.json"
+    if not path.is_file():
+        return []
+    doc = json.loads(path.read_text())
+    cells = [f"{m} {start} {r['final_success']:.2f} at {r['final_rel_nfe']:.3f}" for m, starts in doc["runs"].items()
+             for start, r in starts.items() if "final_rel_nfe" in r]
+    return [f"Online ([{path.stem}.md]({path.stem}.md), {doc['env_steps']} env steps per run; final success at Rel. NFE, "
+            f"offline = the offline adaptor alone): {'; '.join(cells)}."]
+
+
 def write_report(tasks: dict, verdicts: dict, means: dict, best_cells: dict, out_dir: Path, note: str,
-                 over_tasks: dict | None = None) -> None:
+                 over_tasks: dict | None = None, name: str = "paper-table") -> None:
     """``paper-table.md/.json`` and ``paper-learning-curves.png``: per task, the rows with their verdicts and the
     hindsight best fixed cell at EQRL's NFE; the mean over tasks; the paper's own numbers."""
     out_dir = Path(out_dir)
@@ -89,7 +128,8 @@ def write_report(tasks: dict, verdicts: dict, means: dict, best_cells: dict, out
                                          **{k: v[k] for k in (*sig_keys, "checkpoints", "band") if k in v}}
                                      for m, v in d["methods"].items()},
                          "train_steps": d["train_steps"], "proxy_fixed_cell": d.get("proxy_fixed_cell"),
-                         "cells": d.get("cells", {}), "eqrl_closed_loop_nfe": d.get("eqrl_closed_loop_nfe"), **verdicts[t]}
+                         "cells": d.get("cells", {}), "eqrl_closed_loop_nfe": d.get("eqrl_closed_loop_nfe"),
+                         **({"peers": d["peers"]} if "peers" in d else {}), **verdicts[t]}
                      for t, d in tasks.items()},
            "mean_over_tasks": means, "significance_over_tasks": over_tasks or {}, "paper": PAPER}
     lines = ["# The paper's comparison on Meta-World", "", note, ""]
@@ -134,14 +174,20 @@ def write_report(tasks: dict, verdicts: dict, means: dict, best_cells: dict, out
         if bands:
             lines.append(f"NFE bands trained under (lower, upper → annealed upper): {', '.join(bands)}; the DSRL rows "
                          "have no budget.")
+        lines += peer_lines(d.get("peers", {}), ms, d.get("eqrl_closed_loop_nfe"))
+        if "proxy-fixed-zero" in ms:
+            k, c = d["proxy_fixed_cell"]
+            lines.append(f"proxy-fixed-zero is the proxy-fixed cell ({k}, {c}) with the latent w = 0 instead of "
+                         "w ~ N(0, I): the constant latent an untrained steering actor starts from (its mode).")
         if "eqrl-sampled" in ms:
             lines.append("Every adaptor row takes the mode of its schedule heads; eqrl-sampled is EQRL's adaptor with them "
                          "sampled, as in training.")
+        lines += online_lines(out_dir, task)
         best = best_cells.get(task)
         if best is not None:
             doc["tasks"][task]["best_fixed_cell_at_eqrl_nfe"] = best
             lines.append(f"In hindsight, the best fixed cell at Rel. NFE ≤ EQRL's in the "
-                         f"[fixed-schedule table]({base_schedule_name(task)}.md) (eval seed 0 only) is "
+                         f"[fixed-schedule table]({best.get('table', base_schedule_name(task))}.md) (eval seed 0 only) is "
                          f"(K, C) = ({best['K']}, {best['C']}) at {best['success']:.2f}.")
         lines.append("")
     lines += ["## The paper's numbers (π0, Table 1 and Table 2a)", "", "| setting | method | final success | success AUC | Rel. NFE |",
@@ -159,7 +205,11 @@ def write_report(tasks: dict, verdicts: dict, means: dict, best_cells: dict, out
               "  λ_cost = 25) tuned on peg-insert-side, used unchanged on the other two tasks;",
               "- fixed-cell successes quoted beside each table come from the fixed-schedule table (eval seed 0, 50 episodes),",
               "  not from the three seeds of the table.",
-              "", "![learning curves](paper-learning-curves.png)", ""]
-    learning_curves(out_dir / "paper-learning-curves.png", tasks)
-    write_text_atomic(out_dir / "paper-table.md", "\n".join(lines))
-    write_json_atomic(out_dir / "paper-table.json", doc)
+              "", f"![learning curves]({curves_name(name)})", ""]
+    learning_curves(out_dir / curves_name(name), tasks)
+    write_text_atomic(out_dir / f"{name}.md", "\n".join(lines))
+    write_json_atomic(out_dir / f"{name}.json", doc)
+
+
+def curves_name(name: str) -> str:
+    return "paper-learning-curves.png" if name == "paper-table" else f"{name}-learning-curves.png"

@@ -55,7 +55,7 @@ def write_report(tables: dict, queries: pl.DataFrame, steps: pl.DataFrame, summa
     """``schedule-<task>.md/.json`` and its two figures, from the per-method tables of ``analysis.schedule``."""
     out_dir = Path(out_dir)
     decile_figure(out_dir / f"schedule-{task}-deciles.png", tables, task)
-    elastic = [m for m in tables if m not in ("base", "base-zero") and not m.startswith("fixed:")]
+    elastic = [m for m in tables if m not in ("base", "base-zero") and not m.startswith(("fixed:", "fixed-zero:"))]
     if elastic:
         path_scatter(out_dir / f"schedule-{task}-path.png", queries, steps, elastic[-1])
     lines = [f"# Schedule diagnostics: {task}", "", f"From `{source}` ({summary['episodes']} held-out episodes per method).", "",

@@ -36,6 +36,24 @@ KINDS = ("pi0", "pi05", "smolvla", "diffusion")
 ENV_KEY = "observation.environment_state"
 
 
+@contextlib.contextmanager
+def recorded(obj, name: str, record: Callable):
+    """``obj.name`` wrapped for the block: every call's (args, kwargs, result) also goes to ``record``; afterwards the
+    class's own method again."""
+    method = getattr(obj, name)
+
+    def wrapper(*args, **kwargs):
+        out = method(*args, **kwargs)
+        record(args, kwargs, out)
+        return out
+
+    setattr(obj, name, wrapper)
+    try:
+        yield
+    finally:
+        delattr(obj, name)
+
+
 def policy_kind(policy) -> str:
     name = getattr(policy, "name", None) or getattr(policy.config, "type", "")
     name = str(name).lower()
@@ -124,29 +142,35 @@ class LeRobotChunkSampler(FrozenSampler):
 
     @property
     def supports_trace(self) -> bool:
-        return self.kind == "diffusion"  # DDIM's scheduler returns its clean-sample estimate at every step
+        # DDIM's scheduler returns its clean-sample estimate at every step; π0 / π0.5 / SmolVLA's Euler loop calls
+        # ``model.denoise_step(x_t, t)`` for the velocity, from which the estimate follows
+        return self.kind == "diffusion" or hasattr(getattr(self.policy, "model", None), "denoise_step")
 
     def _generate_trace(self, obs: torch.Tensor, w: torch.Tensor, k: int,
                         inputs: Inputs | None = None) -> tuple[torch.Tensor, torch.Tensor]:
-        """The chunk, and DDIM's ``pred_original_sample`` of each of the K steps through the same post-processing."""
-        sched = self.policy.diffusion.noise_scheduler
+        """The chunk, and the clean-chunk estimate of each of the K steps through the same post-processing.
+
+        DDIM: the scheduler's ``pred_original_sample`` at every ``step``, sliced like ``generate_actions`` slices the
+        denoised sequence. π0 / π0.5 / SmolVLA (openpi's convention: x_t = t·noise + (1 − t)·actions, integrated from
+        t = 1 to 0, so v = noise − actions): around the model's own ``denoise_step``,
+            Â_i = x_{t_i} − t_i · v(x_{t_i}, t_i)."""
         est: list[torch.Tensor] = []
-        step = sched.step
+        if self.kind == "diffusion":
+            cfg = self.policy.config
+            start = cfg.n_obs_steps - 1
+            sl = slice(start, start + cfg.n_action_steps)
+            target, name = self.policy.diffusion.noise_scheduler, "step"
+            record = lambda args, kwargs, out: est.append(out.pred_original_sample[:, sl])  # noqa: E731
+        else:
+            target, name = self.policy.model, "denoise_step"
 
-        def recording_step(*args, **kwargs):
-            out = step(*args, **kwargs)
-            est.append(out.pred_original_sample)
-            return out
+            def record(args, kwargs, v):
+                x_t, t = kwargs["x_t"], kwargs["timestep"]
+                est.append(x_t - t.to(x_t.dtype).view(-1, *([1] * (x_t.dim() - 1))) * v)
 
-        sched.step = recording_step
-        try:
+        with recorded(target, name, record):
             chunk = self._generate(obs, w, k, inputs)
-        finally:
-            del sched.step  # the class's own method again
-        cfg = self.policy.config  # the slice of the denoised sequence that ``generate_actions`` returns
-        start = cfg.n_obs_steps - 1
-        end = start + cfg.n_action_steps
-        return chunk, torch.stack([self._to_units(e[:, start:end]) for e in est], dim=1)
+        return chunk, torch.stack([self._to_units(e) for e in est], dim=1)
 
     def _to_units(self, out: torch.Tensor) -> torch.Tensor:
         out = out[:, : self.horizon, : self.action_dim]

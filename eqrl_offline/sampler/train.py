@@ -96,8 +96,34 @@ def train_base(store: Store, out: Path, tc: TrainBaseConfig, force: bool = False
         "train_config": tc.__dict__,
         "store": str(store.path),
         "store_fingerprint": store.fingerprint,
+        "sim_task": recorded_task(store),
     }
     with atomic_dir(Path(out), force=force) as tmp:
         save_checkpoint(tmp, cfg, net.cpu(), norm)
         write_json_atomic(tmp / "metrics.json", metrics)
     return metrics
+
+
+def recorded_task(store: Store) -> str | None:
+    """The simulator task the store's dataset was recorded on (``eqrl record`` writes it to the dataset's
+    ``meta/eqrl_record.json``), or None for a dataset from elsewhere."""
+    import json
+
+    path = Path(store.manifest.get("source", "")) / "meta" / "eqrl_record.json"
+    try:
+        task = json.loads(path.read_text()).get("task")
+    except (OSError, ValueError):
+        return None
+    return task if isinstance(task, str) and task else None
+
+
+def sampler_task(sampler: Path) -> str | None:
+    """The simulator task a ``train-base`` sampler was trained for: ``sim_task`` of its ``metrics.json`` (None when
+    it does not say, e.g. a LeRobot folder)."""
+    import json
+
+    try:
+        task = json.loads((Path(sampler) / "metrics.json").read_text()).get("sim_task")
+    except (OSError, ValueError, AttributeError):
+        return None
+    return task if isinstance(task, str) and task else None

@@ -28,20 +28,21 @@ class MethodSpec:
 
 
 def parse_method(text: str, base_k: int = 10, base_c: int = 20) -> MethodSpec:
-    """``base``, ``base-zero``, ``fixed:K,C`` or ``NAME=ADAPTOR_DIR`` (the schedule heads sampled, as in training);
+    """``base``, ``base-zero``, ``fixed:K,C`` (w ~ N(0, I)), ``fixed-zero:K,C`` (w = 0) or ``NAME=ADAPTOR_DIR`` (the schedule heads sampled, as in training);
     ``NAME=mode:ADAPTOR_DIR`` takes the mode of every head (a deterministic schedule)."""
     if text == "base":
         return MethodSpec("base", base_k, base_c)
     if text == "base-zero":
         return MethodSpec("base-zero", base_k, base_c, latent="zero")
-    if text.startswith("fixed:"):
+    if text.startswith(("fixed:", "fixed-zero:")):
+        kind = text.split(":", 1)[0]
         try:
-            k, c = (int(v) for v in text[len("fixed:"):].split(","))
+            k, c = (int(v) for v in text[len(kind) + 1:].split(","))
         except ValueError:
-            raise EqrlError("--method", f"{text!r} is not of the form fixed:K,C (e.g. fixed:10,20)") from None
+            raise EqrlError("--method", f"{text!r} is not of the form {kind}:K,C (e.g. {kind}:10,20)") from None
         if k < 1 or c < 1:
             raise EqrlError("--method", f"{text!r}: K and C must be >= 1")
-        return MethodSpec(f"fixed:{k},{c}", k, c)
+        return MethodSpec(f"{kind}:{k},{c}", k, c, latent="zero" if kind == "fixed-zero" else "gaussian")
     if text.startswith(("bid:", "aac:", "dvac:")):
         return _parse_peer(text)
     head, _, rest = text.partition("=")
@@ -58,7 +59,7 @@ def parse_method(text: str, base_k: int = 10, base_c: int = 20) -> MethodSpec:
         if not Path(path).is_dir():
             raise EqrlError(path, f"adaptor folder for method {name!r} does not exist")
         return MethodSpec(name, adaptor=path, schedule=schedule)
-    raise EqrlError("--method", f"{text!r} is not base, base-zero, fixed:K,C, bid:N,K,C, aac:N,K,TAU[,CMIN,CMAX], "
+    raise EqrlError("--method", f"{text!r} is not base, base-zero, fixed:K,C, fixed-zero:K,C, bid:N,K,C, aac:N,K,TAU[,CMIN,CMAX], "
                                 "dvac:K,M,TAU[,CMIN,CMAX], classifier-steps[:Q]=DIR or NAME=ADAPTOR_DIR")
 
 
@@ -150,11 +151,8 @@ def check_methods(specs: list[MethodSpec], sampler) -> None:
         seen.add(m.name)
         if m.adaptor is None and m.C > sampler.horizon:
             raise EqrlError("--method", f"{m.name}: C = {m.C} exceeds the sampler's horizon H = {sampler.horizon}")
-        if m.classifier is not None:
-            build_scheduler(m, sampler)  # refuses a classifier of another sampler before any rollout
-        if m.peer is not None and m.peer[0] == "dvac" and not getattr(sampler, "supports_trace", False):
-            raise EqrlError("--method", f"{m.name}: dvac reads the denoising steps, which this sampler "
-                                        f"({type(sampler).__name__}) does not expose")
+        if m.classifier is not None or (m.peer is not None and m.peer[0] == "dvac"):
+            build_scheduler(m, sampler)  # refuses a classifier of another sampler, or DVAC on a sampler without a trace
 
 
 def build_scheduler(spec: MethodSpec, sampler, allow_partial: bool = False):

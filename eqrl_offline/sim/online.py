@@ -106,7 +106,7 @@ def macro_transitions(r: EpisodeResult, cfg: EQRLConfig, progress: float) -> lis
              "length": int(q["L"]), "done": float(j == len(qs) - 1)} for j, q in enumerate(qs)]
 
 
-class _Kept:
+class KeptEnv:
     """An env of the pool that survives ``run_episodes`` (whose close is a no-op): envs are built once per run."""
 
     def __init__(self, env):
@@ -250,7 +250,7 @@ def train_online(spec: OnlineSpec, on_point: Callable[[dict], None] | None = Non
 
         workers = CollectPool(spec, profile.cameras, spec.workers)
     handed = iter(range(10**12))
-    make = lambda: _Kept(pool[next(handed) % spec.envs])  # noqa: E731 - one of the pool's envs per slot
+    make = lambda: KeptEnv(pool[next(handed) % spec.envs])  # noqa: E731 - one of the pool's envs per slot
     held_out = eval_seeds(spec.eval_episodes, 0)
     sched = CollectSchedule(agent, sampler.latent_shape)
     # updates start once the online replay holds warmup_queries transitions (WSRL's warm-up); with offline data

@@ -51,7 +51,7 @@ def _worker(setup: _Setup, conn) -> None:
     from eqrl_offline.sampler import load_sampler
     from eqrl_offline.sim.elastic_loop import run_episodes
     from eqrl_offline.sim.evaluate import sim_profile
-    from eqrl_offline.sim.online import CollectSchedule, _Kept
+    from eqrl_offline.sim.online import CollectSchedule, KeptEnv
 
     signal.signal(signal.SIGINT, signal.SIG_IGN)  # the parent handles Ctrl-C and ends the workers
     torch.set_num_threads(1)
@@ -77,7 +77,7 @@ def _worker(setup: _Setup, conn) -> None:
             load_acting_state(agent, state)
             torch.manual_seed(torch_seed)
             try:
-                res = run_episodes(lambda: _Kept(envs[next(handed) % len(envs)]), profile.reset, sampler, sched,
+                res = run_episodes(lambda: KeptEnv(envs[next(handed) % len(envs)]), profile.reset, sampler, sched,
                                    [episodes], spec.max_steps, latent_seed=latent_seed, log_steps=True)
                 conn.send(("ok", res))
             except BaseException as e:  # noqa: BLE001
