@@ -209,3 +209,18 @@ def test_peers_on_a_task_that_is_not_in_the_table_is_refused(monkeypatch, capsys
     with pytest.raises(SystemExit) as e:
         paper_table.main()
     assert e.value.code == 2 and "--peers 'a-v3,z-v3': expected tasks among the --task ones (a-v3)" in capsys.readouterr().err
+
+
+def test_a_missed_target_is_explained_with_the_tasks_compute_sensitivity(tmp_path):
+    sens = {"states": 123, "spearman": {"q_std": 0.19, "s": 0.19, "eqrl_K": 0.17, "eqrl_C": 0.13},
+            "oracle": {"success": 0.85, "rel_nfe": 0.239}}
+    for t in ("a", "b"):
+        (tmp_path / f"compute-sensitivity-{t}.json").write_text(json.dumps(sens))
+    tasks = {"a-v3": _task((0.9, 0.25), (0.8, 0.5), (0.85, 0.3)), "b-v3": _task((0.6, 0.4), (0.7, 0.5), (0.5, 0.3))}
+    write_report(tasks, {t: verdict(d["methods"]) for t, d in tasks.items()}, mean_over_tasks(tasks), {}, tmp_path, "n")
+    md = (tmp_path / "paper-table.md").read_text()
+    # a-v3 reaches the target: nothing to explain; b-v3 does not
+    assert md.count("Why allocation adds little here") == 1
+    assert ("[compute-sensitivity-b.md](compute-sensitivity-b.md), 123 states branched): q_std tracks the ground-truth "
+            "compute sensitivity at Spearman +0.19 (EQRL's K +0.17, C +0.13), and the oracle allocator reaches 0.850 at "
+            "Rel. NFE 0.239") in md

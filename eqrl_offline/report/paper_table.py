@@ -115,6 +115,24 @@ def online_lines(out_dir: Path, task: str) -> list[str]:
             f"offline = the offline adaptor alone): {'; '.join(cells)}."]
 
 
+def sensitivity_lines(out_dir: Path, task: str, target: bool) -> list[str]:
+    """Where the target is not reached, what the ground truth says about allocation on this task, from
+    ``compute-sensitivity-<task>.json`` in the same folder (``eqrl sensitivity``), when there is one."""
+    import json
+
+    from eqrl_offline.naming import task_slug
+
+    path = out_dir / f"compute-sensitivity-{task_slug(task)}.json"
+    if target or not path.is_file():
+        return []
+    d = json.loads(path.read_text())
+    sp, o = d["spearman"], d["oracle"]
+    return [f"Why allocation adds little here ([{path.stem}.md]({path.stem}.md), {d['states']} states branched): q_std "
+            f"tracks the ground-truth compute sensitivity at Spearman {sp['q_std']:+.2f} (EQRL's K {sp['eqrl_K']:+.2f}, "
+            f"C {sp['eqrl_C']:+.2f}), and the oracle allocator reaches {o['success']:.3f} at Rel. NFE {o['rel_nfe']:.3f}: "
+            "a bound that a uniform cheap cell with steering already comes close to."]
+
+
 def write_report(tasks: dict, verdicts: dict, means: dict, best_cells: dict, out_dir: Path, note: str,
                  over_tasks: dict | None = None, name: str = "paper-table") -> None:
     """``paper-table.md/.json`` and ``paper-learning-curves.png``: per task, the rows with their verdicts and the
@@ -182,7 +200,7 @@ def write_report(tasks: dict, verdicts: dict, means: dict, best_cells: dict, out
         if "eqrl-sampled" in ms:
             lines.append("Every adaptor row takes the mode of its schedule heads; eqrl-sampled is EQRL's adaptor with them "
                          "sampled, as in training.")
-        lines += online_lines(out_dir, task)
+        lines += sensitivity_lines(out_dir, task, v["target"]) + online_lines(out_dir, task)
         best = best_cells.get(task)
         if best is not None:
             doc["tasks"][task]["best_fixed_cell_at_eqrl_nfe"] = best
