@@ -19,7 +19,9 @@ from .options import (
     SamplerDir,
     Seed,
     StoreArg,
+    existing,
     int_set,
+    int_tuple,
     latent_choice,
 )
 
@@ -48,6 +50,11 @@ def score_cmd(
     report_dir: ReportDir = None,
     fidelity: Annotated[Path | None, typer.Option("--fidelity", help="base-schedule-<task>.json: also write "
                                                   "proxy-fidelity-<task>.md/.json into --report-dir")] = None,
+    peer_signals: Annotated[str | None, typer.Option("--peer-signals", metavar="K0,C0", help="also write the training-free "
+                                                     "peers' signals at the scored states, at cell (K0, C0), to "
+                                                     "SCORES.peers.parquet ('report schedule' reads them)")] = None,
+    classifier: Annotated[Path | None, typer.Option("--classifier", help="--peer-signals: also a step classifier's K "
+                                                    "('eqrl train-classifier')")] = None,
 ) -> None:
     """Generate chunks at every (K, C) and score them against the expert's actions."""
     from eqrl_offline.data import Store
@@ -65,11 +72,27 @@ def score_cmd(
         raise EqrlError("--fidelity", "needs --report-dir DIR, where the proxy-fidelity report goes")
     if engine is Engine.local and address:
         raise EqrlError("--address", "is for --engine ray")
+    cell = int_tuple(peer_signals, "--peer-signals", ("K0", "C0")) if peer_signals is not None else None
+    if classifier is not None:
+        if cell is None:
+            raise EqrlError("--classifier", "needs --peer-signals K0,C0 (the classifier's K is one of the peers' signals)")
+        existing(classifier, "--classifier", "classifier folder")
     if engine is Engine.local:
         check_out(out_path, force, kind="file")  # the ray engine resumes a matching folder, checked in score_ray
+    if cell is not None:
+        from eqrl_offline.analysis.peer_signals import signals_path
+
+        check_out(signals_path(out_path), force, flag="--peer-signals", kind="file")
     st = Store(store)
     smp = load_sampler(sampler, device=device, raw_units=raw_units)
     validate_inputs(st, smp, cfg)
+    if cell is not None and cell[1] > smp.horizon:
+        raise EqrlError("--peer-signals", f"C0 = {cell[1]} exceeds the sampler's horizon H = {smp.horizon}")
+    clf = None
+    if classifier is not None:
+        from eqrl_offline.eqrl.step_classifier import ClassifierSteps
+
+        clf = ClassifierSteps(str(classifier), 0.5, sampler=smp)  # refuses a classifier of another sampler before the work
     policy = latent_policy(cfg.latent, smp)
     if engine is Engine.ray:
         from eqrl_offline.scale.ray_engine import score_ray
@@ -85,6 +108,13 @@ def score_cmd(
     out.print(f"{meta['rows']} rows, {meta['query_states']} states x {cfg.seeds} draws x {len(cfg.ks)} K, "
               + (f"{meta['chunks_per_s']:.0f} chunks/s" if meta.get("chunks_per_s") else "nothing left to score")
               + f" -> {out_path}")
+    if cell is not None:
+        from eqrl_offline.analysis.peer_signals import write_peer_signals
+        from eqrl_offline.proxy.score import query_rows
+
+        path = write_peer_signals(st, smp, out_path, query_rows(st, cfg.stride), *cell, classifier=clf, seed=seed,
+                                  force=force)
+        out.print(f"peer signals at (K, C) = {cell} -> {path}")
     if report_dir is not None:
         from eqrl_offline.analysis.scores import scores_report
 

@@ -15,7 +15,7 @@ else
 fi
 mkdir -p $W $R
 echo "== throughput benchmarks -> $R"
-$PY -m eqrl_offline.experiments.bench ingest sampler score train eval scale online $Q --report-dir $R
+$PY -m eqrl_offline.experiments.bench ingest sampler score train eval scale online numerics $Q --report-dir $R
 PAPER_TASKS=()
 for t in $TASKS; do
   store=$W/store-$t; base=models/$t-v3-base

@@ -1,8 +1,8 @@
 #!/usr/bin/env bash
 # make online: offline -> online on two wall tasks (reports/online-<task>.md/.json/.png). Per task and seed: the
-# offline EQRL and DSRL adaptors (train-offline, 3000 steps; skipped when present), then train-online from scratch and
+# offline EQRL, DSRL and budget-only adaptors (train-offline, 3000 steps; skipped when present), then train-online from scratch and
 # from each offline adaptor (with RLPD mixing from the store), ONLINE_ENV_STEPS env steps each, a deterministic eval of
-# 20 held-out episodes every ONLINE_EVAL_EVERY. Finished runs are skipped on a re-run. About 20 min per task here.
+# 20 held-out episodes every ONLINE_EVAL_EVERY. Finished runs are skipped on a re-run. About 15 min per task here.
 set -euo pipefail
 cd "$(dirname "$0")/.."
 export HF_HUB_OFFLINE=1 MUJOCO_GL=${MUJOCO_GL:-egl} PYTHONUNBUFFERED=1

@@ -38,6 +38,7 @@ for t in $TASKS; do
     case " $SCORED " in *" $lab "*) ;; *) continue ;; esac
     echo "== $task / $lab: scores, proxy fidelity and the offline step preference"
     $E score "$store" --sampler "$model" --out "$W/scores-$task-$lab.parquet" --k 1,2,3,5,10,15 --c 5,10,20,40 \
+      --peer-signals 10,20 \
       --draws $DRAWS --stride $STRIDE --force >/dev/null
     $E report scores "$W/scores-$task-$lab.parquet" --store "$store" --name "store-$task-$lab" --report-dir "$R" \
       --fidelity "$R/base-schedule-$task-$lab.json" | tail -1
@@ -57,7 +58,8 @@ for t in $SENS; do
   $E train-offline "$store" --sampler "$model" --out "$W/eqrl-$task-full" --steps $SSTEPS --seed 0 --force >/dev/null
   $E sensitivity --sim metaworld:$task-v3 --sampler "$model" --adaptor "$W/eqrl-$task-full" --episodes $SEP \
     --rollouts $SRO --workers 2 --report-dir "$R" | tail -1
-  # the adaptor's schedule at the scored states, and the training-free peers' signals there (AAC, DVAC)
+  # the adaptor's schedule at the scored states, and the training-free peers' signals there (AAC, DVAC: the
+  # scores.peers.parquet that score --peer-signals wrote)
   $E report schedule "$store" --adaptor "$W/eqrl-$task-full" --sampler "$model" --scores "$W/scores-$task-full.parquet" \
     --report-dir "$R" | head -1
 done

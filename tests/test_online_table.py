@@ -14,7 +14,7 @@ def _curve(successes, nfe):
 
 def _fake_runs(out):
     rising, flat = [0.5, 0.6, 0.8, 0.9, 0.95], [0.5, 0.5, 0.55, 0.5, 0.5]
-    for method, nfe in (("eqrl", 0.2), ("dsrl", 0.5)):
+    for method, nfe in (("eqrl", 0.2), ("dsrl", 0.5), ("budget-only", 0.3)):
         for seed in (0, 1):
             for start, s in (("scratch", flat), ("offline-online", [0.9, 0.95, 1.0, 1.0, 1.0] if method == "eqrl" else rising)):
                 d = out / f"{method}-{start}-s{seed}"
@@ -27,7 +27,7 @@ def test_the_report_has_every_method_and_start_and_tests_each_question(tmp_path)
 
     _fake_runs(tmp_path / "runs")
     doc = collect("reach-wall-strict-v3", tmp_path / "runs", [0, 1], 4000)
-    assert set(doc["runs"]) == {"eqrl", "dsrl"} and all(set(v) == {"scratch", "offline", "offline-online"} for v in doc["runs"].values())
+    assert set(doc["runs"]) == {"eqrl", "dsrl", "budget-only"} and all(set(v) == {"scratch", "offline", "offline-online"} for v in doc["runs"].values())
     e = doc["runs"]["eqrl"]
     assert e["scratch"]["seeds"] == [0, 1] and len(e["scratch"]["curve"]) == 5
     assert [p["success"] for p in e["offline"]["curve"]] == [0.9] * 5  # the offline adaptor alone: its eval, flat
@@ -37,8 +37,11 @@ def test_the_report_has_every_method_and_start_and_tests_each_question(tmp_path)
     assert q["offline_pretraining"]["eqrl"]["verdict"] == "better"  # 40/40 against 20/40
     assert q["online_training"]["eqrl"]["verdict"] == "within noise"  # 40/40 against 36/40
     assert q["eqrl_vs_dsrl"]["offline-online"]["rel_nfe"] == [0.2, 0.5]
+    assert q["eqrl_vs_budget_only"]["offline-online"]["rel_nfe"] == [0.2, 0.3]
+    assert q["eqrl_vs_budget_only"]["offline-online"]["verdict"] == "within noise"  # 40/40 against 38/40 (rising's end)
     md = write(doc, tmp_path / "reports", "online-reach-wall-strict")
     assert md.is_file() and (tmp_path / "reports" / "online-reach-wall-strict.png").is_file()
+    assert "| eqrl_vs_budget_only | scratch: eqrl vs budget-only |" in md.read_text()
     assert json.loads((tmp_path / "reports" / "online-reach-wall-strict.json").read_text())["task"] == "reach-wall-strict-v3"
 
 
@@ -51,9 +54,10 @@ def test_finished_runs_and_existing_offline_adaptors_are_not_planned_again(tmp_p
     (out / "eqrl-scratch-s0").mkdir()
     (out / "eqrl-scratch-s0" / "curve.json").write_text("{}")
     offline, online = plan("reach-wall-strict-v3", "STORE", "SAMPLER", out, [0], 800, 200, 30)
-    assert [c[c.index("--out") + 1] for c in offline] == [str(out / "offline-dsrl-s0")]
+    assert [c[c.index("--out") + 1] for c in offline] == [str(out / "offline-dsrl-s0"), str(out / "offline-budget-only-s0")]
     outs = [c[c.index("--out") + 1] for c in online]
-    assert outs == [str(out / n) for n in ("eqrl-offline-online-s0", "dsrl-scratch-s0", "dsrl-offline-online-s0")]
+    assert outs == [str(out / n) for n in ("eqrl-offline-online-s0", "dsrl-scratch-s0", "dsrl-offline-online-s0",
+                                           "budget-only-scratch-s0", "budget-only-offline-online-s0")]
     init = next(c for c in online if c[c.index("--out") + 1].endswith("eqrl-offline-online-s0"))
     assert init[init.index("--init") + 1] == str(out / "offline-eqrl-s0") and "--offline-store" in init
 

@@ -129,7 +129,7 @@ def test_peer_pick_takes_the_best_setting_at_eqrls_nfe_else_the_cheapest():
 
 
 def test_peer_grid_names_the_classifier_folder_only_when_there_is_one(tmp_path):
-    from eqrl_offline.experiments.paper_table import evaluated
+    from eqrl_offline.experiments.eval_runs import evaluated
     from eqrl_offline.experiments.peer_rows import PEER_GRID, grid_methods
     from eqrl_offline.sim.methods import parse_method
 
@@ -140,13 +140,31 @@ def test_peer_grid_names_the_classifier_folder_only_when_there_is_one(tmp_path):
     full = grid_methods(tmp_path / "cls")
     assert {m for m in full if m.startswith("classifier")} == set(PEER_GRID["classifier-steps"])
     assert full["classifier-steps:0.9"] == str(tmp_path / "cls")
-    # an eval log of these methods is reused without taking the classifier folder for an adaptor
+    # an eval log of these methods is reused without taking the classifier folder for an adaptor, while the
+    # classifier's weights are the ones the log recorded
+    from eqrl_offline.eqrl.step_classifier import classifier_digest
+
+    (tmp_path / "cls").mkdir()
+    (tmp_path / "cls" / "model.safetensors").write_bytes(b"weights v1")
     methods = {"dvac:5,3,0.003": None, "classifier-steps:0.9": str(tmp_path / "cls")}
     doc = {"methods": {m: {"episodes": 20, "success": 0.5} for m in methods}, "eval_seeds": [3],
-           "info": {"adaptors": {}, "schedules": {}}}
+           "info": {"adaptors": {}, "schedules": {}, "classifiers": {"classifier-steps:0.9": classifier_digest(tmp_path / "cls")}}}
     (tmp_path / "summary.json").write_text(json.dumps(doc))
     assert evaluated(tmp_path, methods, 20, 3) == doc["methods"]
     assert evaluated(tmp_path, methods, 50, 3) is None
+    (tmp_path / "cls" / "model.safetensors").write_bytes(b"weights v2")  # retrained: the old log is stale
+    assert evaluated(tmp_path, methods, 20, 3) is None
+    # a log from before digests were recorded is trusted only while the classifier is older than the log
+    import os
+
+    del doc["info"]["classifiers"]
+    (tmp_path / "summary.json").write_text(json.dumps(doc))
+    log_time = (tmp_path / "summary.json").stat().st_mtime
+    os.utime(tmp_path / "cls" / "model.safetensors", (log_time - 60, log_time - 60))
+    assert evaluated(tmp_path, methods, 20, 3) == doc["methods"]
+    os.utime(tmp_path / "cls" / "model.safetensors", (log_time + 60, log_time + 60))  # retrained after the log
+    assert evaluated(tmp_path, methods, 20, 3) is None
+    assert evaluated(tmp_path, {"dvac:5,3,0.003": None}, 20, 3) is None  # other methods
 
 
 def test_report_lists_each_peer_with_its_tuned_setting(tmp_path):

@@ -361,3 +361,30 @@ def test_a_writer_that_loses_the_race_keeps_its_result(tmp_path):
         publish(b, tmp_path / "out", replace=False)
     kept = next(tmp_path.glob("out.rejected-*"))
     assert (kept / "who").read_text() == "b" and (tmp_path / "out" / "who").read_text() == "a"
+
+
+# ---- numbers that repeat on other CPUs ------------------------------------------------------------------------------
+def _train_in_a_fresh_process(store3, smp, out, env_extra, *sets):
+    env = {k: v for k, v in os.environ.items() if k != "MKL_CBWR"} | env_extra
+    eqrl = str(Path(sys.executable).with_name("eqrl"))
+    subprocess.run([eqrl, "train-offline", str(store3), "--sampler", str(smp), "--steps", "40", "--out", str(out),
+                    "--set", "warmup_queries=8", "--set", "batch=64", "--set", "log_every=20", *sets],
+                   env=env, check=True, capture_output=True)
+    return hashlib.sha256((out / "adaptor.safetensors").read_bytes()).hexdigest(), json.loads((out / "config.json").read_text())
+
+
+@pytest.mark.slow
+def test_the_package_pins_onemkl_to_its_avx2_branch_and_records_it(store3, smp, tmp_path):
+    """oneMKL picks its GEMM kernel per CPU, and that choice alone changes a training run's weights between an AVX2
+    and an AVX-512 machine (eqrl_offline/numerics.py). Importing the package pins the AVX2 branch unless the user chose
+    one: an unset MKL_CBWR trains exactly as MKL_CBWR=AVX2 does, and the adaptor records the settings it ran under."""
+    import torch
+
+    pinned, cfg = _train_in_a_fresh_process(store3, smp, tmp_path / "a", {})
+    explicit, _ = _train_in_a_fresh_process(store3, smp, tmp_path / "b", {"MKL_CBWR": "AVX2"})
+    assert pinned == explicit
+    assert cfg["numerics"]["mkl_cbwr"] == "AVX2" and cfg["numerics"]["torch"] == torch.__version__
+    auto, cfg_auto = _train_in_a_fresh_process(store3, smp, tmp_path / "c", {"MKL_CBWR": "AUTO"})  # the user's choice wins
+    assert cfg_auto["numerics"]["mkl_cbwr"] == "AUTO"
+    if torch.backends.cpu.get_cpu_capability() == "AVX512":  # here the default branch is another kernel: other weights
+        assert auto != pinned

@@ -77,13 +77,14 @@ def test_cli_writes_report_and_refuses_tiny_logs(tmp_path):
         schedule_tables(pl.DataFrame(schema={"K": pl.Int64}), pl.DataFrame(), pl.DataFrame())
 
 
-def test_offline_schedule_against_proxy_hardness(store3, tmp_path):
+def _sampler_and_adaptor(store3, smp_dir, ad_dir=None):
+    """A random-weight flow sampler (H = 12) on store3's stats, and (with ``ad_dir``) a 20-step EQRL adaptor for it
+    at base cell (K0, C0) = (3, 6)."""
     import torch
 
     from eqrl_offline.data import Store
     from eqrl_offline.eqrl.config import build_config
     from eqrl_offline.eqrl.train import new_run, train
-    from eqrl_offline.proxy.score import ScoreConfig, score
     from eqrl_offline.sampler.flow import (
         FlowConfig,
         Normalizer,
@@ -95,12 +96,22 @@ def test_offline_schedule_against_proxy_hardness(store3, tmp_path):
     st = Store(store3)
     cfg = FlowConfig(obs_dim=39, action_dim=4, horizon=12, latent="full", hidden=16, layers=1)
     torch.manual_seed(0)
-    save_checkpoint(tmp_path, cfg, VelocityNet(cfg), Normalizer.from_stats(st.manifest["stats"]["observation.state"],
-                                                                           st.manifest["stats"]["action"]))
-    smp = load_flow_sampler(tmp_path)
-    ecfg = build_config("metaworld", overrides=["k0=3", "k_min=1", "k_max=5", "c0=6", "c_min=2", "c_max=12", "num_qs=3",
-                                                "hidden=16", "train_steps=20", "warmup_queries=8", "batch=16", "log_every=10"])
-    train(new_run(ecfg, st, smp), tmp_path / "ad")
+    smp_dir.mkdir(parents=True, exist_ok=True)
+    save_checkpoint(smp_dir, cfg, VelocityNet(cfg), Normalizer.from_stats(st.manifest["stats"]["observation.state"],
+                                                                          st.manifest["stats"]["action"]))
+    smp = load_flow_sampler(smp_dir)
+    if ad_dir is not None:
+        ecfg = build_config("metaworld", overrides=["k0=3", "k_min=1", "k_max=5", "c0=6", "c_min=2", "c_max=12",
+                                                    "num_qs=3", "hidden=16", "train_steps=20", "warmup_queries=8",
+                                                    "batch=16", "log_every=10"])
+        train(new_run(ecfg, st, smp), ad_dir)
+    return st, smp
+
+
+def test_offline_schedule_against_proxy_hardness(store3, tmp_path):
+    from eqrl_offline.proxy.score import ScoreConfig, score
+
+    st, smp = _sampler_and_adaptor(store3, tmp_path, tmp_path / "ad")
     score(st, smp, tmp_path / "s.parquet", ScoreConfig(ks=[1, 3, 5], cs=[2, 6, 12], seeds=3, stride=5))
     r = CliRunner().invoke(app, ["report", "schedule", str(store3), "--adaptor", str(tmp_path / "ad"), "--sampler",
                                  str(tmp_path), "--scores", str(tmp_path / "s.parquet"), "--report-dir", str(tmp_path / "rep")])
@@ -132,3 +143,67 @@ def test_offline_schedule_against_proxy_hardness(store3, tmp_path):
         assert doc["peer_signals"][name]["vs_proxy_hardness"] == pytest.approx(spearmanr(v, hard["h"].to_numpy()).statistic, abs=1e-9)
         assert doc["peer_signals"][name]["mean"] == pytest.approx(float(v.mean()))
     assert "aac_spread" in r.output and "Spearman with proxy hardness" in r.output
+
+
+def test_score_writes_peer_signals_and_report_schedule_reads_them(store3, tmp_path):
+    """``eqrl score --peer-signals K0,C0`` writes each peer's signal per scored state (the same values as
+    ``peer_signals`` at that cell); ``report schedule`` correlates those, not ones it recomputes at the adaptor's cell."""
+    from scipy.stats import spearmanr
+
+    from eqrl_offline.analysis.peer_signals import peer_signals, signals_path
+    from eqrl_offline.proxy.score import query_rows
+
+    smp_dir = tmp_path / "smp"
+    st, smp = _sampler_and_adaptor(store3, smp_dir)
+    scores = tmp_path / "s.parquet"
+    base = ["score", str(store3), "--sampler", str(smp_dir), "--out", str(scores), "--k", "1,2,3", "--c", "2,6,12",
+            "--draws", "3", "--stride", "5"]
+    # bad values are refused in one line before any scoring
+    for extra, needle in ((["--peer-signals", "3"], "--peer-signals"), (["--peer-signals", "2,13"], "horizon"),
+                          (["--classifier", str(tmp_path)], "needs --peer-signals"),
+                          (["--peer-signals", "2,12", "--classifier", str(tmp_path / "nope")], "no such classifier")):
+        r = CliRunner().invoke(app, base + extra)
+        assert r.exit_code == 2 and needle in r.output and len(r.output.strip().splitlines()) == 1, r.output
+        assert not scores.exists()
+    r = CliRunner().invoke(app, base + ["--peer-signals", "2,12"])
+    assert r.exit_code == 0, r.output
+    peers = pl.read_parquet(signals_path(scores))
+    rows = query_rows(st, 5)
+    assert peers["row"].to_list() == rows.tolist() and set(peers.columns) == {"row", "aac_spread", "dvac_var"}
+    want = peer_signals(smp, st.states()[rows], 2, 12, seed=0)
+    for name, v in want.items():
+        assert np.allclose(peers[name].to_numpy(), v, rtol=1e-6)
+    # an existing signals file is not replaced without --force (the scores file is not touched either)
+    r = CliRunner().invoke(app, base[:-4] + ["--draws", "3", "--stride", "5", "--out", str(tmp_path / "s2.parquet"),
+                                             "--peer-signals", "2,12"])
+    assert r.exit_code == 0, r.output
+    before, kept = signals_path(scores).read_bytes(), scores.read_bytes()
+    scores.unlink()
+    r = CliRunner().invoke(app, base + ["--peer-signals", "2,12"])
+    assert r.exit_code == 2 and str(signals_path(scores)) in r.output and "exists" in r.output, r.output
+    assert signals_path(scores).read_bytes() == before and not scores.exists()
+    scores.write_bytes(kept)
+    # the report takes the stored signals at (2, 12), although the adaptor's own cell is (3, 6)
+    _sampler_and_adaptor(store3, tmp_path / "smp2", tmp_path / "ad")  # the same sampler (seeded), and its adaptor
+    rep = ["report", "schedule", str(store3), "--adaptor", str(tmp_path / "ad"), "--sampler", str(smp_dir), "--scores"]
+    r = CliRunner().invoke(app, rep + [str(scores), "--report-dir", str(tmp_path / "rep")])
+    assert r.exit_code == 0, r.output
+    doc = json.loads(next((tmp_path / "rep").glob("schedule-offline-*.json")).read_text())
+    assert doc["peer_signals_source"] == {"from": str(signals_path(scores)), "k0": 2, "c0": 12}
+    hard = pl.read_parquet(scores).filter((pl.col("K") == 3) & (pl.col("C") == 6)).group_by("row").agg(
+        pl.col("mse").std().alias("h")).sort("row")
+    assert hard["row"].to_list() == rows.tolist()
+    for name, v in want.items():
+        rho = spearmanr(v, hard["h"].to_numpy()).statistic
+        assert doc["peer_signals"][name]["vs_proxy_hardness"] == pytest.approx(rho, abs=1e-6)
+    assert "(2, 12)" in (tmp_path / "rep" / next((tmp_path / "rep").glob("schedule-offline-*.md")).name).read_text()
+    # a signals file of another store is refused in one line
+    other = signals_path(tmp_path / "s2.parquet")
+    t = pl.read_parquet(other)
+    import pyarrow.parquet as pq
+
+    meta = pq.read_table(other).schema.metadata
+    doc_meta = json.loads(meta[b"eqrl_peer_signals"]) | {"store_fingerprint": "elsewhere"}
+    pq.write_table(t.to_arrow().replace_schema_metadata({"eqrl_peer_signals": json.dumps(doc_meta)}), other)
+    r = CliRunner().invoke(app, rep + [str(tmp_path / "s2.parquet"), "--report-dir", str(tmp_path / "rep2")])
+    assert r.exit_code == 2 and "another sampler or store" in r.output, r.output

@@ -89,6 +89,16 @@ def test_train_classifier_cli_round_trip_and_eval_scheduler(store3, tiny_flow_sa
     d_lo, d_hi = lo.decide(obs, np.random.default_rng(0)), hi.decide(obs, np.random.default_rng(0))
     assert set(d_lo.K.tolist()) <= {1, 2, 5} and (d_hi.K >= d_lo.K).all() and (d_hi.K == 5).all()
     assert (d_lo.C == 10).all() and d_lo.w.shape == (40, *sampler.latent_shape)
+    # the eval log records which classifier weights each classifier-steps method read (what a re-run reuses by)
+    from eqrl_offline.eqrl.step_classifier import classifier_digest
+
+    ev = tmp_path / "ev"
+    r = CliRunner().invoke(app, ["eval", "--sim", "metaworld:peg-insert-side", "--sampler", str(smp), "--episodes", "1",
+                                 "--max-steps", "5", "--no-steps", "--reference", "none", "--method",
+                                 f"classifier-steps:0.5={out}", "--out", str(ev)])
+    assert r.exit_code == 0, r.output
+    info = json.loads((ev / "summary.json").read_text())["info"]
+    assert info["classifiers"] == {"classifier-steps:0.5": classifier_digest(out)} and len(classifier_digest(out)) == 16
 
 
 def test_train_classifier_and_its_method_refuse_bad_input_in_one_line(store3, tiny_flow_sampler, tmp_path):

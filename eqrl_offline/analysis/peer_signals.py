@@ -14,7 +14,15 @@ A larger spread or variance is a state the peer treats as harder (it executes fe
 
 from __future__ import annotations
 
+import json
+from pathlib import Path
+
 import numpy as np
+import pyarrow as pa
+import pyarrow.parquet as pq
+
+from eqrl_offline.errors import EqrlError
+from eqrl_offline.fsutil import atomic_file
 
 
 def peer_signals(sampler, states: np.ndarray, k0: int, c0: int, samples: int = 4, last: int = 3, seed: int = 0,
@@ -39,3 +47,47 @@ def peer_signals(sampler, states: np.ndarray, k0: int, c0: int, samples: int = 4
     if classifier is not None:
         out["classifier_K"] = classifier.decide(np.asarray(states, dtype=np.float32), rng).K.astype(float)
     return out
+
+
+def signals_path(scores: Path) -> Path:
+    """``scores.parquet`` -> ``scores.peers.parquet`` beside it (a ray scores folder ``DIR`` -> ``DIR.peers.parquet``)."""
+    scores = Path(scores)
+    return scores.with_name(scores.name.removesuffix(".parquet") + ".peers.parquet")
+
+
+def write_peer_signals(store, sampler, scores: Path, rows: np.ndarray, k0: int, c0: int, classifier=None,
+                       seed: int = 0, force: bool = False) -> Path:
+    """``eqrl score --peer-signals K0,C0``: the peers' signals (:func:`peer_signals`; ``classifier`` a loaded
+    ``ClassifierSteps``) at the scored states ``rows``, one row per state, published by one rename beside the scores;
+    the cell, the sampler and the store's fingerprint go into the file's metadata (``read_peer_signals`` checks them)."""
+    sig = peer_signals(sampler, store.states()[rows], k0, c0, seed=seed, classifier=classifier)
+    table = pa.table({"row": pa.array(np.asarray(rows, dtype=np.int64)), **{k: pa.array(v) for k, v in sig.items()}})
+    meta = {"k0": k0, "c0": c0, "seed": seed, "sampler_id": sampler.sampler_id, "store_fingerprint": store.fingerprint,
+            "classifier": None if classifier is None else str(classifier.path)}
+    table = table.replace_schema_metadata({"eqrl_peer_signals": json.dumps(meta)})
+    out = signals_path(scores)
+    with atomic_file(out, force=force) as tmp:
+        pq.write_table(table, tmp)
+    return out
+
+
+def read_peer_signals(scores: Path, rows: np.ndarray, store, sampler) -> tuple[dict[str, np.ndarray], dict] | None:
+    """The signals ``eqrl score --peer-signals`` wrote beside ``scores``, aligned to ``rows``, and their metadata; None
+    when there is no such file. A file from another sampler or store, or one missing a row, is refused."""
+    path = signals_path(scores)
+    if not path.is_file():
+        return None
+    try:
+        t = pq.read_table(path)
+        meta = json.loads(t.schema.metadata[b"eqrl_peer_signals"])
+    except Exception as e:  # noqa: BLE001 - a corrupt or foreign file is one line
+        raise EqrlError(path, f"is not a peer-signals file written by 'eqrl score --peer-signals' ({e.__class__.__name__})") from None
+    if meta["sampler_id"] != sampler.sampler_id or meta["store_fingerprint"] != store.fingerprint:
+        raise EqrlError(path, "was written for another sampler or store; re-run 'eqrl score --peer-signals'")
+    have = t.column("row").to_numpy()
+    pos = {int(r): i for i, r in enumerate(have)}
+    missing = [int(r) for r in rows if int(r) not in pos]
+    if missing:
+        raise EqrlError(path, f"lacks {len(missing)} scored states (first row {missing[0]}); re-run 'eqrl score --peer-signals'")
+    idx = np.asarray([pos[int(r)] for r in rows], dtype=np.int64)
+    return {c: t.column(c).to_numpy()[idx] for c in t.column_names if c != "row"}, meta

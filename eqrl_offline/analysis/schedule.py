@@ -105,7 +105,7 @@ def offline_schedule_tables(store_path: Path, adaptor: Path, sampler_path: Path,
                             classifier: Path | None = None) -> dict:
     """The adaptor's schedule at every scored expert state, binned by q_std and by the proxy's own hardness; beside it
     the training-free peers' signals at those states (``analysis/peer_signals.py``) against both."""
-    from eqrl_offline.analysis.peer_signals import peer_signals
+    from eqrl_offline.analysis.peer_signals import peer_signals, read_peer_signals, signals_path
     from eqrl_offline.data.store import Store
     from eqrl_offline.eqrl.policy import load_adaptor_scheduler
     from eqrl_offline.sampler import load_sampler
@@ -126,11 +126,20 @@ def offline_schedule_tables(store_path: Path, adaptor: Path, sampler_path: Path,
     q = hard.with_columns(pl.Series("K", d.K), pl.Series("C", d.C), pl.Series("s", d.s), pl.Series("q_std", d.q_std),
                           pl.lit(float("nan")).alias("episode_success"))
     agree = _rho(q["q_std"].to_numpy(), q["proxy_hardness"].to_numpy())
-    signals = peer_signals(sampler, store.states()[rows], cfg.k0, cfg.c0, seed=0, classifier=clf)
+    stored = read_peer_signals(scores_path, rows, store, sampler)  # what 'eqrl score --peer-signals' wrote, if it did
+    if stored is None:
+        signals = peer_signals(sampler, store.states()[rows], cfg.k0, cfg.c0, seed=0, classifier=clf)
+        source = {"from": "computed by the report", "k0": cfg.k0, "c0": cfg.c0}
+    else:
+        signals, meta = stored
+        source = {"from": str(signals_path(scores_path)), "k0": meta["k0"], "c0": meta["c0"]}
+        if clf is not None and "classifier_K" not in signals:
+            signals["classifier_K"] = clf.decide(store.states()[rows], np.random.default_rng(0)).K.astype(float)
     peers = {name: {"vs_proxy_hardness": _rho(v, q["proxy_hardness"].to_numpy()), "vs_q_std": _rho(v, q["q_std"].to_numpy()),
                     "mean": float(np.mean(v))} for name, v in signals.items()}
     return {"deciles_proxy_hardness": decile_bins(q, "proxy_hardness").to_dicts(), "deciles_q_std": decile_bins(q, "q_std").to_dicts(),
-            "correlations": {**correlations(q), "q_std_vs_proxy_hardness": agree}, "peer_signals": peers, "queries": q.height}
+            "correlations": {**correlations(q), "q_std_vs_proxy_hardness": agree}, "peer_signals": peers, "peer_signals_source": source,
+            "queries": q.height}
 
 
 def _rho(x: np.ndarray, y: np.ndarray) -> float:

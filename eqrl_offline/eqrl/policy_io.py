@@ -22,6 +22,7 @@ from eqrl_offline.checkpoint import load_tensors, match_state_dict, read_config
 from eqrl_offline.eqrl.agent import EQRLAgent
 from eqrl_offline.eqrl.config import config_dict, config_from_dict
 from eqrl_offline.errors import EqrlError
+from eqrl_offline.numerics import numerics
 
 CONFIG = "config.json"
 WEIGHTS = "adaptor.safetensors"
@@ -46,7 +47,8 @@ def load_agent_tensors(agent: EQRLAgent, tensors: dict[str, torch.Tensor], where
 
 def save_adaptor(out: Path, agent: EQRLAgent, meta: dict) -> None:
     out = Path(out)
-    (out / CONFIG).write_text(json.dumps({"eqrl": config_dict(agent.cfg), **meta}, indent=2) + "\n")
+    doc = {"eqrl": config_dict(agent.cfg), **meta, "numerics": numerics()}  # numerics: why numbers may not repeat
+    (out / CONFIG).write_text(json.dumps(doc, indent=2) + "\n")
     save_file(agent_tensors(agent), out / WEIGHTS)
 
 

@@ -20,6 +20,7 @@ K per query; the classifier itself (an MLP on the state) is not counted.
 
 from __future__ import annotations
 
+import hashlib
 import json
 from dataclasses import asdict, dataclass
 from pathlib import Path
@@ -150,6 +151,12 @@ def train_from_files(store_path: Path, scores_path: Path, out: Path, cfg: Classi
     if cfg.c0 not in meta.get("grid", {}).get("C", []):
         raise EqrlError("--c0", f"{cfg.c0} is not a scored C; the scores have C {meta.get('grid', {}).get('C')}")
     return train_step_classifier(st.states(), read_scores(Path(scores_path)), meta, out, cfg, force=force)
+
+
+def classifier_digest(path: str | Path) -> str:
+    """sha256 of a step classifier's weights (16 hex digits), as ``policy_io.adaptor_digest`` for an adaptor: what an
+    eval log records to say which classifier a ``classifier-steps`` method read."""
+    return hashlib.sha256((Path(path) / WEIGHTS).read_bytes()).hexdigest()[:16]
 
 
 def step_classifier_config(path: Path) -> dict | None:

@@ -315,7 +315,7 @@ def bench_online(quick: bool, out_dir: Path) -> None:
     from eqrl_offline.sim.online_io import run_to_folder
 
     torch.set_num_threads(1)
-    sampler, steps = "models/reach-wall-strict-v3-full", 800 if quick else 3000
+    sampler, steps = "models/reach-wall-strict-v3-full", 800 if quick else 8000  # 8000: the online report's runs
     out = {}
     with tempfile.TemporaryDirectory() as tmp:
         for w in (1, 2):
@@ -338,8 +338,60 @@ def bench_online(quick: bool, out_dir: Path) -> None:
         "so they do not parallelize; a run is deterministic for its number of workers, not across them."])
 
 
+_NUMERICS_PROBE = """
+import json, time, torch
+from eqrl_offline.experiments.train_bench import make_agent
+from eqrl_offline.eqrl.train import sac_update
+from eqrl_offline.numerics import numerics
+torch.set_num_threads(2)
+cfg, agent = make_agent(200)
+g = torch.Generator().manual_seed(0)
+b = {"obs": torch.randn(256, 39, generator=g), "u": torch.rand(256, agent.u_dim, generator=g) * 2 - 1,
+     "reward": torch.rand(256, generator=g), "next_obs": torch.randn(256, 39, generator=g),
+     "length": torch.full((256,), 20.0), "done": torch.zeros(256)}
+for _ in range(5):
+    sac_update(agent, b)
+t0 = time.perf_counter()
+for _ in range(STEPS):
+    sac_update(agent, b)
+print(json.dumps({"updates_per_s": STEPS / (time.perf_counter() - t0), **numerics()}))
+"""
+
+
+def bench_numerics(quick: bool, out_dir: Path) -> None:
+    """The price of the oneMKL pin (``eqrl_offline/numerics.py``): SAC updates/s (full latent, batch 256, M = 10,
+    2 threads) under ``MKL_CBWR=AVX2`` (the package's default) and ``MKL_CBWR=AUTO`` (the CPU's own kernels), each
+    round a fresh process per branch (the branch is read once, at start), the order alternating."""
+    import json
+    import subprocess
+    import sys
+
+    steps, rounds = (10, 2) if quick else (40, 5)
+    rates: dict[str, list[float]] = {"AVX2": [], "AUTO": []}
+    info = {}
+    for i in range(rounds):
+        for branch in (("AVX2", "AUTO") if i % 2 == 0 else ("AUTO", "AVX2")):
+            env = {**os.environ, "MKL_CBWR": branch}
+            r = subprocess.run([sys.executable, "-c", _NUMERICS_PROBE.replace("STEPS", str(steps))], env=env, check=True,
+                               capture_output=True, text=True)
+            doc = json.loads(r.stdout.strip().splitlines()[-1])
+            rates[branch].append(doc.pop("updates_per_s"))
+            info[branch] = doc
+    med = {k: float(np.median(v)) for k, v in rates.items()}
+    doc = {"updates_per_s": med, "rounds": rates, "ratio_avx2_to_auto": med["AVX2"] / med["AUTO"], "numerics": info}
+    _write(out_dir, "numerics-bench", doc, [
+        "# The price of numbers that repeat across CPUs", "",
+        f"SAC updates/s (full latent, batch 256, M = 10, 2 threads), median of {rounds} rounds, each a fresh process per "
+        f"oneMKL branch, on this machine (ATen kernels: {info['AUTO']['cpu_capability']}).", "",
+        "| MKL_CBWR | updates/s | rounds |", "|---|---|---|",
+        *[f"| {k}{' (the default: eqrl_offline/numerics.py)' if k == 'AVX2' else ''} | {med[k]:.1f} | "
+          f"{', '.join(f'{x:.1f}' for x in v)} |" for k, v in rates.items()], "",
+        f"The pin runs at {doc['ratio_avx2_to_auto']:.2f}x the CPU's own kernels here. `MKL_CBWR=AUTO` gives the speed back "
+        "and the numbers then repeat only on CPUs that pick the same kernel."])
+
+
 BENCHES = {"ingest": bench_ingest, "sampler": bench_sampler, "score": bench_score, "train": bench_train, "eval": bench_eval,
-           "scale": bench_scale, "online": bench_online}
+           "scale": bench_scale, "online": bench_online, "numerics": bench_numerics}
 
 
 def main() -> None:

@@ -1,5 +1,6 @@
-"""Offline → online on the testbed (``reports/online-<task>.md/.json/.png``): EQRL and DSRL trained in the closed loop
-from scratch and from their offline adaptors, against the offline adaptors alone.
+"""Offline → online on the testbed (``reports/online-<task>.md/.json/.png``): EQRL, DSRL and budget-only (EQRL without
+the difficulty prior: is it the critic's signal or the budget alone?) trained in the closed loop from scratch and from
+their offline adaptors, against the offline adaptors alone.
 
     python -m eqrl_offline.experiments.online_table --task reach-wall-strict-v3 --store runs/store-reach \\
         --sampler models/reach-wall-strict-v3-full --out runs/online/reach [--seeds 0,1,2] [--env-steps 8000]
@@ -13,7 +14,8 @@ on a re-run. Starts:
 
 The two questions, with the paper table's tests (Fisher exact on final successes pooled over seeds, a seed-bootstrap
 CI of the difference, "within noise" unless p < 0.05): does offline pretraining reach a success in fewer env steps
-(offline-online against scratch: final success and AUC), and does EQRL online beat DSRL online at lower NFE.
+(offline-online against scratch: final success and AUC), and does EQRL online beat DSRL online at lower NFE (and
+budget-only, at the same budget).
 """
 
 from __future__ import annotations
@@ -24,12 +26,13 @@ from pathlib import Path
 
 import numpy as np
 
-METHODS = {"eqrl": "metaworld", "dsrl": "dsrl"}
+METHODS = {"eqrl": "metaworld", "dsrl": "dsrl", "budget-only": "budget-only"}  # name -> preset
+RIVALS = ("dsrl", "budget-only")  # EQRL against each, per start
 STARTS = ("scratch", "offline", "offline-online")
 
 
 def _eqrl() -> list[str]:
-    from eqrl_offline.experiments.paper_table import eqrl_cmd
+    from eqrl_offline.experiments.eval_runs import eqrl_cmd
 
     return eqrl_cmd()
 
@@ -102,7 +105,7 @@ def _compare(a: dict, b: dict) -> dict:
 def questions(runs: dict) -> dict:
     return {"offline_pretraining": {m: _compare(runs[m]["offline-online"], runs[m]["scratch"]) for m in METHODS},
             "online_training": {m: _compare(runs[m]["offline-online"], runs[m]["offline"]) for m in METHODS},
-            "eqrl_vs_dsrl": {s: _compare(runs["eqrl"][s], runs["dsrl"][s]) for s in STARTS}}
+            **{f"eqrl_vs_{r.replace('-', '_')}": {s: _compare(runs["eqrl"][s], runs[r][s]) for s in STARTS} for r in RIVALS}}
 
 
 def write(doc: dict, report_dir: Path, name: str) -> Path:
@@ -116,7 +119,7 @@ def write(doc: dict, report_dir: Path, name: str) -> Path:
     report_dir.mkdir(parents=True, exist_ok=True)
     write_json_atomic(report_dir / f"{name}.json", doc)
     fig, ax = plt.subplots(1, 2, figsize=(9, 3.2))
-    for method, style in (("eqrl", "-"), ("dsrl", "--")):
+    for method, style in zip(METHODS, ("-", "--", ":"), strict=True):
         for start, colour in zip(STARTS, ("tab:blue", "tab:grey", "tab:orange"), strict=True):
             c = doc["runs"][method][start]["curve"]
             x = [p["env_steps"] for p in c]
@@ -146,10 +149,12 @@ def write(doc: dict, report_dir: Path, name: str) -> Path:
             lines.append(f"| {qname} | {m}: {label} | {c['success'][0]:.2f} vs {c['success'][1]:.2f} | {c['fisher_p']:.3f} | "
                          f"[{c['bootstrap_ci'][0]:+.2f}, {c['bootstrap_ci'][1]:+.2f}] | {c['verdict']} | "
                          f"{c['rel_nfe'][0]:.3f} vs {c['rel_nfe'][1]:.3f} |")
-    for s, c in q["eqrl_vs_dsrl"].items():
-        lines.append(f"| eqrl_vs_dsrl | {s}: eqrl vs dsrl | {c['success'][0]:.2f} vs {c['success'][1]:.2f} | "
-                     f"{c['fisher_p']:.3f} | [{c['bootstrap_ci'][0]:+.2f}, {c['bootstrap_ci'][1]:+.2f}] | {c['verdict']} | "
-                     f"{c['rel_nfe'][0]:.3f} vs {c['rel_nfe'][1]:.3f} |")
+    for rival in RIVALS:
+        qname = f"eqrl_vs_{rival.replace('-', '_')}"
+        for s, c in q[qname].items():
+            lines.append(f"| {qname} | {s}: eqrl vs {rival} | {c['success'][0]:.2f} vs {c['success'][1]:.2f} | "
+                         f"{c['fisher_p']:.3f} | [{c['bootstrap_ci'][0]:+.2f}, {c['bootstrap_ci'][1]:+.2f}] | "
+                         f"{c['verdict']} | {c['rel_nfe'][0]:.3f} vs {c['rel_nfe'][1]:.3f} |")
     (report_dir / f"{name}.md").write_text("\n".join(lines) + "\n")
     return report_dir / f"{name}.md"
 

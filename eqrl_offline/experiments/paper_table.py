@@ -18,12 +18,11 @@ from __future__ import annotations
 
 import argparse
 import json
-import sys
 from pathlib import Path
 
 import numpy as np
 
-from eqrl_offline.eqrl.policy_io import adaptor_digest
+from eqrl_offline.experiments.eval_runs import eqrl_cmd, evaluate_all, seed_row
 from eqrl_offline.experiments.runner import Dispatcher, RunFailed
 from eqrl_offline.report.eval_report import base_schedule_name
 from eqrl_offline.report.paper_table import ABLATIONS, write_report
@@ -34,46 +33,6 @@ METHODS = ("dsrl", "eqrl", "steps-only", "chunks-only", "budget-only")  # traine
 CELL_METHODS = ("dsrl-proxy-cell", "matched-nfe-dsrl")  # DSRL at a cell picked from EQRL's closed-loop NFE
 PRESET = {"eqrl": "metaworld", "dsrl-proxy-cell": "dsrl", "matched-nfe-dsrl": "dsrl"}
 CHECKPOINTS = 5
-
-
-def eqrl_cmd(*args: str) -> list[str]:
-    return [str(Path(sys.executable).with_name("eqrl")), *args]
-
-
-def evaluated(out: Path, methods: dict[str, str | None], episodes: int, seed: int) -> dict | None:
-    """The methods of an eval log in ``out`` that ran exactly these methods, episodes and seed, on the adaptors as they
-    are now (the weights' digests recorded in the log), else None (for --reuse)."""
-    path = out / "summary.json"
-    if not path.is_file():
-        return None
-    doc = json.loads(path.read_text())
-    same = (set(doc["methods"]) == set(methods) and doc["eval_seeds"] == [seed]
-            and all(m["episodes"] == episodes for m in doc["methods"].values()))
-    recorded = doc.get("info", {}).get("adaptors", {})
-    adaptors = {n: a for n, a in methods.items() if a and not n.startswith("classifier-steps")}  # a classifier is none
-    current = {n: adaptor_digest(a.removeprefix("mode:")) for n, a in adaptors.items()}
-    schedules = {n: "mode" if a.startswith("mode:") else "sample" for n, a in adaptors.items()}
-    same_schedules = doc.get("info", {}).get("schedules") == schedules  # an older log did not record them
-    return doc["methods"] if same and recorded == current and same_schedules else None
-
-
-def eval_cmd(task: str, sampler: str, methods: dict[str, str | None], episodes: int, seed: int, out: Path) -> list[str]:
-    args = ["eval", "--sim", f"metaworld:{task}", "--sampler", sampler, "--episodes", str(episodes), "--seeds", str(seed),
-            "--workers", "2", "--out", str(out), "--no-steps", "--reference", "none", "--force", "--allow-partial"]
-    for name, path in methods.items():
-        args += ["--method", name if path is None else f"{name}={path}"]
-    return eqrl_cmd(*args)
-
-
-def evaluate_all(jobs: list[tuple], dispatch: Dispatcher, reuse: bool) -> list[dict]:
-    """Run the eval jobs ``(task, sampler, methods, episodes, seed, out)`` not already in their folder (each an
-    ``eqrl eval --workers 2``, so 2 CPUs a run); returns every job's methods summary, in order."""
-    todo = [j for j in jobs if not (reuse and evaluated(j[5], j[2], j[3], j[4]) is not None)]
-    for j in jobs:
-        if j not in todo:
-            print(f"= reusing {j[5] / 'summary.json'}", flush=True)
-    dispatch([eval_cmd(*j) for j in todo], num_cpus=2)
-    return [json.loads((j[5] / "summary.json").read_text())["methods"] for j in jobs]
 
 
 def train_cmd(store: str, sampler: str, method: str, seed: int, steps: int, out: Path, extra: list[str]) -> list[str]:
@@ -117,12 +76,6 @@ def trained(adaptor: Path, steps: int, method: str = "eqrl", cell: tuple[int, in
     if cell is not None:
         want |= {"k0": cell[0], "c0": cell[1]}
     return doc.get("step") == steps and all(cfg.get(k) == v for k, v in want.items())
-
-
-def seed_row(f: dict, curve: list[float], nfe_curve: list) -> dict:
-    return {"success": f["success"], "n": f["episodes"], "rel_nfe": f["rel_nfe"], "time_s": f["time_s"],
-            "time_s_by_profile": f.get("time_s_by_profile", {}),
-            "auc": float(np.mean(curve)), "curve": curve, "mean_K": f["mean_K"], "mean_C": f["mean_C"], "nfe_curve": nfe_curve}
 
 
 def profile_means(rows: list[dict]) -> dict[str, float]:

@@ -19,6 +19,7 @@ from __future__ import annotations
 
 from pathlib import Path
 
+from eqrl_offline.experiments.eval_runs import eqrl_cmd, evaluate_all, seed_row
 from eqrl_offline.experiments.runner import Dispatcher
 
 # settings spanning Rel. NFE ~0.1-0.5 on the wall testbed (K/C, and N·K/C for the multi-sample peers)
@@ -33,8 +34,6 @@ PEERS = tuple(PEER_GRID)
 
 
 def classifier_cmd(store: str, scores: str, out: Path) -> list[str]:
-    from eqrl_offline.experiments.paper_table import eqrl_cmd
-
     return eqrl_cmd("train-classifier", store, "--scores", scores, "--label", "best", "--seed", "0", "--out", str(out),
                     "--force")
 
@@ -74,8 +73,6 @@ def peer_rows(task: str, store: str, sampler: str, scores: str | None, seeds: li
     """Per-seed rows of the peers (family name -> rows, as ``adaptor_rows`` gives) and the picks; with ``cell`` (the
     proxy-fixed cell) also ``proxy-fixed-zero``: that cell with the latent w = 0 instead of w ~ N(0, I), the constant
     latent an untrained steering actor starts from (its mode), and the cheapest "steering" a user can do."""
-    from eqrl_offline.experiments.paper_table import evaluate_all, seed_row
-
     classifier = None
     if scores:
         classifier = work / task / "classifier-best"

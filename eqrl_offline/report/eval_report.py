@@ -12,6 +12,7 @@ import polars as pl  # noqa: E402
 
 from eqrl_offline.fsutil import write_json_atomic, write_text_atomic  # noqa: E402
 from eqrl_offline.naming import task_slug  # noqa: E402
+from eqrl_offline.report.figures import success_grid  # noqa: E402
 from eqrl_offline.report.format import delta_abs, delta_pct  # noqa: E402
 
 
@@ -68,15 +69,8 @@ def _heatmap(path: Path, ks, cs, by, task) -> None:
 
     grid = np.array([[by[(k, c)]["success"] if (k, c) in by else np.nan for c in cs] for k in ks])
     fig, ax = plt.subplots(figsize=(5, 4))
-    im = ax.imshow(grid, vmin=0, vmax=1, cmap="viridis", origin="lower")
-    ax.set_xticks(range(len(cs)), [str(c) for c in cs])
-    ax.set_yticks(range(len(ks)), [str(k) for k in ks])
+    im = success_grid(ax, grid, ks, cs)
     ax.set_xlabel("C (executed actions per query)")
-    ax.set_ylabel("K (denoising steps)")
-    for i in range(len(ks)):
-        for j in range(len(cs)):
-            if not np.isnan(grid[i, j]):
-                ax.text(j, i, f"{grid[i, j]:.2f}", ha="center", va="center", color="w" if grid[i, j] < 0.6 else "k", fontsize=8)
     fig.colorbar(im, label="success")
     ax.set_title(f"base sampler success: {task}")
     fig.tight_layout()

@@ -8,6 +8,7 @@ from pathlib import Path
 import numpy as np
 
 from eqrl_offline.fsutil import write_json_atomic, write_text_atomic
+from eqrl_offline.report.figures import success_grid
 
 MARK = {"fixed": ("o", "gray"), "peer": ("s", "tab:orange"), "adaptor": ("*", "tab:blue")}
 
@@ -59,9 +60,7 @@ def grid_panel(ax, doc: dict) -> None:
     grid = np.full((len(ks), len(cs)), np.nan)
     for p in fixed:
         grid[ks.index(int(p["mean_K"])), cs.index(int(p["mean_C"]))] = p["success"]
-    im = ax.imshow(grid, vmin=0, vmax=1, cmap="viridis", origin="lower", aspect="auto")
-    ax.set_xticks(range(len(cs)), [str(c) for c in cs])
-    ax.set_yticks(range(len(ks)), [str(k) for k in ks])
+    im = success_grid(ax, grid, ks, cs, values=False, aspect="auto")
     others = [p for p in doc["points"] if p["kind"] != "fixed" and p.get("mean_K") and p.get("mean_C")]
     if others:
         x = grid_positions([p["mean_C"] for p in others], cs)
@@ -73,7 +72,6 @@ def grid_panel(ax, doc: dict) -> None:
             ax.annotate(f"{p['name']} {p['success']:.2f}", (xi, yi), fontsize=5, color="white", xytext=(3, -6),
                         textcoords="offset points")
     ax.set_xlabel("C (executed actions per query; peers and adaptors at their mean)")
-    ax.set_ylabel("K (denoising steps)")
     ax.set_title("fixed-schedule success, with the peers (squares) and adaptors (stars)", fontsize=9)
     ax.figure.colorbar(im, ax=ax, label="success")
 

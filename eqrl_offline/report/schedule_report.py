@@ -87,7 +87,9 @@ def write_offline_report(t: dict, name: str, adaptor: str, store_path: str, out_
              "(do critic difficulty and proxy hardness agree?)",
              f"- Spearman(s, K) = {t['correlations']['s_K']:+.2f}, Spearman(s, C) = {t['correlations']['s_C']:+.2f}", ""]
     if t.get("peer_signals"):
-        lines += ["The training-free peers' signals at the same states, at (K0, C0) (`analysis/peer_signals.py`: AAC's "
+        src = t.get("peer_signals_source", {})
+        where = (f"at (K, C) = ({src['k0']}, {src['c0']}), {src['from']}" if src else "at (K0, C0)")
+        lines += [f"The training-free peers' signals at the same states, {where} (`analysis/peer_signals.py`: AAC's "
                   "spread across 4 chunks, DVAC's variance over the last 3 denoising steps, a step classifier's K):", "",
                   "| signal | mean | Spearman vs proxy hardness | Spearman vs q_std |", "|---|---|---|---|"]
         for signal, v in t["peer_signals"].items():

@@ -18,7 +18,9 @@ import numpy as np
 
 from eqrl_offline.data.inputs import InputSpec
 from eqrl_offline.eqrl.policy_io import adaptor_digest
+from eqrl_offline.eqrl.step_classifier import classifier_digest
 from eqrl_offline.errors import EqrlError
+from eqrl_offline.numerics import numerics
 from eqrl_offline.sim.cameras import CameraEnv, resolve_cameras, scene_cameras
 from eqrl_offline.sim.elastic_loop import Episode, EpisodeResult, plan_waves, run_episodes
 from eqrl_offline.sim.metaworld_env import CONTROL_HZ, EVAL_SEED_BASE, make_metaworld, reset_seeded, task_text
@@ -172,6 +174,8 @@ def prepare(spec: EvalSpec) -> tuple[EvalSpec, dict]:
     info = {"latency_s_intercept": a, "latency_s_per_nfe": b, "interrupted": False, "sampler_id": sampler.sampler_id,
             "control_hz": profile.control_hz, "adaptors": {m.name: adaptor_digest(m.adaptor) for m in spec.methods if m.adaptor},
             "schedules": {m.name: m.schedule for m in spec.methods if m.adaptor},
+            "classifiers": {m.name: classifier_digest(m.classifier[0]) for m in spec.methods if m.classifier},
+            "numerics": numerics(),
             **({"cameras": profile.cameras} if profile.cameras else {})}
     return spec, info
 
