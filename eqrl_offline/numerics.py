@@ -9,8 +9,10 @@ Measured on this project's AVX-512 Xeon, 200 SAC steps of ``eqrl train-offline``
 The package therefore pins oneMKL to its AVX2 branch (Conditional Numerical Reproducibility), unless the user has
 set ``MKL_CBWR``. oneMKL documents the same results on every Intel CPU with AVX2 at a fixed thread count. On other CPUs
 it falls back to its default branch. The pin must precede the first matrix product, so it is made when the package
-is imported (``eqrl_offline/__init__.py``); worker processes inherit it. Every adaptor's ``config.json`` and every
-eval log records :func:`numerics`, so a figure that does not repeat can be traced to its settings.
+is imported (``eqrl_offline/__init__.py``); worker processes inherit it. A process that ran a matrix product before
+importing the package keeps the branch it had, while :func:`numerics` reports the variable: import the package
+first, or export ``MKL_CBWR`` yourself. Every adaptor's ``config.json`` and every eval log records :func:`numerics`,
+so a figure that does not repeat can be traced to its settings, and ``--resume`` refuses another branch.
 """
 
 from __future__ import annotations

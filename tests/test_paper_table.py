@@ -145,6 +145,7 @@ def test_peer_grid_names_the_classifier_folder_only_when_there_is_one(tmp_path):
     from eqrl_offline.eqrl.step_classifier import classifier_digest
 
     (tmp_path / "cls").mkdir()
+    (tmp_path / "cls" / "config.json").write_text(json.dumps({"kind": "eqrl-step-classifier", "c0": 20}))
     (tmp_path / "cls" / "model.safetensors").write_bytes(b"weights v1")
     methods = {"dvac:5,3,0.003": None, "classifier-steps:0.9": str(tmp_path / "cls")}
     doc = {"methods": {m: {"episodes": 20, "success": 0.5} for m in methods}, "eval_seeds": [3],

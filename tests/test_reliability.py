@@ -110,6 +110,18 @@ def test_resume_on_another_store_is_refused(store3, smp, adaptor, tmp_path, v30)
     one_line_error(r, "trained on store", "fingerprint")
 
 
+def test_resume_under_another_onemkl_branch_is_refused(store3, smp, adaptor, tmp_path):
+    """Resume is exact only under the oneMKL branch the run started under (eqrl_offline/numerics.py)."""
+    ad = tmp_path / "ad"
+    shutil.copytree(adaptor, ad)
+    cfg = json.loads((ad / "config.json").read_text())
+    assert cfg["numerics"]["mkl_cbwr"] == os.environ["MKL_CBWR"] == "AVX2"  # recorded, and pinned in this process
+    cfg["numerics"]["mkl_cbwr"] = "AUTO"
+    (ad / "config.json").write_text(json.dumps(cfg))
+    r = run("train-offline", store3, "--sampler", smp, "--steps", "10", "--out", ad, "--resume", *TINY)
+    one_line_error(r, "was started under MKL_CBWR=AUTO", "resume with MKL_CBWR=AUTO")
+
+
 def test_killed_force_run_leaves_the_old_adaptor_whole(store3, smp, adaptor, tmp_path):
     """SIGKILL a `train-offline --force` over an adaptor after its first checkpoint: the old adaptor is untouched."""
     target = tmp_path / "ad"

@@ -197,6 +197,14 @@ def test_score_writes_peer_signals_and_report_schedule_reads_them(store3, tmp_pa
         rho = spearmanr(v, hard["h"].to_numpy()).statistic
         assert doc["peer_signals"][name]["vs_proxy_hardness"] == pytest.approx(rho, abs=1e-6)
     assert "(2, 12)" in (tmp_path / "rep" / next((tmp_path / "rep").glob("schedule-offline-*.md")).name).read_text()
+    # scores re-written without --peer-signals leave the old file behind: the report refuses it, in one line
+    r = CliRunner().invoke(app, base[:-4] + ["--draws", "3", "--stride", "5", "--out", str(tmp_path / "s2.parquet"), "--force"])
+    assert r.exit_code == 0, r.output
+    r = CliRunner().invoke(app, rep + [str(tmp_path / "s2.parquet"), "--report-dir", str(tmp_path / "rep3")])
+    assert r.exit_code == 2 and "earlier scoring run" in r.output and len(r.output.strip().splitlines()) == 1, r.output
+    r = CliRunner().invoke(app, base[:-4] + ["--draws", "3", "--stride", "5", "--out", str(tmp_path / "s2.parquet"),
+                                             "--peer-signals", "2,12", "--force"])
+    assert r.exit_code == 0, r.output
     # a signals file of another store is refused in one line
     other = signals_path(tmp_path / "s2.parquet")
     t = pl.read_parquet(other)

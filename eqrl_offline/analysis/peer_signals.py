@@ -14,6 +14,7 @@ A larger spread or variance is a state the peer treats as harder (it executes fe
 
 from __future__ import annotations
 
+import hashlib
 import json
 from pathlib import Path
 
@@ -55,15 +56,29 @@ def signals_path(scores: Path) -> Path:
     return scores.with_name(scores.name.removesuffix(".parquet") + ".peers.parquet")
 
 
+def scores_run_digest(scores: Path) -> str:
+    """sha256 (16 hex digits) of the scores' ``.meta.json``: which scoring run a peers file belongs to (a re-score,
+    even of the same grid, writes another meta: its timings)."""
+    from eqrl_offline.proxy.score import meta_path
+
+    p = meta_path(scores)
+    return hashlib.sha256(p.read_bytes()).hexdigest()[:16] if p.is_file() else ""
+
+
 def write_peer_signals(store, sampler, scores: Path, rows: np.ndarray, k0: int, c0: int, classifier=None,
                        seed: int = 0, force: bool = False) -> Path:
     """``eqrl score --peer-signals K0,C0``: the peers' signals (:func:`peer_signals`; ``classifier`` a loaded
-    ``ClassifierSteps``) at the scored states ``rows``, one row per state, published by one rename beside the scores;
-    the cell, the sampler and the store's fingerprint go into the file's metadata (``read_peer_signals`` checks them)."""
+    ``ClassifierSteps``) at the scored states ``rows``, one row per state, published by one rename beside the scores.
+    Its metadata: the cell and seed, the sampler, the store's fingerprint, the scoring run it belongs to and the
+    classifier's digest (``read_peer_signals`` checks the sampler, the store and the scoring run)."""
+    from eqrl_offline.eqrl.step_classifier import classifier_digest
+
     sig = peer_signals(sampler, store.states()[rows], k0, c0, seed=seed, classifier=classifier)
     table = pa.table({"row": pa.array(np.asarray(rows, dtype=np.int64)), **{k: pa.array(v) for k, v in sig.items()}})
     meta = {"k0": k0, "c0": c0, "seed": seed, "sampler_id": sampler.sampler_id, "store_fingerprint": store.fingerprint,
-            "classifier": None if classifier is None else str(classifier.path)}
+            "scores_run": scores_run_digest(scores),
+            "classifier": None if classifier is None else str(classifier.path),
+            "classifier_digest": None if classifier is None else classifier_digest(classifier.path)}
     table = table.replace_schema_metadata({"eqrl_peer_signals": json.dumps(meta)})
     out = signals_path(scores)
     with atomic_file(out, force=force) as tmp:
@@ -73,18 +88,23 @@ def write_peer_signals(store, sampler, scores: Path, rows: np.ndarray, k0: int, 
 
 def read_peer_signals(scores: Path, rows: np.ndarray, store, sampler) -> tuple[dict[str, np.ndarray], dict] | None:
     """The signals ``eqrl score --peer-signals`` wrote beside ``scores``, aligned to ``rows``, and their metadata; None
-    when there is no such file. A file from another sampler or store, or one missing a row, is refused."""
+    when there is no such file. A file from another sampler, store or scoring run (the scores were re-written since),
+    or one missing a row, is refused in one line."""
     path = signals_path(scores)
     if not path.is_file():
         return None
     try:
         t = pq.read_table(path)
         meta = json.loads(t.schema.metadata[b"eqrl_peer_signals"])
+        ids = (meta["sampler_id"], meta["store_fingerprint"], meta.get("scores_run"))
+        have = t.column("row").to_numpy()
     except Exception as e:  # noqa: BLE001 - a corrupt or foreign file is one line
         raise EqrlError(path, f"is not a peer-signals file written by 'eqrl score --peer-signals' ({e.__class__.__name__})") from None
-    if meta["sampler_id"] != sampler.sampler_id or meta["store_fingerprint"] != store.fingerprint:
+    if ids[0] != sampler.sampler_id or ids[1] != store.fingerprint:
         raise EqrlError(path, "was written for another sampler or store; re-run 'eqrl score --peer-signals'")
-    have = t.column("row").to_numpy()
+    if ids[2] != scores_run_digest(scores):
+        raise EqrlError(path, f"belongs to an earlier scoring run than {scores} (re-scored since); re-run 'eqrl score "
+                              "--peer-signals'")
     pos = {int(r): i for i, r in enumerate(have)}
     missing = [int(r) for r in rows if int(r) not in pos]
     if missing:

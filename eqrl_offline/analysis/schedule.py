@@ -132,13 +132,16 @@ def offline_schedule_tables(store_path: Path, adaptor: Path, sampler_path: Path,
         source = {"from": "computed by the report", "k0": cfg.k0, "c0": cfg.c0}
     else:
         signals, meta = stored
-        source = {"from": str(signals_path(scores_path)), "k0": meta["k0"], "c0": meta["c0"]}
-        if clf is not None and "classifier_K" not in signals:
-            signals["classifier_K"] = clf.decide(store.states()[rows], np.random.default_rng(0)).K.astype(float)
+        source = {"from": str(signals_path(scores_path)), "k0": meta["k0"], "c0": meta["c0"]}  # may differ from (K0, C0)
+        if clf is not None:  # the classifier asked for, unless the file's is the same weights
+            from eqrl_offline.eqrl.step_classifier import classifier_digest
+
+            if meta.get("classifier_digest") != classifier_digest(classifier):
+                signals["classifier_K"] = clf.decide(store.states()[rows], np.random.default_rng(0)).K.astype(float)
     peers = {name: {"vs_proxy_hardness": _rho(v, q["proxy_hardness"].to_numpy()), "vs_q_std": _rho(v, q["q_std"].to_numpy()),
                     "mean": float(np.mean(v))} for name, v in signals.items()}
     return {"deciles_proxy_hardness": decile_bins(q, "proxy_hardness").to_dicts(), "deciles_q_std": decile_bins(q, "q_std").to_dicts(),
-            "correlations": {**correlations(q), "q_std_vs_proxy_hardness": agree}, "peer_signals": peers, "peer_signals_source": source,
+            "correlations": {**correlations(q), "q_std_vs_proxy_hardness": agree}, "peer_signals": peers, "peer_signals_source": source, "base_cell": [cfg.k0, cfg.c0],
             "queries": q.height}
 
 

@@ -100,6 +100,18 @@ def save_run(run: Run, out: Path, checkpoint: bool) -> None:
     run.replace_out = True  # from now on the folder is this run's own
 
 
+def check_numerics(meta: dict, where: Path) -> None:
+    """A run resumes exactly only under the oneMKL branch it started under (``eqrl_offline/numerics.py``); a
+    checkpoint from before the branch was recorded is let through."""
+    import os
+
+    then = (meta.get("numerics") or {}).get("mkl_cbwr")
+    now = os.environ.get("MKL_CBWR", "AUTO")
+    if then is not None and then != now:
+        raise EqrlError(where, f"was started under MKL_CBWR={then}, this process runs under {now}; resume with "
+                               f"MKL_CBWR={then} to continue exactly")
+
+
 def check_resumable(run: Run, out: Path) -> None:
     """Refuse, before any work, to resume with another config, sampler or store, or from nothing."""
     out = Path(out)
@@ -113,6 +125,7 @@ def check_resumable(run: Run, out: Path) -> None:
     if meta.get("store_fingerprint") not in (None, run.store.fingerprint):
         raise EqrlError(out / CONFIG, f"checkpoint was trained on store {meta.get('store')} (fingerprint "
                                       f"{meta.get('store_fingerprint')}), not on {run.store.path} ({run.store.fingerprint})")
+    check_numerics(meta, out / CONFIG)
     for f in (STATE_T, STATE_J, WEIGHTS):
         if not (out / f).is_file():
             raise EqrlError(out / f, "missing; nothing to resume from")

@@ -15,8 +15,10 @@ from pathlib import Path
 import numpy as np
 
 from eqrl_offline.eqrl.policy_io import adaptor_digest
+from eqrl_offline.eqrl.step_classifier import WEIGHTS as CLASSIFIER_WEIGHTS
 from eqrl_offline.eqrl.step_classifier import classifier_digest
 from eqrl_offline.experiments.runner import Dispatcher
+from eqrl_offline.sim.methods import parse_method
 
 
 def eqrl_cmd(*args: str) -> list[str]:
@@ -33,15 +35,16 @@ def evaluated(out: Path, methods: dict[str, str | None], episodes: int, seed: in
     same = (set(doc["methods"]) == set(methods) and doc["eval_seeds"] == [seed]
             and all(m["episodes"] == episodes for m in doc["methods"].values()))
     info = doc.get("info", {})
-    adaptors = {n: a for n, a in methods.items() if a and not n.startswith("classifier-steps")}
-    classifiers = {n: a for n, a in methods.items() if a and n.startswith("classifier-steps")}
+    kinds = {n: parse_method(n if a is None else f"{n}={a}") for n, a in methods.items()}
+    adaptors = {n: a for n, a in methods.items() if a and kinds[n].adaptor}
+    classifiers = {n: kinds[n].classifier[0] for n in methods if kinds[n].classifier}
     current = {n: adaptor_digest(a.removeprefix("mode:")) for n, a in adaptors.items()}
     schedules = {n: "mode" if a.startswith("mode:") else "sample" for n, a in adaptors.items()}
     current_classifiers = {n: classifier_digest(a) for n, a in classifiers.items()}
     if "classifiers" in info:
         same_classifiers = info["classifiers"] == current_classifiers
     else:  # a log from before classifier digests were recorded: trusted only if every classifier is older than it
-        same_classifiers = all(_older(Path(a) / "model.safetensors", path) for a in classifiers.values())
+        same_classifiers = all(_older(Path(a) / CLASSIFIER_WEIGHTS, path) for a in classifiers.values())
     # a log that recorded no schedules is run again
     fresh = info.get("adaptors", {}) == current and info.get("schedules") == schedules and same_classifiers
     return doc["methods"] if same and fresh else None

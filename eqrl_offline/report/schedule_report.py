@@ -89,6 +89,8 @@ def write_offline_report(t: dict, name: str, adaptor: str, store_path: str, out_
     if t.get("peer_signals"):
         src = t.get("peer_signals_source", {})
         where = (f"at (K, C) = ({src['k0']}, {src['c0']}), {src['from']}" if src else "at (K0, C0)")
+        if src and [src["k0"], src["c0"]] != t.get("base_cell", [src["k0"], src["c0"]]):
+            where += f" (not the adaptor's base cell ({t['base_cell'][0]}, {t['base_cell'][1]}), where q_std and the proxy hardness are)"
         lines += [f"The training-free peers' signals at the same states, {where} (`analysis/peer_signals.py`: AAC's "
                   "spread across 4 chunks, DVAC's variance over the last 3 denoising steps, a step classifier's K):", "",
                   "| signal | mean | Spearman vs proxy hardness | Spearman vs q_std |", "|---|---|---|---|"]

@@ -21,7 +21,7 @@ from safetensors.torch import load_file, save_file
 
 from eqrl_offline.eqrl.config import config_dict
 from eqrl_offline.eqrl.policy_io import CONFIG, WEIGHTS, load_agent_tensors, read_adaptor_config, save_adaptor
-from eqrl_offline.eqrl.resume import link_tree, load_state_tensors, state_tensors
+from eqrl_offline.eqrl.resume import check_numerics, link_tree, load_state_tensors, state_tensors
 from eqrl_offline.errors import EqrlError
 from eqrl_offline.fsutil import atomic_dir, check_run_out
 from eqrl_offline.sim.online import OnlineRun, OnlineSpec, auc, train_online, validate
@@ -83,6 +83,7 @@ def restorer(spec: OnlineSpec, out: Path) -> Callable[[OnlineRun], None]:
         raise EqrlError(out, f"finished its {meta.get('env_steps')} env steps; nothing to --resume")
     if cfg_d != config_dict(spec.cfg) or meta.get("online_settings") != _settings(spec):
         raise EqrlError(out / CONFIG, "--resume with other settings than the run's; pass the same options")
+    check_numerics(meta, out / CONFIG)
     for f in (STATE_T, STATE_J, WEIGHTS):
         if not (out / f).is_file():
             raise EqrlError(out / f, "missing; nothing to resume from")
