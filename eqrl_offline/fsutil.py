@@ -11,6 +11,7 @@ from __future__ import annotations
 import contextlib
 import ctypes
 import errno
+import hashlib
 import json
 import os
 import shutil
@@ -246,3 +247,8 @@ def read_json_object(path: Path, expected: str = "a JSON object") -> dict:
     if not isinstance(raw, dict):
         raise EqrlError(path, f"expected {expected}, got {type(raw).__name__}")
     return raw
+
+
+def file_digest(path: Path) -> str:
+    """sha256 of a file's bytes, 16 hex digits: the short id artifacts record of the files they were made from."""
+    return hashlib.sha256(Path(path).read_bytes()).hexdigest()[:16]

@@ -14,7 +14,6 @@ A larger spread or variance is a state the peer treats as harder (it executes fe
 
 from __future__ import annotations
 
-import hashlib
 import json
 from pathlib import Path
 
@@ -23,7 +22,7 @@ import pyarrow as pa
 import pyarrow.parquet as pq
 
 from eqrl_offline.errors import EqrlError
-from eqrl_offline.fsutil import atomic_file
+from eqrl_offline.fsutil import atomic_file, file_digest
 
 
 def peer_signals(sampler, states: np.ndarray, k0: int, c0: int, samples: int = 4, last: int = 3, seed: int = 0,
@@ -62,7 +61,7 @@ def scores_run_digest(scores: Path) -> str:
     from eqrl_offline.proxy.score import meta_path
 
     p = meta_path(scores)
-    return hashlib.sha256(p.read_bytes()).hexdigest()[:16] if p.is_file() else ""
+    return file_digest(p) if p.is_file() else ""
 
 
 def write_peer_signals(store, sampler, scores: Path, rows: np.ndarray, k0: int, c0: int, classifier=None,

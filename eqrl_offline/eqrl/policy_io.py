@@ -10,7 +10,6 @@ Layout of an adaptor folder:
 
 from __future__ import annotations
 
-import hashlib
 import json
 from pathlib import Path
 
@@ -22,6 +21,7 @@ from eqrl_offline.checkpoint import load_tensors, match_state_dict, read_config
 from eqrl_offline.eqrl.agent import EQRLAgent
 from eqrl_offline.eqrl.config import config_dict, config_from_dict
 from eqrl_offline.errors import EqrlError
+from eqrl_offline.fsutil import file_digest
 from eqrl_offline.numerics import numerics
 
 CONFIG = "config.json"
@@ -88,4 +88,4 @@ def load_agent(path: Path, sampler=None, allow_partial: bool = True) -> tuple[EQ
 
 def adaptor_digest(adaptor: str | Path) -> str:
     """sha256 of an adaptor's weights (16 hex digits): what an eval log records to say which adaptor it evaluated."""
-    return hashlib.sha256((Path(adaptor) / WEIGHTS).read_bytes()).hexdigest()[:16]
+    return file_digest(Path(adaptor) / WEIGHTS)

@@ -20,7 +20,6 @@ K per query; the classifier itself (an MLP on the state) is not counted.
 
 from __future__ import annotations
 
-import hashlib
 import json
 from dataclasses import asdict, dataclass
 from pathlib import Path
@@ -33,6 +32,7 @@ from torch import nn
 
 from eqrl_offline.eqrl.policy import QueryDecision
 from eqrl_offline.errors import EqrlError
+from eqrl_offline.fsutil import file_digest
 from eqrl_offline.proxy.metrics import ProxyConfig, query_reward
 
 KIND = "eqrl-step-classifier"
@@ -156,7 +156,7 @@ def train_from_files(store_path: Path, scores_path: Path, out: Path, cfg: Classi
 def classifier_digest(path: str | Path) -> str:
     """sha256 of a step classifier's weights (16 hex digits), as ``policy_io.adaptor_digest`` for an adaptor: what an
     eval log records to say which classifier a ``classifier-steps`` method read."""
-    return hashlib.sha256((Path(path) / WEIGHTS).read_bytes()).hexdigest()[:16]
+    return file_digest(Path(path) / WEIGHTS)
 
 
 def step_classifier_config(path: Path) -> dict | None:

@@ -30,6 +30,7 @@ import torch
 
 from eqrl_offline.data.inputs import Inputs, InputSpec, fit_frames
 from eqrl_offline.errors import EqrlError
+from eqrl_offline.fsutil import file_digest
 from eqrl_offline.sampler.interface import FrozenSampler, tile_latent
 
 KINDS = ("pi0", "pi05", "smolvla", "diffusion")
@@ -228,9 +229,7 @@ def load_lerobot_sampler(path: Path, device: str = "cpu", latent: str | None = N
         raise
     except Exception as e:  # noqa: BLE001 - LeRobot raises many types for an unusable folder
         raise EqrlError(path, f"could not load a LeRobot policy ({type(e).__name__}: {str(e).splitlines()[0][:160]})") from None
-    import hashlib
-
-    digest = hashlib.sha256((path / "model.safetensors").read_bytes()).hexdigest()[:16] if (path / "model.safetensors").is_file() else path.name
+    digest = file_digest(path / "model.safetensors") if (path / "model.safetensors").is_file() else path.name
     units = "" if has_processors else "+raw"
     return LeRobotChunkSampler(policy, latent=latent, device=device, sampler_id=f"lerobot-{cfg.type}:{digest}{units}",
                                preprocessor=pre, postprocessor=post)
