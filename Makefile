@@ -17,7 +17,7 @@ $(STAMP): pyproject.toml
 	  "$$base" -m venv $(VENV); \
 	fi; \
 	$(PY) -m pip install -q --upgrade pip; \
-	$(PY) -m pip install -q -e '.[dev,aloha]'; \
+	$(PY) -m pip install -q -e '.[dev,aloha,vla]'; \
 	touch $(STAMP)
 
 setup: $(STAMP)

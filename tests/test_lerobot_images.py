@@ -20,6 +20,7 @@ import numpy as np
 import polars as pl
 import pytest
 import torch
+from lerobot_checks import assert_scored_mse_is_the_chunks
 from typer.testing import CliRunner
 
 from eqrl_cli.main import app
@@ -119,8 +120,6 @@ def test_image_policy_chunk_equals_lerobot_own_path(video):
 
 
 def test_score_train_offline_and_viz_run_the_image_policy(video, tmp_path):
-    from eqrl_offline.data import Store
-    from eqrl_offline.proxy.metrics import per_step_error
     from eqrl_offline.sampler import load_sampler
     from eqrl_offline.viz.readback import read_scalars, verify
 
@@ -129,16 +128,8 @@ def test_score_train_offline_and_viz_run_the_image_policy(video, tmp_path):
     r = CliRunner().invoke(app, ["score", str(store), "--sampler", str(policy), "--out", str(out), "--k", "3",
                                  "--c", "2,4", "--draws", "2", "--stride", "6", "--seed", "4"])
     assert r.exit_code == 0, r.output
-    st, smp = Store(store), load_sampler(policy)
-    t = pl.read_parquet(out)
-    std = st.stats("action")["std"].clip(1e-6)
-    row = int(t["row"].unique().sort()[1])
-    w = np.random.default_rng([4, row]).standard_normal((2, 8, 7)).astype(np.float32)
-    win = st.chunk_windows(np.array([row]), smp.horizon)
-    chunk = lerobot_chunk(root, policy, row, smp.full_noise(torch.as_tensor(w[1:2])), 3)
-    e = per_step_error(chunk[None], win.actions, std, np.arange(7))[0]
-    got = t.filter((pl.col("row") == row) & (pl.col("K") == 3) & (pl.col("C") == 4) & (pl.col("seed") == 1))["mse"][0]
-    assert got == pytest.approx(float(e[:4][win.mask[0, :4]].mean()), rel=1e-4, abs=1e-6)
+    assert_scored_mse_is_the_chunks(out, store, load_sampler(policy),
+                                    lambda row, noise, k: lerobot_chunk(root, policy, row, noise, k), k=3, c=4, seed=4)
 
     ad = tmp_path / "ad"
     sets = ["k0=5", "k_min=2", "k_max=10", "c0=2", "c_min=1", "c_max=4", "nfe_lower=1", "nfe_upper=3", "nfe_upper_anneal=3",

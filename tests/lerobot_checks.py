@@ -1,0 +1,28 @@
+"""Checks shared by the LeRobot-policy tests."""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from pathlib import Path
+
+import numpy as np
+import polars as pl
+import pytest
+import torch
+
+
+def assert_scored_mse_is_the_chunks(table: Path, store: Path, smp, chunk_of: Callable, k: int, c: int, seed: int,
+                                    draws: int = 2) -> None:
+    """The mse ``eqrl score --seed SEED --draws DRAWS`` wrote for (a row, K, C, draw 1) is the mse of the chunk
+    ``chunk_of(row, noise, K)`` (LeRobot's own path) gives for that draw's latent (drawn from default_rng([seed, row]))."""
+    from eqrl_offline.data import Store
+    from eqrl_offline.proxy.metrics import per_step_error
+
+    st, t = Store(store), pl.read_parquet(table)
+    row = int(t["row"].unique().sort()[1])
+    w = np.random.default_rng([seed, row]).standard_normal((draws, *smp.latent_shape)).astype(np.float32)
+    win = st.chunk_windows(np.array([row]), smp.horizon)
+    chunk = chunk_of(row, smp.full_noise(torch.as_tensor(w[1:2])), k)
+    e = per_step_error(chunk[None], win.actions, st.stats("action")["std"].clip(1e-6), np.arange(st.action_dim))[0]
+    got = t.filter((pl.col("row") == row) & (pl.col("K") == k) & (pl.col("C") == c) & (pl.col("seed") == 1))["mse"][0]
+    assert got == pytest.approx(float(e[:c][win.mask[0, :c]].mean()), rel=1e-4, abs=1e-6)
