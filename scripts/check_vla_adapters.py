@@ -43,8 +43,13 @@ PALIGEMMA = "google/paligemma-3b-pt-224"
 
 def use_offline_tokenizer_if_needed() -> str:
     """Before transformers is imported: the real tokenizer if it can be had, else an offline one under its name."""
+    import sys
+
+    assert "huggingface_hub" not in sys.modules, "HF_HUB_CACHE must be set before huggingface_hub is imported"
     hub = Path(os.environ.get("HF_HUB_CACHE") or Path(os.environ.get("HF_HOME", Path.home() / ".cache/huggingface")) / "hub")
-    if os.environ.get("HF_HUB_OFFLINE") != "1" or (hub / f"models--{PALIGEMMA.replace('/', '--')}").is_dir():
+    offline = os.environ.get("HF_HUB_OFFLINE", "").upper() in ("1", "ON", "YES", "TRUE")
+    snapshots = hub / f"models--{PALIGEMMA.replace('/', '--')}" / "snapshots"
+    if not offline or any(snapshots.glob("*/tokenizer*")):
         return f"{PALIGEMMA} (the hub)"
     from eqrl_offline.sampler.vla_offline import hub_cache_tokenizer
 
@@ -106,42 +111,69 @@ def score_path(store_dir: str, device: str, out: str, kind: str, tokenizer: str)
     pre, post = make_pre_post_processors(cfg, dataset_stats=ds.meta.stats)  # as lerobot-train does (π0.5: quantiles)
     s = LeRobotChunkSampler(pol, device=device, preprocessor=pre, postprocessor=post, sampler_id=f"{kind}-random")
     assert s.input_spec.task and set(s.input_spec.images) == set(st.media), s.input_spec
+    cfg_score = ScoreConfig(ks=[2, 5], cs=[10, 50], seeds=1, stride=6, batch=8)
     t0 = time.perf_counter()
-    meta = score(st, s, Path(out), ScoreConfig(ks=[2, 5], cs=[10, 50], seeds=1, stride=6, batch=8))
+    meta = score(st, s, Path(out), cfg_score)
     score_s = time.perf_counter() - t0
 
+    # LeRobot's own path: the dataset item as LeRobotDataset decodes it, the pre-processor, predict_action_chunk (π0's
+    # select_action takes neither noise nor num_steps) with the noise tiled here, not by the adapter, the post-processor
     rng = np.random.default_rng(0)
-    equal, task_changes = [], []
+    batch_diff, chunk_diff, task_change = [], [], []
     for row in (3, 15):
         w = rng.standard_normal((1, *s.latent_shape)).astype(np.float32)
+        noise = torch.as_tensor(w)[:, None].expand(1, cfg.chunk_size, cfg.max_action_dim).contiguous().to(device)
         here = st.inputs(np.array([row]), s.input_spec)
-        ours = s.sample(st.states()[[row]], w, 2, here)[0]
         item = ds[row]
         batch = pre({**{k: v for k, v in item.items() if k.startswith("observation.")}, "task": item["task"]})
-        with torch.no_grad():
-            theirs = post(pol.predict_action_chunk(batch, noise=s.full_noise(torch.as_tensor(w)).to(device), num_steps=2))
-        equal.append(float(np.abs(ours - theirs[0].float().cpu().numpy()).max()))
-        other = s.sample(st.states()[[row]], w, 2, Inputs(here.images, [f"{here.task[0]} elsewhere"]))[0]
-        task_changes.append(float(np.abs(ours - other).max()))
+        ours_batch = s._batch(torch.as_tensor(st.states()[[row]], device=s.device), here)
+        assert set(ours_batch) == {k for k in batch if k.startswith("observation.")}, (sorted(ours_batch), sorted(batch))
+        batch_diff.append(max(float((ours_batch[k].float() - batch[k].float()).abs().max()) for k in ours_batch))
+        for k in (2, 5):
+            ours = s.sample(st.states()[[row]], w, k, here)[0]
+            with torch.no_grad():
+                theirs = post(pol.predict_action_chunk(batch, noise=noise, num_steps=k))[0].float().cpu().numpy()
+            chunk_diff.append(float(np.abs(ours - theirs).max()))
+        other = s.sample(st.states()[[row]], w, 5, Inputs(here.images, [f"{here.task[0]} elsewhere"]))[0]
+        task_change.append(float(np.abs(ours - other).max()))
+    checks = {"inputs_equal": max(batch_diff) == 0.0, "chunks_equal": max(chunk_diff) <= 1e-5,
+              "task_reaches_policy": min(task_change) > 1e-4}
     return {"policy": f"{kind} (PaliGemma gemma_2b + gemma_300m expert, random weights)",
             "parameters": sum(p.numel() for p in pol.parameters()), "tokenizer": tokenizer, "rows": meta["rows"],
-            "chunks": meta["rows"] // 2,  # a row per (state, draw, K, C), two C "score_config": {"K": [2, 5], "C": [10, 50], "draws": 1, "stride": 6},
-            "build_seconds": build_s, "score_seconds": score_s,
-            "max_abs_diff_vs_lerobot_path": equal, "max_abs_change_with_another_task": task_changes,
+            "chunks": meta["rows"] // len(cfg_score.cs),  # a row per (state, draw, K, C)
+            "score_config": {"K": cfg_score.ks, "C": cfg_score.cs, "draws": cfg_score.seeds, "stride": cfg_score.stride},
+            "build_seconds": build_s, "score_seconds": score_s, "checked_rows": [3, 15], "checked_K": [2, 5],
+            "max_abs_diff_inputs": batch_diff, "max_abs_diff_vs_lerobot_path": chunk_diff,
+            "max_abs_change_with_another_task": task_change, "checks": checks,
             "images": {k: list(v["shape"]) for k, v in st.media.items()}}
 
 
 def write_markdown(doc: dict, path: Path, command: str) -> None:
-    lines = ["# π0 / π0.5 through the score path" + (" on the CPU" if doc["device"] == "cpu" else f" on {doc['device']}"), "",
-             f"`{command}`", "", f"torch {torch.__version__}, device `{doc['device']}`. Random weights: these rows check",
-             "that frames, task strings and LeRobot's processors reach the policy, not what a trained VLA does.", "",
-             "| policy | parameters | tokenizer | chunks scored | build s | score s | max abs diff vs LeRobot's path "
-             "| max abs change, another task string |", "|---|---|---|---|---|---|---|---|"]
+    where = "the CPU" if doc["device"] == "cpu" else doc["device"]
+    lines = [f"# π0 / π0.5 through the score path on {where}", "", f"`{command}`", "",
+             f"Host: {doc['host_cpu']}; torch {doc['torch']}; oneMKL branch {doc['numerics']['mkl_cbwr']}; peak memory "
+             f"{doc['peak_rss_gb']:.1f} GB. Random weights: these rows check that frames, task strings and LeRobot's "
+             "processors reach the policy, not what a trained VLA does.", "",
+             "| policy | parameters | tokenizer | chunks scored | build s | score s | inputs vs LeRobot's | chunks vs "
+             "LeRobot's path | change, another task string | checks |", "|---|---|---|---|---|---|---|---|---|---|"]
     for r in doc["score_path"]:
         lines.append(f"| {r['policy']} | {r['parameters'] / 1e9:.2f} B | {r['tokenizer']} | {r['chunks']} "
-                     f"| {r['build_seconds']:.0f} | {r['score_seconds']:.0f} "
-                     f"| {', '.join(f'{d:.1e}' for d in r['max_abs_diff_vs_lerobot_path'])} "
-                     f"| {', '.join(f'{d:.3f}' for d in r['max_abs_change_with_another_task'])} |")
+                     f"| {r['build_seconds']:.0f} | {r['score_seconds']:.0f} | {max(r['max_abs_diff_inputs']):.1e} "
+                     f"| {max(r['max_abs_diff_vs_lerobot_path']):.1e} "
+                     f"| {min(r['max_abs_change_with_another_task']):.3f} | {'pass' if all(r['checks'].values()) else 'FAIL'} |")
+    cfg = doc["score_path"][0]["score_config"] if doc["score_path"] else {}
+    lines += ["", f"Each policy scores the store's states every {cfg.get('stride')} frames at K ∈ {cfg.get('K')}, "
+              f"{cfg.get('draws')} draw, C ∈ {cfg.get('C')}, with its camera frames and task strings through LeRobot's "
+              "own pre-processor (π0.5's also writes the discretized state into the prompt).",
+              "", "*Inputs vs LeRobot's*: on rows 3 and 15, the largest difference between the batch `eqrl` builds from "
+              "the store (frames, state, task string, through the pre-processor) and the dataset item as "
+              "`LeRobotDataset` decodes it through the same pre-processor. *Chunks vs LeRobot's path*: at K ∈ {2, 5}, "
+              "`eqrl`'s chunk against `predict_action_chunk(noise=, num_steps=K)` on that item, the noise tiled "
+              "independently of the adapter, then the post-processor; it is the same model call (π0's `select_action` "
+              "takes neither noise nor K), so this checks the inputs, the noise layout and the units. *Change, another "
+              "task string*: the smallest change of the chunk when only the task string differs: the string reaches "
+              "the model.", "",
+              "The seconds say what a CPU check costs on this 2-core machine; they are not benchmarks."]
     path.write_text("\n".join(lines) + "\n")
 
 
@@ -157,22 +189,31 @@ def main() -> None:
     if not set(kinds) <= {"pi0", "pi05"} or (args.score_only and not args.score_store):
         ap.error("--policy takes pi0 and/or pi05; --score-only needs --score-store")
     tokenizer = use_offline_tokenizer_if_needed()
-    device = "cpu" if args.device == "cpu" else torch.cuda.get_device_name()
-    doc = {"device": device, "torch": torch.__version__}
+    import resource
+    import sys
+
+    from eqrl_offline.numerics import numerics
+
+    device = "cpu" if args.device == "cpu" else torch.cuda.get_device_name(torch.device(args.device))
+    host = next((ln.split(":", 1)[1].strip() for ln in open("/proc/cpuinfo") if ln.startswith("model name")), "?")
+    doc = {"device": device, "host_cpu": host, "torch": torch.__version__, "numerics": numerics()}
     if not args.score_only:
         doc.update(latency(args.device))
+    out = Path(args.out)
     if args.score_store:
         doc["score_path"] = []
         for kind in kinds:
             doc["score_path"].append(score_path(args.score_store, args.device,
-                                                args.out.replace(".json", f"-{kind}-scores.parquet"), kind, tokenizer))
+                                                str(out.with_name(f"{out.stem}-{kind}-scores.parquet")), kind, tokenizer))
             print(json.dumps(doc["score_path"][-1], indent=2), flush=True)
-    out = Path(args.out)
+    doc["peak_rss_gb"] = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 2**20
     out.write_text(json.dumps(doc, indent=2) + "\n")
     if args.score_store:
-        import sys
-
         write_markdown(doc, out.with_suffix(".md"), "python " + " ".join(sys.argv))
+    failed = [f"{r['policy']}: {k}" for r in doc.get("score_path", []) for k, ok in r["checks"].items() if not ok]
+    failed += [k for k, ok in doc.get("checks", {}).items() if not ok]
+    if failed:
+        sys.exit("failed: " + "; ".join(failed))
 
 
 def latency(device: str) -> dict:

@@ -20,10 +20,10 @@ import numpy as np
 import polars as pl
 import pytest
 import torch
-from lerobot_checks import assert_scored_mse_is_the_chunks
 from typer.testing import CliRunner
 
 from eqrl_cli.main import app
+from lerobot_checks import assert_scored_mse_is_the_chunks
 
 pytestmark = pytest.mark.slow
 FIX = Path(__file__).parent / "fixtures"

@@ -20,6 +20,7 @@ parameters) goes through the score path on the CPU in ``scripts/check_vla_adapte
 
 from __future__ import annotations
 
+import json
 import shutil
 import subprocess
 import sys
@@ -29,14 +30,15 @@ import numpy as np
 import polars as pl
 import pytest
 import torch
-from lerobot_checks import assert_scored_mse_is_the_chunks
 from typer.testing import CliRunner
 
 from eqrl_cli.main import app
 from eqrl_offline.sampler.vla_offline import tiny_smolvlm
+from lerobot_checks import assert_scored_mse_is_the_chunks
 
 pytestmark = pytest.mark.slow
-pytest.importorskip("transformers", reason="the 'vla' extra (lerobot[pi,smolvla]) is not installed")
+for _module in ("transformers", "num2words"):
+    pytest.importorskip(_module, reason="the 'vla' extra (lerobot[pi,smolvla]) is not installed")
 FIX = Path(__file__).parent / "fixtures"
 FRONT = "observation.images.front"
 
@@ -44,7 +46,7 @@ FRONT = "observation.images.front"
 def train_smolvla(dataset: Path, vlm: Path, out: Path) -> Path:
     exe = Path(sys.executable).with_name("lerobot-train")
     if not exe.exists():
-        pytest.skip("lerobot-train is not installed (the 'training' extra)")
+        pytest.skip("lerobot-train is not installed (it comes with lerobot[training])")
     cmd = [str(exe), f"--dataset.root={dataset}", "--dataset.repo_id=local/vla", "--policy.type=smolvla",
            f"--policy.vlm_model_name={vlm}", "--policy.load_vlm_weights=false", "--policy.device=cpu",
            "--policy.push_to_hub=false", "--wandb.enable=false", "--num_workers=0", f"--output_dir={out}", "--steps=2",
@@ -171,7 +173,9 @@ def test_smolvla_without_its_preprocessor_is_refused_even_with_raw_units(vla, tm
 
 def test_eval_gives_smolvla_the_rendered_camera_and_the_task_string(tmp_path):
     """Meta-World reach-wall recorded with the corner2 camera, a SmolVLA trained on it, evaluated in the simulator with
-    that camera rendered and ``record``'s task string."""
+    that camera rendered and ``record``'s task string (both recorded in the eval's summary); another ``--task-text``
+    changes the actions from the first query on. That the rendered frame is the recorded one is
+    test_lerobot_images.py::test_eval_renders_the_recorded_camera_for_the_policy."""
     from eqrl_offline.sampler import load_sampler
     from eqrl_offline.sim.metaworld_env import task_text
 
@@ -190,12 +194,16 @@ def test_eval_gives_smolvla_the_rendered_camera_and_the_task_string(tmp_path):
     assert r.exit_code == 0, r.output
     q = pl.read_parquet(out / "queries.parquet")
     assert q.height == 2 * 3 and set(q["K"].to_list()) == {2}
+    info = json.loads((out / "summary.json").read_text())["info"]
+    assert info["task_text"] == task_text("reach-wall-strict-v3")  # the string record wrote
+    assert info["cameras"] == {"observation.images.corner2": "corner2"}
     # a task string other than the recorded one changes what the policy does, so the string reaches it in sim too
     r = CliRunner().invoke(app, ["eval", "--sim", "metaworld:reach-wall-strict", "--sampler", str(policy), "--method",
                                  "fixed:2,4", "--episodes", "2", "--max-steps", "12", "--batch-envs", "2",
                                  "--out", str(tmp_path / "ev2"), "--camera", "observation.images.corner2=corner2",
                                  "--task-text", "push the puck"])
     assert r.exit_code == 0, r.output
+    assert json.loads((tmp_path / "ev2" / "summary.json").read_text())["info"]["task_text"] == "push the puck"
     a, b = (pl.read_parquet(d / "steps.parquet").sort("episode", "t") for d in (out, tmp_path / "ev2"))
     assert a.height == b.height == 2 * 12 and a["obs"].to_list()[0] == b["obs"].to_list()[0]  # the same episodes from the same states
     assert np.abs(np.array(a["action"].to_list()) - np.array(b["action"].to_list())).max() > 1e-4

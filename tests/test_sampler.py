@@ -127,9 +127,8 @@ def test_ddpm_diffusion_is_refused_with_the_reason():
 
 
 def test_policy_kinds_are_named_and_unknown_ones_refused():
-    """Which LeRobot policies have an adapter, by type name (π0 itself cannot be built here: it builds only from its
-    gemma variants, 1.8 B random parameters, and SmolVLA needs its VLM config from the hub; both are checked on a GPU
-    machine by scripts/check_vla_adapters.py)."""
+    """Which LeRobot policies have an adapter, by type name (the real SmolVLA is tests/test_lerobot_vla.py; π0 and π0.5
+    build only at full size, 4 B random parameters, and go through the score path in scripts/check_vla_adapters.py)."""
     from types import SimpleNamespace
 
     from eqrl_offline.sampler.lerobot_adapters import policy_kind

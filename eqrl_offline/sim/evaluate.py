@@ -76,6 +76,7 @@ class SimProfile:
     action_dim: int | None = None
     obs_dim: int | None = None
     cameras: dict[str, str] = field(default_factory=dict)  # the policy's image feature -> the scene camera rendering it
+    task_text: str | None = None  # the string a language-conditioned policy reads
 
 
 def sim_profile(sim: str, task: str, inputs: InputSpec | None = None, cameras: dict[str, str] | None = None,
@@ -99,7 +100,7 @@ def sim_profile(sim: str, task: str, inputs: InputSpec | None = None, cameras: d
     if not probe:
         mapping = dict(cameras or {})
         return SimProfile(lambda: CameraEnv(make_metaworld(task), mapping, inputs, text), reset_seeded, CONTROL_HZ,
-                          action_dim=4, obs_dim=39, cameras=mapping)
+                          action_dim=4, obs_dim=39, cameras=mapping, task_text=text if inputs.task else None)
     probe = make_metaworld(task)
     try:
         mapping = resolve_cameras(inputs, dict(cameras or {}), scene_cameras(probe), f"metaworld:{task}")
@@ -114,7 +115,7 @@ def sim_profile(sim: str, task: str, inputs: InputSpec | None = None, cameras: d
     finally:
         probe.close()
     return SimProfile(lambda: CameraEnv(make_metaworld(task), mapping, inputs, text), reset_seeded, CONTROL_HZ,
-                      action_dim=4, obs_dim=39, cameras=mapping)
+                      action_dim=4, obs_dim=39, cameras=mapping, task_text=text if inputs.task else None)
 
 
 def eval_seeds(episodes: int, seed: int = 0) -> list[Episode]:
@@ -176,7 +177,8 @@ def prepare(spec: EvalSpec) -> tuple[EvalSpec, dict]:
             "schedules": {m.name: m.schedule for m in spec.methods if m.adaptor},
             "classifiers": {m.name: classifier_digest(m.classifier[0]) for m in spec.methods if m.classifier},
             "numerics": numerics(),
-            **({"cameras": profile.cameras} if profile.cameras else {})}
+            **({"cameras": profile.cameras} if profile.cameras else {}),
+            **({"task_text": profile.task_text} if profile.task_text is not None else {})}
     return spec, info
 
 
