@@ -2,6 +2,6 @@
 
 from eqrl_offline.numerics import pin as _pin_numerics
 
-_pin_numerics()  # oneMKL's AVX2 branch, before any matrix product: the same numbers on other CPUs (numerics.py)
+_pin_numerics()  # oneMKL's COMPATIBLE branch, before any matrix product: the same numbers on other CPUs (numerics.py)
 
 __version__ = "0.1.0"

@@ -1,31 +1,40 @@
 """The floating-point settings that decide whether a run's numbers repeat on another machine.
 
-Training is chaotic: one rounding that differs in one matrix product moves every later step, and a single-seed result
-with it. What differs between two x86 machines here is the GEMM kernel oneMKL picks for the CPU (AVX2 or AVX-512).
-Measured on this project's AVX-512 Xeon, 200 SAC steps of ``eqrl train-offline``:
-- the default branch and ``MKL_CBWR=AVX2`` give other weights;
-- ATen's own kernel level (``ATEN_CPU_CAPABILITY=avx2``) and 1 against 2 threads give the same.
+Training is chaotic: one rounding that differs in one operation moves every later step, and a single-seed result
+with it. Between two x86 CPUs, torch's CPU results differ where a library picks its kernel from the CPU. Measured
+one operation at a time on this project's AVX-512 Xeon and on an Intel Haswell and an AMD EPYC-Rome emulated by qemu
+(``scripts/cross_cpu_check.py --workload ops``, ``reports/cross-cpu-ops.md``):
+- oneMKL's matrix products: its default branch picks a kernel per CPU, and ``MKL_CBWR=AVX2`` holds across Intel
+  CPUs only (oneMKL ignores it on AMD) and changes with the thread count; ``MKL_CBWR=COMPATIBLE`` gives the same
+  products on all three CPUs and at 1 to 8 threads;
+- oneMKL's vector math, which torch calls for sqrt, exp and log of float tensors: under COMPATIBLE the same on all
+  three for exp and log, not for sqrt. Torch's default Adam on the CPU takes its sqrt there, the fused Adam computes
+  it exactly (IEEE), so every optimizer in the package is fused;
+- ATen's own kernels that the package's networks use (tanh, SiLU, LayerNorm, sums): the same on all three. Softmax
+  and GELU (transformer policies) differ between ATen's AVX-512 and AVX2 kernels.
 
-The package therefore pins oneMKL to its AVX2 branch (Conditional Numerical Reproducibility), unless the user has set
-``MKL_CBWR``. oneMKL documents the same results on every Intel CPU with AVX2 at a fixed thread count. On other CPUs
-it falls back to its default branch. Measured under qemu (``scripts/cross_cpu_check.py``): an emulated Intel Haswell
-gives the pinned bits of this AVX-512 Xeon; an emulated AMD EPYC-Rome gives other bits, pinned or not. The pin must
-precede the first matrix product, so it is made when the package is imported (``eqrl_offline/__init__.py``); worker
-processes inherit it. A process that ran a matrix product before importing the package keeps the branch it had, while
-:func:`numerics` reports the variable: import the package first, or export ``MKL_CBWR`` yourself. Every adaptor's
-``config.json`` and every eval log records :func:`numerics`, so a figure that does not repeat can be traced to its
-settings, and ``--resume`` refuses another branch.
+So importing the package pins oneMKL to its COMPATIBLE branch (Conditional Numerical Reproducibility), unless the
+user has set ``MKL_CBWR`` (``AUTO`` gives the CPU's fastest kernels back; ``reports/numerics-bench.md`` has the
+price). train-offline and the eval workers run 1 torch thread: LayerNorm's backward gives other bits at 1 thread than
+at 2 or more. Under the pin, ``train-offline`` then ``eval --sim`` gave the same adaptor and the same actions, bit for
+bit, on all three CPUs (``--workload pipeline``, ``reports/cross-cpu-pipeline.md``). The pin must precede the first
+matrix product, so it is made when the package is imported (``eqrl_offline/__init__.py``); worker processes inherit
+it. A process that ran a matrix product before importing the package keeps the branch it had, while :func:`numerics`
+reports the variable: import the package first, or export ``MKL_CBWR`` yourself. Every adaptor's ``config.json`` and
+every eval log records :func:`numerics`, so a figure that does not repeat can be traced to its settings, and
+``--resume`` refuses another branch.
 """
 
 from __future__ import annotations
 
 import os
 
-MKL_BRANCH = "AVX2"
+MKL_BRANCH = "COMPATIBLE"
 
 
 def pin() -> None:
-    """MKL_CBWR = AVX2 unless already set (the user's choice wins, e.g. ``MKL_CBWR=AUTO`` for the fastest kernels)."""
+    """MKL_CBWR = COMPATIBLE unless already set (the user's choice wins, e.g. ``MKL_CBWR=AUTO`` for the fastest
+    kernels)."""
     os.environ.setdefault("MKL_CBWR", MKL_BRANCH)
 
 

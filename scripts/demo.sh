@@ -1,6 +1,6 @@
 #!/usr/bin/env bash
 # make demo: the whole pipeline on the shipped dataset and base checkpoint, EQRL and DSRL over 3 training seeds
-# (about 12 minutes on 2 cores after setup).
+# (about 14 minutes on 2 cores after setup).
 set -euo pipefail
 cd "$(dirname "$0")/.."
 export HF_HUB_OFFLINE=1 MUJOCO_GL=${MUJOCO_GL:-egl} PYTHONUNBUFFERED=1

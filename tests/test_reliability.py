@@ -16,6 +16,7 @@ from pathlib import Path
 import pytest
 from typer.testing import CliRunner
 
+import eqrl_offline
 from eqrl_cli.main import app
 from eqrl_offline.errors import EqrlError
 from eqrl_offline.fsutil import clean_stale, publish
@@ -115,7 +116,7 @@ def test_resume_under_another_onemkl_branch_is_refused(store3, smp, adaptor, tmp
     ad = tmp_path / "ad"
     shutil.copytree(adaptor, ad)
     cfg = json.loads((ad / "config.json").read_text())
-    assert cfg["numerics"]["mkl_cbwr"] == os.environ["MKL_CBWR"] == "AVX2"  # recorded, and pinned in this process
+    assert cfg["numerics"]["mkl_cbwr"] == os.environ["MKL_CBWR"] == "COMPATIBLE"  # recorded, and pinned in this process
     cfg["numerics"]["mkl_cbwr"] = "AUTO"
     (ad / "config.json").write_text(json.dumps(cfg))
     r = run("train-offline", store3, "--sampler", smp, "--steps", "10", "--out", ad, "--resume", *TINY)
@@ -386,17 +387,57 @@ def _train_in_a_fresh_process(store3, smp, out, env_extra, *sets):
 
 
 @pytest.mark.slow
-def test_the_package_pins_onemkl_to_its_avx2_branch_and_records_it(store3, smp, tmp_path):
-    """oneMKL picks its GEMM kernel per CPU, and that choice alone changes a training run's weights between an AVX2
-    and an AVX-512 machine (eqrl_offline/numerics.py). Importing the package pins the AVX2 branch unless the user chose
-    one: an unset MKL_CBWR trains exactly as MKL_CBWR=AVX2 does, and the adaptor records the settings it ran under."""
+def test_the_package_pins_onemkl_to_its_compatible_branch_and_records_it(store3, smp, tmp_path):
+    """oneMKL picks its kernels per CPU, and that choice alone changes a training run's weights between two machines
+    (eqrl_offline/numerics.py). Importing the package pins the COMPATIBLE branch unless the user chose one: an unset
+    MKL_CBWR trains exactly as MKL_CBWR=COMPATIBLE does, and the adaptor records the settings it ran under."""
     import torch
 
     pinned, cfg = _train_in_a_fresh_process(store3, smp, tmp_path / "a", {})
-    explicit, _ = _train_in_a_fresh_process(store3, smp, tmp_path / "b", {"MKL_CBWR": "AVX2"})
+    explicit, _ = _train_in_a_fresh_process(store3, smp, tmp_path / "b", {"MKL_CBWR": "COMPATIBLE"})
     assert pinned == explicit
-    assert cfg["numerics"]["mkl_cbwr"] == "AVX2" and cfg["numerics"]["torch"] == torch.__version__
+    assert cfg["numerics"]["mkl_cbwr"] == "COMPATIBLE" and cfg["numerics"]["torch"] == torch.__version__
     auto, cfg_auto = _train_in_a_fresh_process(store3, smp, tmp_path / "c", {"MKL_CBWR": "AUTO"})  # the user's choice wins
     assert cfg_auto["numerics"]["mkl_cbwr"] == "AUTO"
-    if torch.backends.cpu.get_cpu_capability() == "AVX512":  # here the default branch is another kernel: other weights
+    if torch.backends.cpu.get_cpu_capability() in ("AVX2", "AVX512"):  # the CPU's own kernels: other weights
         assert auto != pinned
+
+
+_MLP_STEPS = """import hashlib, torch
+import eqrl_offline  # noqa: F401
+torch.manual_seed(0)
+net = torch.nn.Sequential(torch.nn.Linear(64, 256), torch.nn.SiLU(), torch.nn.Linear(256, 256), torch.nn.SiLU(),
+                          torch.nn.Linear(256, 1))
+opt = torch.optim.Adam(net.parameters(), lr=1e-3, fused=True)
+x, y = torch.randn(512, 64), torch.randn(512, 1)
+for _ in range(10):
+    loss = ((net(x) - y) ** 2).mean(); opt.zero_grad(); loss.backward(); opt.step()
+print(hashlib.sha256(b"".join(p.detach().numpy().tobytes() for p in net.parameters())).hexdigest())
+"""
+
+
+def test_under_the_pin_the_thread_count_does_not_change_the_matrix_products():
+    """Under COMPATIBLE, oneMKL's products do not depend on the thread count (under AVX2 they did here: 1 thread gave
+    other weights than 2). ATen's LayerNorm backward does (1 thread against 2 to 32), so train-offline and the eval
+    workers run 1 thread on every machine."""
+    env = {k: v for k, v in os.environ.items() if k != "MKL_CBWR"}
+    digests = {t: subprocess.run([sys.executable, "-c", _MLP_STEPS], env=env | {"OMP_NUM_THREADS": str(t)}, check=True,
+                                 capture_output=True, text=True).stdout.strip() for t in (1, 3)}
+    assert len(digests[1]) == 64 and digests[1] == digests[3]
+
+
+def test_every_optimizer_of_the_package_is_fused():
+    """Torch's default Adam on the CPU takes its sqrt from oneMKL's vector math, whose bits differ between CPUs even
+    under the pin; the fused kernel computes it exactly (eqrl_offline/numerics.py). Only the kept reference update
+    (experiments/reference_update.py, timed and tested against the live one) and the benches may use the default."""
+    import ast
+
+    unfused = []
+    for path in Path(eqrl_offline.__file__).parent.rglob("*.py"):
+        if path.name in ("reference_update.py", "bench.py"):
+            continue
+        for node in ast.walk(ast.parse(path.read_text())):
+            if isinstance(node, ast.Call) and isinstance(node.func, ast.Attribute) and node.func.attr in ("Adam", "AdamW"):
+                if not any(k.arg == "fused" and getattr(k.value, "value", None) is True for k in node.keywords):
+                    unfused.append(f"{path.name}:{node.lineno}")
+    assert not unfused, unfused

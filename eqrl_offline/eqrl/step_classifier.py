@@ -105,7 +105,7 @@ def fit(states: np.ndarray, labels: np.ndarray, classes: int, cfg: ClassifierCon
     y = torch.as_tensor(labels, dtype=torch.long)
     net.obs_mean.copy_(x[train].mean(0))
     net.obs_std.copy_(x[train].std(0).clamp_min(1e-6))
-    opt = torch.optim.Adam(net.parameters(), lr=cfg.lr)
+    opt = torch.optim.Adam(net.parameters(), lr=cfg.lr, fused=True)  # the same bits on every CPU (numerics.py)
     for _ in range(cfg.steps):
         idx = torch.as_tensor(rng.choice(train, size=min(cfg.batch, len(train))))
         loss = nn.functional.cross_entropy(net(x[idx]), y[idx])

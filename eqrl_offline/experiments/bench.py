@@ -340,10 +340,12 @@ def bench_online(quick: bool, out_dir: Path) -> None:
 
 _NUMERICS_PROBE = """
 import json, time, torch
+from eqrl_offline.experiments.bench import BASE, _nfe_rate
 from eqrl_offline.experiments.train_bench import make_agent
 from eqrl_offline.eqrl.train import sac_update
 from eqrl_offline.numerics import numerics
-torch.set_num_threads(2)
+from eqrl_offline.sampler import load_sampler
+torch.set_num_threads(THREADS)
 cfg, agent = make_agent(200)
 g = torch.Generator().manual_seed(0)
 b = {"obs": torch.randn(256, 39, generator=g), "u": torch.rand(256, agent.u_dim, generator=g) * 2 - 1,
@@ -354,40 +356,55 @@ for _ in range(5):
 t0 = time.perf_counter()
 for _ in range(STEPS):
     sac_update(agent, b)
-print(json.dumps({"updates_per_s": STEPS / (time.perf_counter() - t0), **numerics()}))
+rate = STEPS / (time.perf_counter() - t0)
+s = load_sampler(BASE)
+print(json.dumps({"updates_per_s": rate, **{f"nfe_per_s_batch{n}": _nfe_rate(s, n, 10, SECONDS) for n in (25, 1024)},
+                  **numerics()}))
 """
+
+RATES = {"updates_per_s": "SAC updates/s", "nfe_per_s_batch25": "sampler NFE/s, batch 25",
+         "nfe_per_s_batch1024": "sampler NFE/s, batch 1024"}
 
 
 def bench_numerics(quick: bool, out_dir: Path) -> None:
-    """The price of the oneMKL pin (``eqrl_offline/numerics.py``): SAC updates/s (full latent, batch 256, M = 10,
-    2 threads) under ``MKL_CBWR=AVX2`` (the package's default) and ``MKL_CBWR=AUTO`` (the CPU's own kernels), each
-    round a fresh process per branch (the branch is read once, at start), the order alternating."""
+    """The price of the oneMKL pin (``eqrl_offline/numerics.py``): SAC updates/s (full latent, batch 256, M = 10) and
+    the base sampler's NFE/s (K = 10, batch 25 as in eval, and 1024) at 1 thread (train-offline's and eval's) and 2,
+    under ``MKL_CBWR=COMPATIBLE`` (the package's default), ``AVX2`` and ``AUTO`` (the CPU's own kernels), each round a
+    fresh process per branch (the branch is read once, at start), the order rotating."""
     import json
     import subprocess
     import sys
 
-    steps, rounds = (10, 2) if quick else (40, 5)
-    rates: dict[str, list[float]] = {"AVX2": [], "AUTO": []}
+    from eqrl_offline.numerics import MKL_BRANCH
+
+    steps, rounds, seconds = (10, 2, 0.5) if quick else (40, 5, 2.0)
+    branches = (MKL_BRANCH, *(b for b in ("AVX2", "AUTO") if b != MKL_BRANCH))
+    runs: dict[str, dict[str, list[dict]]] = {t: {b: [] for b in branches} for t in ("1", "2")}
     info = {}
     for i in range(rounds):
-        for branch in (("AVX2", "AUTO") if i % 2 == 0 else ("AUTO", "AVX2")):
-            env = {**os.environ, "MKL_CBWR": branch}
-            r = subprocess.run([sys.executable, "-c", _NUMERICS_PROBE.replace("STEPS", str(steps))], env=env, check=True,
-                               capture_output=True, text=True)
-            doc = json.loads(r.stdout.strip().splitlines()[-1])
-            rates[branch].append(doc.pop("updates_per_s"))
-            info[branch] = doc
-    med = {k: float(np.median(v)) for k, v in rates.items()}
-    doc = {"updates_per_s": med, "rounds": rates, "ratio_avx2_to_auto": med["AVX2"] / med["AUTO"], "numerics": info}
+        for threads in runs:
+            for branch in branches[i % len(branches):] + branches[:i % len(branches)]:
+                code = _NUMERICS_PROBE.replace("STEPS", str(steps)).replace("THREADS", threads).replace(
+                    "SECONDS", str(seconds))
+                r = subprocess.run([sys.executable, "-c", code], env={**os.environ, "MKL_CBWR": branch}, check=True,
+                                   capture_output=True, text=True)
+                doc = json.loads(r.stdout.strip().splitlines()[-1])
+                runs[threads][branch].append({k: doc.pop(k) for k in RATES})
+                info[branch] = doc
+    med = {t: {b: {k: float(np.median([x[k] for x in v])) for k in RATES} for b, v in r.items()} for t, r in runs.items()}
+    ratio = {t: {b: {k: v[k] / m["AUTO"][k] for k in RATES} for b, v in m.items()} for t, m in med.items()}
+    doc = {"median": med, "rounds": runs, "default": MKL_BRANCH, "ratio_to_auto": ratio, "numerics": info}
     _write(out_dir, "numerics-bench", doc, [
         "# The price of numbers that repeat across CPUs", "",
-        f"SAC updates/s (full latent, batch 256, M = 10, 2 threads), median of {rounds} rounds, each a fresh process per "
-        f"oneMKL branch, on this machine (ATen kernels: {info['AUTO']['cpu_capability']}).", "",
-        "| MKL_CBWR | updates/s | rounds |", "|---|---|---|",
-        *[f"| {k}{' (the default: eqrl_offline/numerics.py)' if k == 'AVX2' else ''} | {med[k]:.1f} | "
-          f"{', '.join(f'{x:.1f}' for x in v)} |" for k, v in rates.items()], "",
-        f"The pin runs at {doc['ratio_avx2_to_auto']:.2f}x the CPU's own kernels here. `MKL_CBWR=AUTO` gives the speed back "
-        "and the numbers then repeat only on CPUs that pick the same kernel."])
+        f"SAC updates/s (full latent, batch 256, M = 10) and the base sampler's NFE/s (K = 10), median of {rounds} "
+        f"rounds, each a fresh process per oneMKL branch and thread count, on this machine (ATen kernels: "
+        f"{info['AUTO']['cpu_capability']}). train-offline and the eval workers run 1 thread; eval steps 25 envs "
+        "together per worker.", "",
+        "| MKL_CBWR | threads | " + " | ".join(f"{v} (x AUTO)" for v in RATES.values()) + " |", "|---|---|---|---|---|",
+        *[f"| {b}{' (the default: eqrl_offline/numerics.py)' if b == MKL_BRANCH else ''} | {t} | " + " | ".join(
+            f"{med[t][b][k]:,.1f} ({ratio[t][b][k]:.2f})" for k in RATES) + " |" for t in runs for b in branches],
+        "", "`MKL_CBWR=AUTO` gives the speed back, and the numbers then repeat only on CPUs that pick the same kernels "
+        "(`reports/cross-cpu-ops.md`)."])
 
 
 BENCHES = {"ingest": bench_ingest, "sampler": bench_sampler, "score": bench_score, "train": bench_train, "eval": bench_eval,

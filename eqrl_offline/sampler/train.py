@@ -70,7 +70,9 @@ def train_base(store: Store, out: Path, tc: TrainBaseConfig, force: bool = False
     act_n = ((torch.as_tensor(win.actions) - norm.act_mean) / norm.act_std).to(device)
     mask = torch.as_tensor(win.mask).to(device)
     net = VelocityNet(cfg).to(device)
-    opt = torch.optim.AdamW(net.parameters(), lr=tc.lr, weight_decay=tc.weight_decay)
+    # fused: its sqrt is exact (IEEE), where the default CPU path's goes through oneMKL's vector math and its bits
+    # differ between CPUs (eqrl_offline/numerics.py)
+    opt = torch.optim.AdamW(net.parameters(), lr=tc.lr, weight_decay=tc.weight_decay, fused=True)
     sched = torch.optim.lr_scheduler.CosineAnnealingLR(opt, T_max=tc.steps, eta_min=tc.lr * 0.05)
     losses = []
     t0 = time.perf_counter()
