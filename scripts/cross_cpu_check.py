@@ -1,14 +1,14 @@
 """Do the numbers repeat on another CPU? The same work here and under emulated CPUs, its bits compared.
 
-    python scripts/cross_cpu_check.py --workload ops --cpu Haswell-v4 --cpu EPYC-Rome --branch AVX2 \\
-        --branch COMPATIBLE --out reports/cross-cpu-ops.json
+    python scripts/cross_cpu_check.py --workload ops --cpu Haswell-v4 --cpu EPYC-Rome --branch COMPATIBLE \\
+        --branch AVX2 --branch AUTO --out reports/cross-cpu-ops.json
     python scripts/cross_cpu_check.py --workload gemm --steps 20 --cpu Haswell-v4 --cpu EPYC-Rome --out ...
     python scripts/cross_cpu_check.py --workload pipeline --store STORE --steps 10 --max-steps 100 --cpu ... --out ...
 
 Workloads:
 - ``ops``: one hash per torch operation the package's networks use (matrix products, the elementwise functions, the
   two Adam implementations), so a difference is traced to the kernel that makes it;
-- ``gemm``: 20 fused-Adam steps of a 64-256-256-1 MLP (the SAC networks' kind of work; minutes under emulation);
+- ``gemm``: ``--steps`` fused-Adam steps of a 64-256-256-1 MLP (the SAC networks' kind of work; minutes under emulation);
 - ``pipeline``: ``eqrl train-offline STORE --sampler models/peg-insert-side-v3-base --preset metaworld --steps N``
   (the demo's EQRL, shortened) then ``eqrl eval --sim metaworld:peg-insert-side`` of that adaptor (1 episode,
   ``--max-steps`` steps), in one process; it compares the adaptor's bytes and the actions eval took. With
@@ -91,6 +91,8 @@ print(json.dumps({"adaptor": weights[:16], "eval actions": actions.hexdigest()[:
                   "success": success}))
 """
 
+BRANCHES = ("AUTO", "COMPATIBLE", "SSE2", "SSSE3", "SSE4_1", "SSE4_2", "AVX", "AVX2", "AVX512", "AVX512_E1",
+            "AVX512_MIC", "AVX512_MIC_E1")
 RCP = r"""#include <immintrin.h>
 #include <stdio.h>
 #include <string.h>
@@ -119,7 +121,7 @@ def run_leg(cpu: str | None, branch: str | None, args, tmp: Path, env: dict) -> 
     t0 = time.perf_counter()
     r = subprocess.run([*pre, python, str(out / "leg.py"), *argv], capture_output=True, text=True, env=env, cwd=ROOT)
     if r.returncode:
-        sys.exit(f"{cpu or 'native'} {branch or 'pin'}: {r.stderr.strip().splitlines()[-1:]}")
+        sys.exit(f"{cpu or 'native'} {branch or 'pin'}: " + (r.stderr.strip().splitlines() or ["failed"])[-1])
     last = r.stdout.strip().splitlines()[-1]
     result = json.loads(last) if last.startswith("{") else {"weights": last[:16]}
     return {"cpu": cpu or "native", "mkl_cbwr": env.get("MKL_CBWR") or f"{_pin()} (the package's pin)",
@@ -127,15 +129,19 @@ def run_leg(cpu: str | None, branch: str | None, args, tmp: Path, env: dict) -> 
 
 
 def rcp_probe(cpus: list[str], tmp: Path) -> dict | None:
-    """rcpps / rsqrtps bits natively and under each emulated CPU (None without a C compiler)."""
+    """rcpps / rsqrtps bits natively and under each emulated CPU (None without a C compiler that builds it)."""
     cc = shutil.which("cc")
     if cc is None:
         return None
     (tmp / "rcp.c").write_text(RCP)
-    subprocess.run([cc, "-O1", "-msse2", str(tmp / "rcp.c"), "-o", str(tmp / "rcp")], check=True)
-    return {c or "native": subprocess.run([*([] if c is None else ["qemu-x86_64", "-cpu", c]), str(tmp / "rcp")],
-                                          capture_output=True, text=True, check=True).stdout.strip()
-            for c in [None, *cpus]}
+    try:
+        subprocess.run([cc, "-O1", "-msse2", str(tmp / "rcp.c"), "-o", str(tmp / "rcp")], check=True,
+                       capture_output=True)
+        return {c or "native": subprocess.run([*([] if c is None else ["qemu-x86_64", "-cpu", c]), str(tmp / "rcp")],
+                                              capture_output=True, text=True, check=True).stdout.strip()
+                for c in [None, *cpus]}
+    except (OSError, subprocess.CalledProcessError):
+        return None
 
 
 def _pin() -> str:
@@ -161,9 +167,15 @@ def main() -> None:
         ap.error("--workload pipeline needs --store (to train) or --adaptor")
     if args.cpu and shutil.which("qemu-x86_64") is None:
         ap.error("--cpu needs qemu-x86_64 (Debian: apt-get install qemu-user)")
+    bad = [b for b in args.branch if b.split(",")[0] not in BRANCHES or b.split(",")[1:] not in ([], ["STRICT"])]
+    if bad:
+        ap.error(f"--branch {bad[0]}: expected one of oneMKL's MKL_CBWR values {', '.join(BRANCHES)} (optionally ,STRICT)")
+    args.cpu, args.branch = list(dict.fromkeys(args.cpu)), list(dict.fromkeys(args.branch))
+    args.store, args.adaptor = (str(Path(p).resolve()) if p else p for p in (args.store, args.adaptor))
     env = dict(os.environ, HF_HUB_OFFLINE="1", MUJOCO_GL=os.environ.get("MUJOCO_GL", "egl"),
                **dict(kv.split("=", 1) for kv in args.env))
     tmp = Path(tempfile.mkdtemp(prefix="eqrl-xcpu-"))
+    rcp = rcp_probe(args.cpu, tmp)  # first: seconds, where the legs take hours
     legs = []
     for branch in args.branch or [None]:
         for cpu in [None, *args.cpu]:
@@ -173,7 +185,7 @@ def main() -> None:
             print(json.dumps(legs[-1]), flush=True)
     host = next((ln.split(":", 1)[1].strip() for ln in open("/proc/cpuinfo") if ln.startswith("model name")), "?")
     doc = {"host_cpu": host, "qemu": qemu_version(), "workload": args.workload, "steps": args.steps,
-           "max_steps": args.max_steps, "episodes": args.episodes, "adaptor": args.adaptor, "env": args.env, "rcp_rsqrt_bits": rcp_probe(args.cpu, tmp), "legs": legs}
+           "max_steps": args.max_steps, "episodes": args.episodes, "adaptor": args.adaptor, "env": args.env, "rcp_rsqrt_bits": rcp, "legs": legs}
     out = Path(args.out)
     out.write_text(json.dumps(doc, indent=2) + "\n")
     out.with_suffix(".md").write_text("\n".join(report(doc, sys.argv[1:])) + "\n")

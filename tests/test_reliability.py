@@ -116,7 +116,7 @@ def test_resume_under_another_onemkl_branch_is_refused(store3, smp, adaptor, tmp
     ad = tmp_path / "ad"
     shutil.copytree(adaptor, ad)
     cfg = json.loads((ad / "config.json").read_text())
-    assert cfg["numerics"]["mkl_cbwr"] == os.environ["MKL_CBWR"] == "COMPATIBLE"  # recorded, and pinned in this process
+    assert cfg["numerics"]["mkl_cbwr"] == os.environ["MKL_CBWR"]  # recorded (the default branch: the test below)
     cfg["numerics"]["mkl_cbwr"] = "AUTO"
     (ad / "config.json").write_text(json.dumps(cfg))
     r = run("train-offline", store3, "--sampler", smp, "--steps", "10", "--out", ad, "--resume", *TINY)
@@ -403,8 +403,9 @@ def test_the_package_pins_onemkl_to_its_compatible_branch_and_records_it(store3,
         assert auto != pinned
 
 
-_MLP_STEPS = """import hashlib, torch
+_MLP_STEPS = """import hashlib, sys, torch
 import eqrl_offline  # noqa: F401
+torch.set_num_threads(int(sys.argv[1]))
 torch.manual_seed(0)
 net = torch.nn.Sequential(torch.nn.Linear(64, 256), torch.nn.SiLU(), torch.nn.Linear(256, 256), torch.nn.SiLU(),
                           torch.nn.Linear(256, 1))
@@ -412,18 +413,20 @@ opt = torch.optim.Adam(net.parameters(), lr=1e-3, fused=True)
 x, y = torch.randn(512, 64), torch.randn(512, 1)
 for _ in range(10):
     loss = ((net(x) - y) ** 2).mean(); opt.zero_grad(); loss.backward(); opt.step()
-print(hashlib.sha256(b"".join(p.detach().numpy().tobytes() for p in net.parameters())).hexdigest())
+print(hashlib.sha256(b"".join(p.detach().numpy().tobytes() for p in net.parameters())).hexdigest(),
+      eqrl_offline.numerics.numerics()["mkl_cbwr"], torch.get_num_threads())
 """
 
 
 def test_under_the_pin_the_thread_count_does_not_change_the_matrix_products():
-    """Under COMPATIBLE, oneMKL's products do not depend on the thread count (under AVX2 they did here: 1 thread gave
-    other weights than 2). ATen's LayerNorm backward does (1 thread against 2 to 32), so train-offline and the eval
-    workers run 1 thread on every machine."""
+    """Under COMPATIBLE, oneMKL's products do not depend on the thread count (under AVX2 the same snippet gave other
+    weights at each of 1, 2 and 8 threads here). Other kernels may (ATen's reductions), so train-offline and the eval
+    workers still run 1 thread on every machine."""
     env = {k: v for k, v in os.environ.items() if k != "MKL_CBWR"}
-    digests = {t: subprocess.run([sys.executable, "-c", _MLP_STEPS], env=env | {"OMP_NUM_THREADS": str(t)}, check=True,
-                                 capture_output=True, text=True).stdout.strip() for t in (1, 3)}
-    assert len(digests[1]) == 64 and digests[1] == digests[3]
+    runs = {t: subprocess.run([sys.executable, "-c", _MLP_STEPS, str(t)], env=env, check=True, capture_output=True,
+                              text=True).stdout.split() for t in (1, 2, 8)}
+    assert [(branch, int(threads)) for _, branch, threads in runs.values()] == [("COMPATIBLE", t) for t in (1, 2, 8)]
+    assert len(runs[1][0]) == 64 and runs[1][0] == runs[2][0] == runs[8][0]
 
 
 def test_every_optimizer_of_the_package_is_fused():
@@ -432,12 +435,15 @@ def test_every_optimizer_of_the_package_is_fused():
     (experiments/reference_update.py, timed and tested against the live one) and the benches may use the default."""
     import ast
 
+    kept = {Path(eqrl_offline.__file__).parent / "experiments" / n for n in ("reference_update.py", "bench.py")}
+    roots = [Path(eqrl_offline.__file__).parent, Path(eqrl_offline.__file__).parents[1] / "eqrl_cli"]
     unfused = []
-    for path in Path(eqrl_offline.__file__).parent.rglob("*.py"):
-        if path.name in ("reference_update.py", "bench.py"):
-            continue
+    for path in (p for root in roots for p in root.rglob("*.py") if p not in kept):
         for node in ast.walk(ast.parse(path.read_text())):
-            if isinstance(node, ast.Call) and isinstance(node.func, ast.Attribute) and node.func.attr in ("Adam", "AdamW"):
+            name = getattr(node.func, "attr", getattr(node.func, "id", None)) if isinstance(node, ast.Call) else None
+            if name in ("Adam", "AdamW"):
                 if not any(k.arg == "fused" and getattr(k.value, "value", None) is True for k in node.keywords):
                     unfused.append(f"{path.name}:{node.lineno}")
+            elif name in ("RMSprop", "Adagrad", "Adadelta", "Adamax", "NAdam", "RAdam"):  # sqrt through vector math
+                unfused.append(f"{path.name}:{node.lineno} ({name})")
     assert not unfused, unfused

@@ -390,7 +390,7 @@ def bench_numerics(quick: bool, out_dir: Path) -> None:
                                    capture_output=True, text=True)
                 doc = json.loads(r.stdout.strip().splitlines()[-1])
                 runs[threads][branch].append({k: doc.pop(k) for k in RATES})
-                info[branch] = doc
+                info.setdefault(branch, {})[threads] = doc
     med = {t: {b: {k: float(np.median([x[k] for x in v])) for k in RATES} for b, v in r.items()} for t, r in runs.items()}
     ratio = {t: {b: {k: v[k] / m["AUTO"][k] for k in RATES} for b, v in m.items()} for t, m in med.items()}
     doc = {"median": med, "rounds": runs, "default": MKL_BRANCH, "ratio_to_auto": ratio, "numerics": info}
@@ -398,7 +398,7 @@ def bench_numerics(quick: bool, out_dir: Path) -> None:
         "# The price of numbers that repeat across CPUs", "",
         f"SAC updates/s (full latent, batch 256, M = 10) and the base sampler's NFE/s (K = 10), median of {rounds} "
         f"rounds, each a fresh process per oneMKL branch and thread count, on this machine (ATen kernels: "
-        f"{info['AUTO']['cpu_capability']}). train-offline and the eval workers run 1 thread; eval steps 25 envs "
+        f"{info['AUTO']['1']['cpu_capability']}). train-offline and the eval workers run 1 thread; eval steps 25 envs "
         "together per worker.", "",
         "| MKL_CBWR | threads | " + " | ".join(f"{v} (x AUTO)" for v in RATES.values()) + " |", "|---|---|---|---|---|",
         *[f"| {b}{' (the default: eqrl_offline/numerics.py)' if b == MKL_BRANCH else ''} | {t} | " + " | ".join(
