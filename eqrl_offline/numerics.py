@@ -46,3 +46,12 @@ def numerics() -> dict:
     return {"mkl_cbwr": os.environ.get("MKL_CBWR", "AUTO"), "cpu_capability": torch.backends.cpu.get_cpu_capability(),
             "onednn_max_cpu_isa": os.environ.get("ONEDNN_MAX_CPU_ISA", "ALL"), "torch_threads": torch.get_num_threads(),
             "torch": torch.__version__}
+
+
+def host_cpu() -> str:
+    """The CPU's model name (Linux ``/proc/cpuinfo``; ``?`` elsewhere), which a cross-machine report names."""
+    try:
+        with open("/proc/cpuinfo") as f:
+            return next((ln.split(":", 1)[1].strip() for ln in f if ln.startswith("model name")), "?")
+    except OSError:
+        return "?"

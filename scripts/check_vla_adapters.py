@@ -192,11 +192,10 @@ def main() -> None:
     import resource
     import sys
 
-    from eqrl_offline.numerics import numerics
+    from eqrl_offline.numerics import host_cpu, numerics
 
     device = "cpu" if args.device == "cpu" else torch.cuda.get_device_name(torch.device(args.device))
-    host = next((ln.split(":", 1)[1].strip() for ln in open("/proc/cpuinfo") if ln.startswith("model name")), "?")
-    doc = {"device": device, "host_cpu": host, "torch": torch.__version__, "numerics": numerics()}
+    doc = {"device": device, "host_cpu": host_cpu(), "torch": torch.__version__, "numerics": numerics()}
     if not args.score_only:
         doc.update(latency(args.device))
     out = Path(args.out)

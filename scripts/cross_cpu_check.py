@@ -145,7 +145,8 @@ def rcp_probe(cpus: list[str], tmp: Path) -> dict | None:
 
 
 def _pin() -> str:
-    sys.path.insert(0, str(ROOT))
+    """The package's default branch. Imported late: the legs' environment is copied before, so the pin the import
+    makes in this process does not reach them."""
     from eqrl_offline.numerics import MKL_BRANCH
     return MKL_BRANCH
 
@@ -183,8 +184,9 @@ def main() -> None:
             native = next(g for g in legs if g["cpu"] == "native" and g["mkl_cbwr"] == legs[-1]["mkl_cbwr"])
             legs[-1]["same_as_native"] = legs[-1]["result"] == native["result"]
             print(json.dumps(legs[-1]), flush=True)
-    host = next((ln.split(":", 1)[1].strip() for ln in open("/proc/cpuinfo") if ln.startswith("model name")), "?")
-    doc = {"host_cpu": host, "qemu": qemu_version(), "workload": args.workload, "steps": args.steps,
+    from eqrl_offline.numerics import host_cpu  # after the legs (see _pin)
+
+    doc = {"host_cpu": host_cpu(), "qemu": qemu_version(), "workload": args.workload, "steps": args.steps,
            "max_steps": args.max_steps, "episodes": args.episodes, "adaptor": args.adaptor, "env": args.env, "rcp_rsqrt_bits": rcp, "legs": legs}
     out = Path(args.out)
     out.write_text(json.dumps(doc, indent=2) + "\n")
