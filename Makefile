@@ -6,6 +6,8 @@ STAMP := $(VENV)/.installed
 export HF_HUB_OFFLINE := 1
 export MUJOCO_GL ?= egl
 export PYTHONUNBUFFERED := 1
+# fast (the CPU's own kernels) or reproducible (oneMKL's COMPATIBLE branch: the same bits on any x86-64 CPU)
+NUMERICS ?= $(or $(EQRL_NUMERICS),fast)
 
 .PHONY: setup test test-fast lint demo bench bench-quick testbed lerobot-pipeline lerobot-images online clean
 
@@ -32,7 +34,7 @@ test-fast: $(STAMP) lint
 	$(VENV)/bin/pytest -m "not slow"
 
 demo: $(STAMP)
-	bash scripts/demo.sh
+	EQRL_NUMERICS=$(NUMERICS) bash scripts/demo.sh
 
 bench: $(STAMP)
 	bash scripts/bench.sh full

@@ -1,8 +1,10 @@
-"""Shared CLI plumbing: one-line errors with exit code 2 (ours and click's), quiet third-party logging, a Rich console."""
+"""Shared CLI plumbing: one-line errors (exit 2 for bad input, ours and click's; exit 3 for environment faults; 130 for
+Ctrl-C, 143 for SIGTERM), quiet third-party logging, a Rich console."""
 
 from __future__ import annotations
 
 import functools
+import signal
 import sys
 from collections.abc import Callable
 from typing import Any
@@ -20,8 +22,11 @@ from rich.progress import (
 )
 from typer.core import TyperGroup
 
-from eqrl_offline.errors import EqrlError
+from eqrl_offline.errors import EXIT_BAD_INPUT, EXIT_FAULT, EqrlError, EqrlFault, fault_from_oserror
+from eqrl_offline.numerics import apply as apply_numerics
+from eqrl_offline.numerics import mode_from_env
 from eqrl_offline.quiet import quiet_libraries
+from eqrl_offline.sampler.policy_folder import trusting
 
 # Typer >= 0.20 vendors click; its exceptions are the ones raised, whichever module holds them.
 UsageError = typer.BadParameter.__mro__[1]
@@ -68,25 +73,61 @@ class OneLineErrors(TyperGroup):
         return rv
 
 
+class Terminated(BaseException):
+    """SIGTERM, raised in the main thread so that every ``with`` block unwinds (temporaries removed) as for Ctrl-C."""
+
+
+def _on_sigterm(signum, frame):  # noqa: ARG001
+    raise Terminated()
+
+
 def handles_errors(fn: Callable[..., Any]) -> Callable[..., Any]:
-    """Turn :class:`EqrlError` into one line on stderr and exit code 2; Ctrl-C into exit 130."""
+    """Turn :class:`EqrlError` into one line on stderr and exit code 2, :class:`EqrlFault` and an ``OSError`` (disk
+    full, permission denied, a file gone mid-read) into one line and exit code 3; Ctrl-C into exit 130 and SIGTERM into
+    143, both after the temporaries of what was being written are removed."""
 
     @functools.wraps(fn)
     def wrapper(*args: Any, **kwargs: Any) -> Any:
         quiet_libraries()
         try:
-            return fn(*args, **kwargs)
+            previous = signal.signal(signal.SIGTERM, _on_sigterm)
+        except ValueError:  # not the main thread (a test's runner): SIGTERM keeps its handler
+            previous = None
+        verb = fn.__name__.removesuffix("_cmd").replace("_", "-")
+        try:
+            apply_numerics(kwargs.get("numerics") or mode_from_env())  # --numerics, before any matrix product
+            with trusting(bool(kwargs.get("trust_remote_code", False))):  # --trust-remote-code, for this verb's run
+                return fn(*args, **kwargs)
+        except EqrlFault as e:
+            fail(escape(_one_line(str(e))), EXIT_FAULT)
         except EqrlError as e:
-            fail(escape(_one_line(str(e))))
+            fail(escape(_one_line(str(e))), EXIT_BAD_INPUT)
+        except OSError as e:
+            fail(escape(_one_line(str(fault_from_oserror(e, f"eqrl {verb}")))), EXIT_FAULT)
         except KeyboardInterrupt:
             console.print("interrupted", style="yellow")
             sys.exit(130)
+        except Terminated:
+            console.print("terminated", style="yellow")
+            sys.exit(143)
+        finally:
+            if previous is not None:
+                signal.signal(signal.SIGTERM, previous)
 
     return wrapper
 
 
+class _Progress(Progress):
+    """A bar that leaves no line behind when the block fails: the error is then the only line."""
+
+    def __exit__(self, exc_type, exc, tb):
+        if exc_type is not None:
+            self.live.transient = True
+        return super().__exit__(exc_type, exc, tb)
+
+
 def progress() -> Progress:
-    return Progress(
+    return _Progress(
         TextColumn("[bold]{task.description}"),
         BarColumn(),
         MofNCompleteColumn(),

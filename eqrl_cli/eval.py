@@ -18,10 +18,12 @@ from .options import (
     EngineOpt,
     Episodes,
     Force,
+    Numerics,
     RawUnits,
     ReportDir,
     SamplerDir,
     TaskText,
+    TrustRemoteCode,
     Workers,
     file_label,
     int_set,
@@ -53,10 +55,12 @@ def eval_cmd(
     allow_partial: Annotated[bool, typer.Option("--allow-partial", help="evaluate adaptors whose training did not finish")] = False,
     force: Force = False,
     raw_units: RawUnits = False,
+    trust_remote_code: TrustRemoteCode = False,
     camera: Cameras = [],  # noqa: B006
     task_text: TaskText = None,
     latency_profile: Annotated[str, typer.Option("--latency-profile", help="the modeled time's query latency: measured "
                                                  "(this sampler, timed), pi0-desktop, pi0-lerobot-4090, or PREFIX_MS,STEP_MS")] = "measured",
+    numerics: Numerics = None,
 ) -> None:
     """Closed-loop MuJoCo evaluation: success, amortized NFE and time side by side."""
     from eqrl_offline.analysis.eval import seeds_note, write_eval_reports

@@ -61,6 +61,12 @@ Episodes = Annotated[int, typer.Option("--episodes", min=1, help="a count of epi
 Workers = Annotated[int, typer.Option("--workers", min=1, help="parallel worker processes on this machine")]
 RawUnits = Annotated[bool, typer.Option("--raw-units", help="a LeRobot policy folder without pre/post-processors takes and "
                                         "returns dataset units as they are (else it is refused)")]
+Numerics = Annotated[str | None, typer.Option(
+    "--numerics", help="fast: the CPU's own kernels; reproducible: oneMKL's COMPATIBLE branch, the same bits on any "
+    "x86-64 CPU, slower (default: EQRL_NUMERICS, else fast)")]
+TrustRemoteCode = Annotated[bool, typer.Option(
+    "--trust-remote-code", help="let a LeRobot policy folder name code to run (a processor step's class, a tokenizer's "
+    "own code); off, such a folder is refused before anything of it loads (docs/SECURITY.md)")]
 Cameras = Annotated[list[str], typer.Option("--camera", help="FEATURE=CAMERA: the scene camera rendering a policy's image "
                                             "feature (repeatable; observation.images.X renders camera X by default)")]
 TaskText = Annotated[str | None, typer.Option("--task-text", help="the task string a language-conditioned policy reads in "

@@ -9,7 +9,7 @@ from typing import Annotated
 import typer
 
 from .common import handles_errors, out
-from .options import DeviceOpt, RawUnits, SamplerDir, Seed, StoreArg, positive
+from .options import DeviceOpt, Numerics, RawUnits, SamplerDir, Seed, StoreArg, TrustRemoteCode, positive
 
 GRID_K, GRID_C = (1, 2, 3, 5, 10, 15), (5, 10, 20, 40)
 
@@ -31,7 +31,9 @@ def recommend_cmd(
     seed: Seed = 0,
     device: DeviceOpt = "cpu",
     raw_units: RawUnits = False,
+    trust_remote_code: TrustRemoteCode = False,
     as_json: Annotated[bool, typer.Option("--json", help="print the recommendation as JSON")] = False,
+    numerics: Numerics = None,
 ) -> None:
     """The fixed (K, C) the offline proxy ranks best under the budget: a training-free schedule."""
     from eqrl_offline.analysis.recommend import recommend_for_store

@@ -14,11 +14,13 @@ from .options import (
     Engine,
     EngineOpt,
     Force,
+    Numerics,
     RawUnits,
     ReportDir,
     SamplerDir,
     Seed,
     StoreArg,
+    TrustRemoteCode,
     existing,
     int_set,
     int_tuple,
@@ -47,6 +49,7 @@ def score_cmd(
     device: DeviceOpt = "cpu",
     force: Force = False,
     raw_units: RawUnits = False,
+    trust_remote_code: TrustRemoteCode = False,
     report_dir: ReportDir = None,
     fidelity: Annotated[Path | None, typer.Option("--fidelity", help="base-schedule-<task>.json: also write "
                                                   "proxy-fidelity-<task>.md/.json into --report-dir")] = None,
@@ -55,6 +58,7 @@ def score_cmd(
                                                      "SCORES.peers.parquet ('report schedule' reads them)")] = None,
     classifier: Annotated[Path | None, typer.Option("--classifier", help="--peer-signals: also a step classifier's K "
                                                     "('eqrl train-classifier')")] = None,
+    numerics: Numerics = None,
 ) -> None:
     """Generate chunks at every (K, C) and score them against the expert's actions."""
     from eqrl_offline.data import Store

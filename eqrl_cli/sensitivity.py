@@ -11,9 +11,11 @@ from .common import handles_errors, out
 from .options import (
     Cameras,
     Episodes,
+    Numerics,
     RawUnits,
     ReportDir,
     SamplerDir,
+    TrustRemoteCode,
     Workers,
     existing,
     file_label,
@@ -41,7 +43,9 @@ def sensitivity_cmd(
     workers: Workers = 2,
     name: Annotated[str | None, typer.Option("--name", help="report file name (default compute-sensitivity-<task>)")] = None,
     raw_units: RawUnits = False,
+    trust_remote_code: TrustRemoteCode = False,
     camera: Cameras = [],  # noqa: B006
+    numerics: Numerics = None,
 ) -> None:
     """Where extra compute pays, measured in simulation: branch every query of held-out base episodes at
     (K_min, C0), (K0, C0), (K_max, C0), (K0, C_min), (K0, C_max), then the base schedule to the end."""

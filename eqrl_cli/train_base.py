@@ -8,7 +8,7 @@ from typing import Annotated
 import typer
 
 from .common import handles_errors, out, progress
-from .options import DeviceOpt, Force, Seed, StoreArg, TrainLatent
+from .options import DeviceOpt, Force, Numerics, Seed, StoreArg, TrainLatent
 
 
 @handles_errors
@@ -25,6 +25,7 @@ def train_base_cmd(
     seed: Seed = 0,
     device: DeviceOpt = "cpu",
     force: Force = False,
+    numerics: Numerics = None,
 ) -> None:
     """Train the built-in frozen flow-matching chunk sampler on a store."""
     from eqrl_offline.data import Store

@@ -8,7 +8,7 @@ from typing import Annotated
 import typer
 
 from .common import handles_errors, out
-from .options import Force, Seed, StoreArg
+from .options import Force, Numerics, Seed, StoreArg
 
 
 @handles_errors
@@ -26,6 +26,7 @@ def train_classifier_cmd(
     hidden: Annotated[int, typer.Option("--hidden", min=1)] = 128,
     seed: Seed = 0,
     force: Force = False,
+    numerics: Numerics = None,
 ) -> None:
     """Train a difficulty classifier that picks K per state from the offline proxy (DA-SIP-style); evaluate it with
     'eqrl eval --method classifier-steps[:Q]=DIR'."""

@@ -8,7 +8,7 @@ from typing import Annotated
 import typer
 
 from .common import handles_errors, out, progress
-from .options import DeviceOpt, Force, RawUnits, SamplerDir, StoreArg
+from .options import DeviceOpt, Force, Numerics, RawUnits, SamplerDir, StoreArg, TrustRemoteCode
 
 
 @handles_errors
@@ -26,9 +26,10 @@ def train_offline_cmd(
     force: Force = False,
     device: DeviceOpt = "cpu",
     raw_units: RawUnits = False,
+    trust_remote_code: TrustRemoteCode = False,
+    numerics: Numerics = None,
 ) -> None:
     """Train the EQRL adaptor (or DSRL / an ablation) on the dataset-replay MDP."""
-    import shutil
 
     import torch
 
@@ -36,7 +37,7 @@ def train_offline_cmd(
     from eqrl_offline.eqrl.config import build_config
     from eqrl_offline.eqrl.resume import resume_run
     from eqrl_offline.eqrl.train import new_run, train
-    from eqrl_offline.fsutil import check_run_out, clean_stale, publish, tmp_sibling
+    from eqrl_offline.fsutil import check_run_out, replacing_run
     from eqrl_offline.sampler import load_sampler
     from eqrl_offline.sampler.flow import check_store_matches
 
@@ -59,15 +60,8 @@ def train_offline_cmd(
                 f"{m['steps_per_s']:.0f} st/s | Lq {m['critic_loss']:.3f} La {m['actor_loss']:.2f} a {m['alpha']:.3f} | "
                 f"K {m['mean_K']:.1f} C {m['mean_C']:.1f} NFE {m['episode_nfe']:.3f} | q_std {m['q_std']:.3f}"))
 
-        # --force over an existing adaptor: train beside it and swap it in whole at the end, so a killed run
-        # leaves the old adaptor as it was (its own progress is in .NAME.replacing.tmp-PID, removed by the next run)
-        clean_stale(out_dir)  # staging folders of killed --force runs
-        target = tmp_sibling(out_dir, "replacing.tmp") if force and not resume and out_dir.exists() else out_dir
-        if target != out_dir and target.exists():
-            shutil.rmtree(target)
-        last = train(run, target, on_progress=on_progress)
-        if target != out_dir:
-            publish(target, out_dir, replace=True)
+        with replacing_run(out_dir, force, resume) as target:  # --force: the old adaptor stays until the swap
+            last = train(run, target, on_progress=on_progress)
     if last:
         out.print(f"step {last['step']}: mean K {last['mean_K']:.2f}, mean C {last['mean_C']:.2f}, episode NFE "
                   f"{last['episode_nfe']:.3f}, proxy success {last['proxy_success']:.2f} -> {out_dir}")

@@ -8,7 +8,7 @@ from typing import Annotated
 import typer
 
 from .common import handles_errors, out
-from .options import Cameras, Force, RawUnits, SamplerDir, existing
+from .options import Cameras, Force, Numerics, RawUnits, SamplerDir, TrustRemoteCode, existing
 
 
 @handles_errors
@@ -37,7 +37,9 @@ def train_online_cmd(
     resume: Annotated[bool, typer.Option("--resume", help="continue an interrupted run in --out exactly")] = False,
     force: Force = False,
     raw_units: RawUnits = False,
+    trust_remote_code: TrustRemoteCode = False,
     camera: Cameras = [],  # noqa: B006
+    numerics: Numerics = None,
 ) -> None:
     """Train the adaptor in the simulator's closed loop, on the env's own success (from scratch or from an offline
     adaptor), with a deterministic eval on held-out seeds at every checkpoint."""

@@ -7,6 +7,7 @@ from pathlib import Path
 import typer
 
 from .common import handles_errors, out
+from .options import TrustRemoteCode
 
 viz_app = typer.Typer(no_args_is_help=True, help="Rerun recordings of per-state schedules.")
 
@@ -38,6 +39,7 @@ def trajectory_cmd(
     spawn: bool = typer.Option(False, "--spawn", help="open the Rerun viewer (needs a display)"),
     force: bool = typer.Option(False, "--force", help="replace an existing --out file"),
     raw_units: bool = typer.Option(False, "--raw-units", help="a LeRobot policy folder without processors takes dataset units"),
+    trust_remote_code: TrustRemoteCode = False,
     serve: bool = typer.Option(False, "--serve", help="serve a web viewer on localhost"),
 ) -> None:
     """Write a Rerun recording of one episode's schedule: K, C, NFE, s(o), actions, 3D path, images."""

@@ -15,12 +15,14 @@ import hashlib
 import json
 import os
 import shutil
+import signal
 import tempfile
+import threading
 from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
 
-from eqrl_offline.errors import EqrlError
+from eqrl_offline.errors import EqrlError, EqrlFault, fault_from_oserror
 
 _RENAME_NOREPLACE, _RENAME_EXCHANGE = 1, 2
 _AT_FDCWD = -100
@@ -92,10 +94,39 @@ def _alive(pid: int) -> bool:
     return True
 
 
+@contextlib.contextmanager
+def signals_deferred() -> Iterator[None]:
+    """SIGTERM and Ctrl-C that arrive inside the block take effect when it ends (the CLI's handlers then raise
+    ``Terminated`` / ``KeyboardInterrupt``, which unwind as usual). :func:`publish` runs under it, so an interrupt
+    cannot fall between its rename and the removal of what it swapped out, which would leave that ``.NAME.tmp-PID``
+    behind until the next run. Only the main thread owns signal handlers: elsewhere the block runs as it is."""
+    if threading.current_thread() is not threading.main_thread():
+        yield
+        return
+    held: list[int] = []
+    before = {s: signal.signal(s, lambda signum, frame: held.append(signum)) for s in (signal.SIGINT, signal.SIGTERM)}
+    try:
+        yield
+    finally:
+        for s, h in before.items():
+            signal.signal(s, h if h is not None else signal.SIG_DFL)
+        if held:
+            h = before[held[0]]
+            if callable(h):
+                h(held[0], None)  # the CLI's: Terminated, or KeyboardInterrupt
+            elif h != signal.SIG_IGN:
+                os.kill(os.getpid(), held[0])  # the default action, as if it had come now
+
+
 def publish(tmp: Path, out: Path, replace: bool, flag: str = "--out") -> None:
     """Make ``tmp`` live at ``out`` in one rename. ``replace`` False: ``out`` must not exist (checked by the rename
-    itself, so a concurrent writer cannot slip in); True: the old ``out`` is swapped out and removed afterwards."""
-    tmp, out = Path(tmp), Path(out)
+    itself, so a concurrent writer cannot slip in); True: the old ``out`` is swapped out and removed afterwards.
+    SIGTERM and Ctrl-C wait until it is done (:func:`signals_deferred`)."""
+    with signals_deferred():
+        _publish(Path(tmp), Path(out), replace, flag)
+
+
+def _publish(tmp: Path, out: Path, replace: bool, flag: str) -> None:
     if not out.exists() and not out.is_symlink():
         try:
             if _renameat2(tmp, out, _RENAME_NOREPLACE):
@@ -159,8 +190,9 @@ def check_out(out: Path, force: bool, flag: str = "--out", resume_hint: bool = F
         fd, name = tempfile.mkstemp(prefix=".eqrl-probe-", dir=probe)
         os.close(fd)
         os.unlink(name)
-    except OSError as e:
-        raise EqrlError(out, f"cannot be written: {probe} refuses new files ({e.strerror}) (from {flag})") from None
+    except OSError as e:  # a folder that exists but refuses: the environment's fault (permissions, a read-only mount)
+        kind = EqrlFault if e.errno in (errno.EACCES, errno.EPERM, errno.EROFS, errno.ENOSPC, errno.EDQUOT) else EqrlError
+        raise kind(out, f"cannot be written: {probe} refuses new files ({e.strerror}) (from {flag})") from None
 
 
 def check_run_out(out: Path, resume: bool, force: bool) -> None:
@@ -172,6 +204,27 @@ def check_run_out(out: Path, resume: bool, force: bool) -> None:
         raise EqrlError(out, "does not exist; nothing to --resume")
     if not resume:
         check_out(out, force, resume_hint=True, kind="dir")
+
+
+@contextlib.contextmanager
+def replacing_run(out: Path, force: bool, resume: bool) -> Iterator[Path]:
+    """Where a training run publishes its checkpoints. A new run or ``--resume``: ``out`` itself (every checkpoint
+    published there whole). ``--force`` over an existing folder: a staging sibling ``.NAME.replacing.tmp-PID``, swapped
+    in whole when the run ends, so that an interrupted run leaves the old folder as it was; Ctrl-C, SIGTERM or an error
+    remove the staging folder, and a SIGKILLed run's is removed by the next run (:func:`clean_stale`)."""
+    out = Path(out)
+    clean_stale(out)
+    if not (force and not resume and out.exists()):
+        yield out
+        return
+    target = tmp_sibling(out, "replacing.tmp")
+    _remove(target)
+    try:
+        yield target
+    except BaseException:
+        _remove(target)
+        raise
+    publish(target, out, replace=True)
 
 
 @contextlib.contextmanager
@@ -203,13 +256,21 @@ def atomic_file(out: Path, force: bool = True, flag: str = "--out") -> Iterator[
 
 @contextlib.contextmanager
 def _staged(tmp: Path, out: Path, force: bool, flag: str) -> Iterator[None]:
-    """The block writes ``tmp``; an exception removes it, success publishes it at ``out``."""
+    """The block writes ``tmp``; an exception removes it, success publishes it at ``out``. An ``OSError`` (disk full,
+    permission denied) comes out as an :class:`~eqrl_offline.errors.EqrlFault` naming ``out``."""
     try:
         yield
+    except OSError as e:
+        _remove(tmp)
+        raise fault_from_oserror(e, "writing", out, prefer_path=True) from None
     except BaseException:
         _remove(tmp)
         raise
-    publish(tmp, out, replace=force, flag=flag)
+    try:
+        publish(tmp, out, replace=force, flag=flag)
+    except OSError as e:
+        _remove(tmp)
+        raise fault_from_oserror(e, "publishing", out, prefer_path=True) from None
 
 
 def write_json_atomic(path: Path, obj: Any) -> None:
@@ -244,9 +305,24 @@ def read_json_object(path: Path, expected: str = "a JSON object") -> dict:
         raw = json.loads(path.read_text())
     except (json.JSONDecodeError, UnicodeDecodeError) as e:
         raise EqrlError(path, f"not valid JSON ({e})") from None
+    except RecursionError:
+        raise EqrlError(path, f"nested too deeply to parse; expected {expected}") from None
     if not isinstance(raw, dict):
         raise EqrlError(path, f"expected {expected}, got {type(raw).__name__}")
     return raw
+
+
+def resolves_inside(root: Path, path: Path) -> bool:
+    """Whether ``path`` resolves (links followed) to ``root`` or below it, or, when ``root`` is a Hugging Face hub
+    cache snapshot (``<cache>/models--A--B/snapshots/REV``, whose files are links into ``../../blobs``), into that
+    repository's own ``blobs`` folder."""
+    real_root, real = Path(root).resolve(), Path(path).resolve()
+    if real == real_root or real.is_relative_to(real_root):
+        return True
+    repo = real_root.parent.parent
+    if real_root.parent.name == "snapshots" and repo.name.split("--")[0] in ("models", "datasets", "spaces"):
+        return real.is_relative_to(repo / "blobs")
+    return False
 
 
 def file_digest(path: Path) -> str:

@@ -14,15 +14,19 @@ one operation at a time on this project's AVX-512 Xeon and on an Intel Haswell a
   (ATen) and GELU (oneDNN) differ between AVX-512 and AVX2 CPUs unless ``ATEN_CPU_CAPABILITY=avx2`` and
   ``ONEDNN_MAX_CPU_ISA=AVX2`` are set, which the package does not do.
 
-So importing the package pins oneMKL to its COMPATIBLE branch (Conditional Numerical Reproducibility), unless the
-user has set ``MKL_CBWR`` (``AUTO`` gives the CPU's fastest kernels back; ``reports/numerics-bench.md`` has the
-price). train-offline and the eval workers run 1 torch thread. Under the pin, a shortened ``train-offline`` then
-``eval --sim`` gave the same adaptor and the same actions, bit for bit, on all three CPUs (``--workload pipeline``,
-``reports/cross-cpu-pipeline.md``). The pin must precede the first matrix product, so it is made when the package is
-imported (``eqrl_offline/__init__.py``); worker processes inherit it. A process that ran a matrix product before
-importing the package keeps the branch it had, while :func:`numerics` reports the variable: import the package first,
-or export ``MKL_CBWR`` yourself. Every adaptor's ``config.json`` and every eval log records :func:`numerics`, so a
-figure that does not repeat can be traced to its settings, and ``--resume`` refuses another branch.
+Two modes, chosen per run:
+- ``fast`` (the default): the CPU's own kernels. Numbers repeat on this machine (seeded RNGs, 1 torch thread in
+  train-offline and the eval workers), not necessarily on a CPU of another family.
+- ``reproducible`` (``--numerics reproducible``, or ``EQRL_NUMERICS=reproducible`` in the environment): oneMKL pinned
+  to its COMPATIBLE branch (Conditional Numerical Reproducibility). Under it, a shortened ``train-offline`` then
+  ``eval --sim`` gave the same adaptor and the same actions, bit for bit, on all three CPUs (``--workload pipeline``,
+  ``reports/cross-cpu-pipeline.md``), and the demo gave its committed figures on a real AMD EPYC. It costs speed
+  (``reports/numerics-bench.md``).
+An ``MKL_CBWR`` the user exported is left as it is in either mode, except that ``--numerics reproducible`` sets it.
+The pin must precede the first matrix product: the environment variable is read when the package is imported, and
+the CLI sets it before a verb does any work; worker processes inherit it. Every adaptor's ``config.json`` and every
+eval log records :func:`numerics`, so a figure that does not repeat can be traced to its settings, and ``--resume``
+refuses a run started under another branch.
 """
 
 from __future__ import annotations
@@ -30,12 +34,44 @@ from __future__ import annotations
 import os
 
 MKL_BRANCH = "COMPATIBLE"
+MODES = ("fast", "reproducible")
+ENV = "EQRL_NUMERICS"
 
 
-def pin() -> None:
-    """MKL_CBWR = COMPATIBLE unless already set (the user's choice wins, e.g. ``MKL_CBWR=AUTO`` for the fastest
-    kernels)."""
-    os.environ.setdefault("MKL_CBWR", MKL_BRANCH)
+def mode_from_env() -> str:
+    """The mode ``EQRL_NUMERICS`` asks for (``fast`` when unset); an unknown value is refused."""
+    from eqrl_offline.errors import EqrlError
+
+    mode = os.environ.get(ENV, "fast").strip().lower() or "fast"
+    if mode not in MODES:
+        raise EqrlError(ENV, f"{mode!r}; expected one of {', '.join(MODES)}")
+    return mode
+
+
+def apply(mode: str) -> None:
+    """``reproducible``: oneMKL's COMPATIBLE branch, for this process and the workers it starts (call it before the
+    first matrix product). ``fast``: the environment as it is."""
+    if mode not in MODES:
+        from eqrl_offline.errors import EqrlError
+
+        raise EqrlError("--numerics", f"{mode!r}; expected one of {', '.join(MODES)}")
+    if mode == "reproducible":
+        os.environ[ENV] = "reproducible"
+        os.environ["MKL_CBWR"] = MKL_BRANCH
+    elif os.environ.pop(ENV, "").strip().lower() == "reproducible" and os.environ.get("MKL_CBWR") == MKL_BRANCH:
+        del os.environ["MKL_CBWR"]  # the pin the import made for EQRL_NUMERICS, undone (before any matrix product)
+
+
+def apply_from_env() -> None:
+    """At import: pin oneMKL when ``EQRL_NUMERICS=reproducible`` (an ``MKL_CBWR`` the user set wins); otherwise leave
+    the environment alone. An unknown value is left for the CLI to refuse."""
+    if os.environ.get(ENV, "").strip().lower() == "reproducible":
+        os.environ.setdefault("MKL_CBWR", MKL_BRANCH)
+
+
+def current_mode() -> str:
+    """``reproducible`` when oneMKL runs its COMPATIBLE branch, else ``fast``."""
+    return "reproducible" if os.environ.get("MKL_CBWR", "").upper().startswith(MKL_BRANCH) else "fast"
 
 
 def numerics() -> dict:
@@ -43,7 +79,7 @@ def numerics() -> dict:
     version."""
     import torch
 
-    return {"mkl_cbwr": os.environ.get("MKL_CBWR", "AUTO"), "cpu_capability": torch.backends.cpu.get_cpu_capability(),
+    return {"mode": current_mode(), "mkl_cbwr": os.environ.get("MKL_CBWR", "AUTO"), "cpu_capability": torch.backends.cpu.get_cpu_capability(),
             "onednn_max_cpu_isa": os.environ.get("ONEDNN_MAX_CPU_ISA", "ALL"), "torch_threads": torch.get_num_threads(),
             "torch": torch.__version__}
 

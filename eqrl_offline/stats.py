@@ -77,3 +77,92 @@ def verdict(p_value: float, diff: float, alpha: float = 0.05) -> str:
     if p_value < alpha and diff != 0:
         return "better" if diff > 0 else "worse"
     return "within noise"
+
+
+def seed_rates(per_seed: list[tuple[int, int]]) -> list[float]:
+    """Each training seed's success rate, successes / episodes: the unit of replication of a seed-level test."""
+    return [s / n for s, n in per_seed if n > 0]
+
+
+def seed_permutation_p(a: list[float], b: list[float], max_exact: int = 200_000, draws: int = 20_000,
+                       seed: int = 0) -> float:
+    """Two-sided permutation test of mean(a) − mean(b) over the seeds' labels (``a``, ``b``: one value per training
+    seed, e.g. :func:`seed_rates`):
+
+        p = #{splits π : |mean_π(a) − mean_π(b)| ≥ |mean(a) − mean(b)|} / #splits
+
+    over all C(n_a + n_b, n_a) splits when there are at most ``max_exact`` of them, else (1 + #hits) / (1 + draws)
+    over ``draws`` random splits (seeded). It is exact under the null that the seeds of both rows come from one
+    distribution, whatever that distribution's between-seed spread, and it never pools episodes across seeds. With few
+    seeds its p cannot be small: see :func:`smallest_seed_p`."""
+    import itertools
+
+    import numpy as np
+
+    x = np.concatenate([np.asarray(a, float), np.asarray(b, float)])
+    na, n = len(a), len(a) + len(b)
+    if na == 0 or na == n:
+        raise ValueError(f"a seed-level test needs seeds in both rows, got {len(a)} and {len(b)}")
+    observed = abs(x[:na].mean() - x[na:].mean())
+    total = x.sum()
+    if math.comb(n, na) <= max_exact:
+        sums = np.array([x[list(c)].sum() for c in itertools.combinations(range(n), na)])
+        diffs = np.abs(sums / na - (total - sums) / (n - na))
+        return float(np.mean(diffs >= observed - 1e-12))
+    rng = np.random.default_rng(seed)
+    idx = np.argsort(rng.random((draws, n)), axis=1)[:, :na]
+    sums = x[idx].sum(1)
+    diffs = np.abs(sums / na - (total - sums) / (n - na))
+    return float((1 + np.sum(diffs >= observed - 1e-12)) / (1 + draws))
+
+
+def smallest_seed_p(n_a: int, n_b: int) -> float:
+    """The smallest two-sided p :func:`seed_permutation_p` can return for n_a and n_b seeds, 2 / C(n_a + n_b, n_a)
+    (the observed split and its mirror): 0.10 for 3 against 3, so no 3-seed table can reach p < 0.05."""
+    return min(1.0, 2.0 / math.comb(n_a + n_b, n_a))
+
+
+def holm(p_values: dict[str, float]) -> dict[str, float]:
+    """Holm's step-down adjustment over the rows compared (family-wise error ≤ α):
+
+        p̃_(i) = max_{j ≤ i} min(1, (m − j + 1) · p_(j)),   p_(1) ≤ … ≤ p_(m)
+    """
+    order = sorted(p_values, key=p_values.get)
+    m, running, out = len(order), 0.0, {}
+    for j, key in enumerate(order):
+        running = max(running, min(1.0, (m - j) * p_values[key]))
+        out[key] = running
+    return out
+
+
+def min_detectable_effect(n_a: int, n_b: int, sd: float, alpha: float = 0.05, power: float = 0.8) -> float:
+    """The smallest difference of mean seed success a two-sided seed-level test detects with ``power``, by the
+    normal approximation with the seeds' standard deviation ``sd`` (between-seed spread and binomial noise together):
+
+        MDE = (z_{1−α/2} + z_{power}) · sd · √(1/n_a + 1/n_b)
+
+    ``inf`` when even the most extreme split cannot reach α (:func:`smallest_seed_p`)."""
+    from scipy.stats import norm
+
+    if smallest_seed_p(n_a, n_b) >= alpha:
+        return math.inf
+    return float((norm.ppf(1 - alpha / 2) + norm.ppf(power)) * sd * math.sqrt(1 / n_a + 1 / n_b))
+
+
+def seed_level_verdict(a: list[tuple[int, int]], b: list[tuple[int, int]], alpha: float = 0.05) -> dict:
+    """Row a against row b at the seed level: per-seed rates, their means and difference, the permutation p, the
+    smallest p these seed counts allow, the MDE at 80 % power (from the pooled seed spread, at least the binomial
+    one), and "better" / "worse" / "within noise"."""
+    import numpy as np
+
+    ra, rb = seed_rates(a), seed_rates(b)
+    diff = float(np.mean(ra) - np.mean(rb))
+    p = seed_permutation_p(ra, rb)
+    spread = float(np.sqrt((np.var(ra, ddof=1) * (len(ra) - 1) + np.var(rb, ddof=1) * (len(rb) - 1))
+                           / max(len(ra) + len(rb) - 2, 1))) if len(ra) + len(rb) > 2 else 0.0
+    episodes = np.mean([n for _, n in a + b])
+    binomial = math.sqrt(0.25 / episodes)  # the largest binomial sd of one seed's rate, at p = 0.5
+    return {"a_per_seed": ra, "b_per_seed": rb, "diff": diff, "p_value": p, "test": "seed permutation",
+            "smallest_p": smallest_seed_p(len(ra), len(rb)),
+            "mde_80": min_detectable_effect(len(ra), len(rb), max(spread, binomial), alpha),
+            "verdict": verdict(p, diff, alpha)}

@@ -16,6 +16,7 @@ fi
 mkdir -p $W $R
 echo "== throughput benchmarks -> $R"
 $PY -m eqrl_offline.experiments.bench ingest sampler score train eval scale online numerics $Q --report-dir $R
+echo "== reader fuzz -> $R/fuzz.md"; $PY scripts/fuzz_readers.py --cases "$([ "$MODE" = quick ] && echo 1000 || echo 10000)" --report-dir $R
 PAPER_TASKS=()
 for t in $TASKS; do
   store=$W/store-$t; base=models/$t-v3-base

@@ -15,7 +15,7 @@ Workloads:
   ``--adaptor DIR`` it evaluates that adaptor (``--episodes N``) instead of training one.
 
 Each leg runs once natively and once per ``--cpu`` under ``qemu-x86_64 -cpu MODEL`` (Debian's qemu-user), under each
-``--branch`` (``MKL_CBWR``; default: the package's pin). The emulated CPU is what every library sees: its cpuid
+``--branch`` (``MKL_CBWR``; default: ``--numerics reproducible``, i.e. COMPATIBLE). The emulated CPU is what every library sees: its cpuid
 (vendor, AVX2, no AVX-512) picks oneMKL's, ATen's and NumPy's kernels as that CPU would. qemu computes IEEE
 arithmetic exactly as the hardware does, but not the approximate instructions (``rcpps``, ``rsqrtps``), whose bits
 differ between Intel, AMD and qemu: a small C probe (when ``cc`` exists) reports whether they agree. Where a leg's
@@ -41,7 +41,7 @@ PROBE = ("import json, numpy, torch; from numpy._core._multiarray_umath import _
          "'cpu_capability': torch.backends.cpu.get_cpu_capability()}))")
 
 OPS = """import hashlib, json, torch
-import eqrl_offline  # noqa: F401 - the package's numerics pin, unless MKL_CBWR is set
+import eqrl_offline  # noqa: F401 - EQRL_NUMERICS=reproducible pins oneMKL here, unless MKL_CBWR is set
 F = torch.nn.functional
 h = lambda t: hashlib.sha256(t.detach().contiguous().numpy().tobytes()).hexdigest()[:12]
 torch.manual_seed(0)
@@ -62,7 +62,7 @@ print(json.dumps({k: h(v) for k, v in ops.items()}))
 """
 
 GEMM = """import hashlib, sys, torch
-import eqrl_offline  # noqa: F401 - the package's numerics pin, unless MKL_CBWR is set
+import eqrl_offline  # noqa: F401 - EQRL_NUMERICS=reproducible pins oneMKL here, unless MKL_CBWR is set
 torch.manual_seed(0)
 net = torch.nn.Sequential(torch.nn.Linear(64, 256), torch.nn.ReLU(), torch.nn.Linear(256, 256), torch.nn.ReLU(),
                           torch.nn.Linear(256, 1))
@@ -105,8 +105,8 @@ int main(void) { unsigned h = 2166136261u;
 
 
 def run_leg(cpu: str | None, branch: str | None, args, tmp: Path, env: dict) -> dict:
-    """One workload on one CPU (None: this one) under one oneMKL branch (None: the package's pin)."""
-    env = dict(env) if branch is None else {**env, "MKL_CBWR": branch}
+    """One workload on one CPU (None: this one) under one oneMKL branch (None: ``--numerics reproducible``)."""
+    env = {**env, "EQRL_NUMERICS": "reproducible"} if branch is None else {**env, "MKL_CBWR": branch}
     # under qemu the interpreter is the real binary, its argv[0] the venv's (so the venv is found)
     python = sys.executable if cpu is None else os.path.realpath(sys.executable)
     pre = [] if cpu is None else ["qemu-x86_64", "-cpu", cpu, "-0", sys.executable]
@@ -124,7 +124,7 @@ def run_leg(cpu: str | None, branch: str | None, args, tmp: Path, env: dict) -> 
         sys.exit(f"{cpu or 'native'} {branch or 'pin'}: " + (r.stderr.strip().splitlines() or ["failed"])[-1])
     last = r.stdout.strip().splitlines()[-1]
     result = json.loads(last) if last.startswith("{") else {"weights": last[:16]}
-    return {"cpu": cpu or "native", "mkl_cbwr": env.get("MKL_CBWR") or f"{_pin()} (the package's pin)",
+    return {"cpu": cpu or "native", "mkl_cbwr": env.get("MKL_CBWR") or f"{_pin()} (--numerics reproducible)",
             "seconds": round(time.perf_counter() - t0, 1), "result": result, **json.loads(probe.stdout.splitlines()[-1])}
 
 
@@ -145,8 +145,7 @@ def rcp_probe(cpus: list[str], tmp: Path) -> dict | None:
 
 
 def _pin() -> str:
-    """The package's default branch. Imported late: the legs' environment is copied before, so the pin the import
-    makes in this process does not reach them."""
+    """The branch of ``--numerics reproducible``. Imported late, after the legs' environment is copied."""
     from eqrl_offline.numerics import MKL_BRANCH
     return MKL_BRANCH
 
@@ -156,7 +155,7 @@ def main() -> None:
     ap.add_argument("--workload", choices=("ops", "gemm", "pipeline"), default="pipeline")
     ap.add_argument("--store", default=None, help="pipeline: the demo's store (eqrl ingest datasets/peg-insert-side-v3)")
     ap.add_argument("--cpu", action="append", default=[], help="a qemu CPU model (qemu-x86_64 -cpu help)")
-    ap.add_argument("--branch", action="append", default=[], help="an MKL_CBWR value (default: the package's pin)")
+    ap.add_argument("--branch", action="append", default=[], help="an MKL_CBWR value (default: --numerics reproducible)")
     ap.add_argument("--steps", type=int, default=10, help="gemm: Adam steps; pipeline: SAC steps")
     ap.add_argument("--max-steps", type=int, default=100, help="pipeline: env steps of an eval episode")
     ap.add_argument("--episodes", type=int, default=1, help="pipeline: eval episodes (stepped together)")

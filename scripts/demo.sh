@@ -1,10 +1,13 @@
 #!/usr/bin/env bash
 # make demo: the whole pipeline on the shipped dataset and base checkpoint, EQRL and DSRL over 3 training seeds
-# (about 14 minutes on 2 cores after setup).
+# EQRL_NUMERICS=reproducible (make demo NUMERICS=reproducible) gives the committed bits on any x86-64 CPU.
 set -euo pipefail
 cd "$(dirname "$0")/.."
 export HF_HUB_OFFLINE=1 MUJOCO_GL=${MUJOCO_GL:-egl} PYTHONUNBUFFERED=1
 E=.venv/bin/eqrl
+export EQRL_NUMERICS=${EQRL_NUMERICS:-fast}
+echo "== numerics: $EQRL_NUMERICS"
+SECONDS=0
 OUT=${DEMO_OUT:-demo-out}
 STEPS=${DEMO_STEPS:-2000}
 EPISODES=${DEMO_EPISODES:-50}
@@ -33,3 +36,4 @@ $E eval --sim $TASK --sampler $BASE "${METHODS[@]}" \
 echo "== 6/6 viz: DSRL and EQRL (training seed $FIRST) on the same episode"
 $E viz trajectory "$OUT/eval" --episode 0 --method "dsrl-s$FIRST" --method "eqrl-s$FIRST" --out "$OUT/demo.rrd" --force
 .venv/bin/python -m eqrl_offline.experiments.demo_summary "$OUT"
+echo "demo wall time: $((SECONDS / 60)) min $((SECONDS % 60)) s (numerics: $EQRL_NUMERICS)"

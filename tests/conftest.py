@@ -11,6 +11,9 @@ import pytest
 
 os.environ.setdefault("HF_HUB_OFFLINE", "1")
 os.environ.setdefault("MUJOCO_GL", "egl")
+# the suite's exact figures are those of --numerics reproducible, on any x86-64 CPU (tests that check the default,
+# fast numerics start a process without it)
+os.environ.setdefault("EQRL_NUMERICS", "reproducible")
 
 REPO = Path(__file__).resolve().parents[1]
 SHARED_FIXTURES = Path(os.environ.get("EQRL_FIXTURES", REPO / "tests" / "fixtures"))  # shipped, so a bare clone tests
@@ -67,3 +70,18 @@ def tiny_flow_sampler():
     from synthetic import write_tiny_flow
 
     return write_tiny_flow
+
+
+@pytest.fixture(scope="session")
+def envstate_store(tmp_path_factory) -> Path:
+    """A store of the LeRobot-written state + environment-state dataset (tests/fixtures/lerobot_diffusion_envstate),
+    which that folder's DDIM policy (and models/reach-wall-strict-v3-ddim's input check) takes."""
+    from typer.testing import CliRunner
+
+    from eqrl_cli.main import app
+
+    out = tmp_path_factory.mktemp("envstate") / "store"
+    r = CliRunner().invoke(app, ["ingest", str(REPO / "tests" / "fixtures" / "lerobot_diffusion_envstate" / "dataset"),
+                                 "--out", str(out)])
+    assert r.exit_code == 0, r.output
+    return out

@@ -12,7 +12,7 @@ ROOT = Path(__file__).resolve().parents[1] / "eqrl_offline"
 # lower rank = lower layer; an import may only go to a strictly lower rank (same package aside)
 RANK = {"errors": 0, "stats": 0, "naming": 0, "quiet": 0, "fsutil": 0.5, "ranges": 0.5, "checkpoint": 0.7,
         "data": 1, "sampler": 2, "proxy": 3, "eqrl": 4, "sim": 5, "scale": 6, "report": 7, "analysis": 8, "viz": 8,
-        "experiments": 9, "latency": 0.5, "numerics": 0,
+        "experiments": 9, "latency": 0.5, "numerics": 0.05,
         "__init__": 0.1}  # the package __init__ may import only the base (it pins numerics before any torch import)
 
 

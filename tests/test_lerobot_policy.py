@@ -23,12 +23,9 @@ FIX = Path(__file__).parent / "fixtures" / "lerobot_diffusion_envstate"
 POLICY = FIX / "pretrained_model"
 
 
-@pytest.fixture(scope="module")
-def env_store(tmp_path_factory):
-    out = tmp_path_factory.mktemp("lrstore") / "store"
-    r = CliRunner().invoke(app, ["ingest", str(FIX / "dataset"), "--out", str(out)])
-    assert r.exit_code == 0, r.output
-    return out
+@pytest.fixture
+def env_store(envstate_store):
+    return envstate_store
 
 
 def lerobot_chunk(obs_row: np.ndarray, noise: torch.Tensor, k: int) -> np.ndarray:

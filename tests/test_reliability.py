@@ -116,7 +116,7 @@ def test_resume_under_another_onemkl_branch_is_refused(store3, smp, adaptor, tmp
     ad = tmp_path / "ad"
     shutil.copytree(adaptor, ad)
     cfg = json.loads((ad / "config.json").read_text())
-    assert cfg["numerics"]["mkl_cbwr"] == os.environ["MKL_CBWR"]  # recorded (the default branch: the test below)
+    assert cfg["numerics"]["mkl_cbwr"] == os.environ["MKL_CBWR"]  # recorded (the suite runs --numerics reproducible)
     cfg["numerics"]["mkl_cbwr"] = "AUTO"
     (ad / "config.json").write_text(json.dumps(cfg))
     r = run("train-offline", store3, "--sampler", smp, "--steps", "10", "--out", ad, "--resume", *TINY)
@@ -378,7 +378,7 @@ def test_a_writer_that_loses_the_race_keeps_its_result(tmp_path):
 
 # ---- numbers that repeat on other CPUs ------------------------------------------------------------------------------
 def _train_in_a_fresh_process(store3, smp, out, env_extra, *sets):
-    env = {k: v for k, v in os.environ.items() if k != "MKL_CBWR"} | env_extra
+    env = {k: v for k, v in os.environ.items() if k not in ("MKL_CBWR", "EQRL_NUMERICS")} | env_extra
     eqrl = str(Path(sys.executable).with_name("eqrl"))
     subprocess.run([eqrl, "train-offline", str(store3), "--sampler", str(smp), "--steps", "40", "--out", str(out),
                     "--set", "warmup_queries=8", "--set", "batch=64", "--set", "log_every=20", *sets],
@@ -387,20 +387,41 @@ def _train_in_a_fresh_process(store3, smp, out, env_extra, *sets):
 
 
 @pytest.mark.slow
-def test_the_package_pins_onemkl_to_its_compatible_branch_and_records_it(store3, smp, tmp_path):
+def test_numerics_are_fast_by_default_and_reproducible_on_request(store3, smp, tmp_path):
     """oneMKL picks its kernels per CPU, and that choice alone changes a training run's weights between two machines
-    (eqrl_offline/numerics.py). Importing the package pins the COMPATIBLE branch unless the user chose one: an unset
-    MKL_CBWR trains exactly as MKL_CBWR=COMPATIBLE does, and the adaptor records the settings it ran under."""
+    (eqrl_offline/numerics.py). By default the package leaves it alone (the CPU's own kernels); --numerics
+    reproducible and EQRL_NUMERICS=reproducible both pin the COMPATIBLE branch and train exactly as
+    MKL_CBWR=COMPATIBLE does; the adaptor records the settings it ran under."""
     import torch
 
-    pinned, cfg = _train_in_a_fresh_process(store3, smp, tmp_path / "a", {})
-    explicit, _ = _train_in_a_fresh_process(store3, smp, tmp_path / "b", {"MKL_CBWR": "COMPATIBLE"})
-    assert pinned == explicit
-    assert cfg["numerics"]["mkl_cbwr"] == "COMPATIBLE" and cfg["numerics"]["torch"] == torch.__version__
-    auto, cfg_auto = _train_in_a_fresh_process(store3, smp, tmp_path / "c", {"MKL_CBWR": "AUTO"})  # the user's choice wins
-    assert cfg_auto["numerics"]["mkl_cbwr"] == "AUTO"
+    fast, cfg = _train_in_a_fresh_process(store3, smp, tmp_path / "a", {})
+    assert cfg["numerics"]["mkl_cbwr"] == "AUTO" and cfg["numerics"]["mode"] == "fast"
+    assert cfg["numerics"]["torch"] == torch.__version__
+    flag, cfg_flag = _train_in_a_fresh_process(store3, smp, tmp_path / "b", {}, "--numerics", "reproducible")
+    env, _ = _train_in_a_fresh_process(store3, smp, tmp_path / "c", {"EQRL_NUMERICS": "reproducible"})
+    explicit, _ = _train_in_a_fresh_process(store3, smp, tmp_path / "d", {"MKL_CBWR": "COMPATIBLE"})
+    assert flag == env == explicit
+    assert cfg_flag["numerics"]["mkl_cbwr"] == "COMPATIBLE" and cfg_flag["numerics"]["mode"] == "reproducible"
     if torch.backends.cpu.get_cpu_capability() in ("AVX2", "AVX512"):  # the CPU's own kernels: other weights
-        assert auto != pinned
+        assert fast != flag
+
+
+def test_importing_the_package_leaves_onemkl_alone_unless_asked():
+    code = "import os, eqrl_offline; print(os.environ.get('MKL_CBWR', '-'))"
+    base = {k: v for k, v in os.environ.items() if k not in ("MKL_CBWR", "EQRL_NUMERICS")}
+    got = {mode: subprocess.run([sys.executable, "-c", code], env={**base, **extra}, check=True, capture_output=True,
+                                text=True).stdout.strip()
+           for mode, extra in (("default", {}), ("reproducible", {"EQRL_NUMERICS": "reproducible"}),
+                               ("user", {"EQRL_NUMERICS": "reproducible", "MKL_CBWR": "AVX2"}))}
+    assert got == {"default": "-", "reproducible": "COMPATIBLE", "user": "AVX2"}
+
+
+def test_an_unknown_numerics_mode_is_refused_in_one_line(store3, smp, tmp_path, monkeypatch):
+    one_line_error(run("train-offline", store3, "--sampler", smp, "--out", tmp_path / "x", "--numerics", "exact"),
+                   "--numerics", "'exact'", "fast, reproducible")
+    monkeypatch.setenv("EQRL_NUMERICS", "bits")
+    one_line_error(run("train-offline", store3, "--sampler", smp, "--out", tmp_path / "x"), "EQRL_NUMERICS", "'bits'")
+    assert not (tmp_path / "x").exists()
 
 
 _MLP_STEPS = """import hashlib, sys, torch
@@ -422,7 +443,7 @@ def test_under_the_pin_the_thread_count_does_not_change_the_matrix_products():
     """Under COMPATIBLE, oneMKL's products do not depend on the thread count (under AVX2 the same snippet gave other
     weights at each of 1, 2 and 8 threads here). Other kernels may (ATen's reductions), so train-offline and the eval
     workers still run 1 thread on every machine."""
-    env = {k: v for k, v in os.environ.items() if k != "MKL_CBWR"}
+    env = {k: v for k, v in os.environ.items() if k != "MKL_CBWR"} | {"EQRL_NUMERICS": "reproducible"}
     runs = {t: subprocess.run([sys.executable, "-c", _MLP_STEPS, str(t)], env=env, check=True, capture_output=True,
                               text=True).stdout.split() for t in (1, 2, 8)}
     assert [(branch, int(threads)) for _, branch, threads in runs.values()] == [("COMPATIBLE", t) for t in (1, 2, 8)]

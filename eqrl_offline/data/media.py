@@ -18,10 +18,12 @@ import pyarrow as pa
 import pyarrow.compute as pc
 import pyarrow.parquet as pq
 
-from eqrl_offline.data.lerobot_io import _read_parquet
+from eqrl_offline.data.paths import check_relative_file, dataset_file, fill_template, inside
+from eqrl_offline.data.tables import PAGE_CHECKSUMS, float_column, int_column, read_failure, read_parquet
 from eqrl_offline.errors import EqrlError
 
 IMAGES_FILE = "images.parquet"
+MAX_SIDE = 16384  # the largest image side a feature may declare (8K video is 7680 wide)
 VIDEO_TOLERANCE_S = 1e-4  # LeRobotDataset's default tolerance_s
 CACHE_BYTES = 1 << 30  # decoded frames kept in memory
 
@@ -31,9 +33,12 @@ def _video_episode_meta(root: Path, key: str) -> dict[int, tuple[int, int, float
     cols = [f"videos/{key}/chunk_index", f"videos/{key}/file_index", f"videos/{key}/from_timestamp"]
     out = {}
     for f in sorted((root / "meta" / "episodes").glob("chunk-*/file-*.parquet")):
-        t = _read_parquet(f, ["episode_index", *cols]).to_pydict()  # names a missing column or a corrupt file
-        for e, c, i, ts in zip(t["episode_index"], *(t[c] for c in cols), strict=True):
-            out[int(e)] = (int(c), int(i), float(ts))
+        t = read_parquet(dataset_file(root, f, "a parquet episode table"), ["episode_index", *cols])
+        ep = int_column(t, "episode_index", f, 0)
+        chunk, file = int_column(t, cols[0], f, 0), int_column(t, cols[1], f, 0)
+        start = float_column(t, cols[2], f, 0.0)
+        for e, c, i, ts in zip(ep.tolist(), chunk.tolist(), file.tolist(), start.tolist(), strict=True):
+            out[e] = (c, i, ts)
     return out
 
 
@@ -53,24 +58,29 @@ def image_refs(root: Path, info: dict, media: dict[str, str], frames: pa.Table) 
         if dtype == "image":
             cols[f"{key}@bytes"] = frames.column(key).combine_chunks()
         else:
-            template = info.get("video_path")
+            info_path = root / "meta" / "info.json"
+            template = info.get("video_path")  # checked by read_info when it is a string
             if not isinstance(template, str):
-                raise EqrlError(root / "meta" / "info.json", f"feature {key!r} is a video but 'video_path' is {template!r}")
+                raise EqrlError(info_path, f"feature {key!r} is a video but 'video_path' is {template!r}")
             if version == "v3.0":
                 per_ep = _video_episode_meta(root, key)
                 lost = sorted(set(np.unique(ep).tolist()) - set(per_ep))
                 if lost:
                     raise EqrlError(root / "meta" / "episodes", f"episode {lost[0]} has no video entry for {key!r}")
-                files = {e: template.format(video_key=key, chunk_index=c_, file_index=i_) for e, (c_, i_, _) in per_ep.items()}
+                files = {e: fill_template(info_path, "video_path", template, video_key=key, chunk_index=c_, file_index=i_)
+                         for e, (c_, i_, _) in per_ep.items()}
                 offset = np.array([per_ep[int(e)][2] for e in ep])
             else:
-                size = int(info.get("chunks_size", 1000))
-                files = {int(e): template.format(video_key=key, episode_chunk=int(e) // size, episode_index=int(e))
+                size = info.get("chunks_size", 1000)
+                if not isinstance(size, int) or isinstance(size, bool) or size < 1:
+                    raise EqrlError(info_path, f"field 'chunks_size' is {str(size)[:40]!r}; expected a whole number >= 1")
+                files = {int(e): fill_template(info_path, "video_path", template, video_key=key,
+                                               episode_chunk=int(e) // size, episode_index=int(e))
                          for e in np.unique(ep)}
                 offset = np.zeros(len(ep))
             paths = [files[int(e)] for e in ep]
             for rel in sorted(set(paths)):
-                if not (root / rel).is_file():
+                if not inside(root, root / rel).is_file():
                     raise EqrlError(root / rel, f"missing; the video of {key!r} (from info.json's video_path)")
             cols[f"{key}@file"] = pa.array(paths, pa.string())
             cols[f"{key}@ts"] = pa.array(offset + ts, pa.float64())
@@ -81,9 +91,11 @@ def image_refs(root: Path, info: dict, media: dict[str, str], frames: pa.Table) 
 
 def _hwc(spec: dict, key: str, root: Path) -> tuple[int, int, int]:
     shape = spec.get("shape")
-    names = spec.get("names") or ["height", "width", "channels"]
-    if not isinstance(shape, list) or len(shape) != 3 or not all(isinstance(v, int) and v > 0 for v in shape):
-        raise EqrlError(root / "meta" / "info.json", f"feature {key!r} has shape {shape}; expected [height, width, channels]")
+    names = spec.get("names") if isinstance(spec.get("names"), list) else None
+    names = names or ["height", "width", "channels"]
+    if not isinstance(shape, list) or len(shape) != 3 or not all(isinstance(v, int) and 0 < v <= MAX_SIDE for v in shape):
+        raise EqrlError(root / "meta" / "info.json", f"feature {key!r} has shape {str(shape)[:60]}; expected [height, width, "
+                                                     f"channels], each at most {MAX_SIDE}")
     if list(names)[:1] == ["channels"]:  # some datasets declare (C, H, W)
         return shape[1], shape[2], shape[0]
     return shape[0], shape[1], shape[2]
@@ -91,13 +103,15 @@ def _hwc(spec: dict, key: str, root: Path) -> tuple[int, int, int]:
 
 def write_refs(table: pa.Table, path: Path, bounds: np.ndarray) -> None:
     """``images.parquet`` with one row group per episode, so a reader reads one episode's frames (or bytes) alone."""
-    with pq.ParquetWriter(path, table.schema) as w:
+    with pq.ParquetWriter(path, table.schema, **PAGE_CHECKSUMS) as w:
         for a, b in bounds:
             w.write_table(table.slice(int(a), int(b - a)), row_group_size=max(int(b - a), 1))
 
 
 class FrameReader:
-    """Decoded frames (B, 3, H, W) uint8 of a store's image features for any rows, decoded an episode at a time."""
+    """Decoded frames (B, 3, H, W) uint8 of a store's image features for any rows, decoded an episode at a time.
+
+    ``manifest`` is checked (``store_check.check_manifest``): its video files are relative paths inside the source."""
 
     def __init__(self, store_path: Path, manifest: dict, bounds: np.ndarray):
         self.path = Path(store_path)
@@ -117,13 +131,14 @@ class FrameReader:
             if not f.is_file():
                 raise EqrlError(f, "missing: this store was ingested without frame locations; re-run 'eqrl ingest'")
             try:
-                pf = pq.ParquetFile(f)
-            except (pa.ArrowInvalid, OSError) as e:
-                raise EqrlError(f, f"corrupt or truncated parquet file ({str(e).splitlines()[0][:100]}); re-run 'eqrl ingest'") from None
+                pf = pq.ParquetFile(f, page_checksum_verification=True)
+                pf.schema_arrow  # noqa: B018 - a damaged footer fails here, not later
+            except (pa.ArrowException, OSError, ValueError, IndexError) as e:
+                raise read_failure(e, f, hint=REINGEST) from None
             frames = int(self.bounds[-1, 1]) if len(self.bounds) else 0
             if pf.metadata.num_rows != frames or pf.metadata.num_row_groups != len(self.bounds):
                 raise EqrlError(f, f"holds {pf.metadata.num_rows} frames in {pf.metadata.num_row_groups} row groups; the "
-                                   f"store has {frames} in {len(self.bounds)} episodes; re-run 'eqrl ingest'")
+                                   f"store has {frames} in {len(self.bounds)} episodes{REINGEST}")
             self._file = pf
         return self._file
 
@@ -131,20 +146,25 @@ class FrameReader:
         """Before any work: the feature's locations are in the store and its source videos are as ingest saw them."""
         if key not in self.media:
             raise EqrlError(self.path, f"has no image feature {key!r}; it has {', '.join(self.media) or 'none'}")
-        names = self._refs().schema_arrow.names
-        cols = [f"{key}@bytes"] if self.media[key]["storage"] == "embedded" else [f"{key}@file", f"{key}@ts"]
-        lost = [c for c in cols if c not in names]
-        if lost:
-            raise EqrlError(self.path / IMAGES_FILE, f"column {lost[0]!r} missing; re-run 'eqrl ingest'")
-        if self.media[key]["storage"] == "video":
+        schema = self._refs().schema_arrow
+        embedded = self.media[key]["storage"] == "embedded"
+        want = {f"{key}@bytes": _is_binary} if embedded else {f"{key}@file": _is_text, f"{key}@ts": pa.types.is_floating}
+        for col, ok in want.items():
+            if col not in schema.names:
+                raise EqrlError(self.path / IMAGES_FILE, f"column {col!r} missing{REINGEST}")
+            if schema.names.count(col) > 1 or not ok(schema.field(col).type):
+                raise EqrlError(self.path / IMAGES_FILE, f"column {col!r} has type {schema.field(col).type} (or appears "
+                                                         f"twice); not as ingest writes it{REINGEST}")
+        if not embedded:
             self._check_files(key)
 
     def _check_files(self, key: str) -> None:
-        """The source videos are still there, of the size ingest saw (so the timestamps still point at these frames)."""
+        """The source videos are still there, inside the source root, of the size ingest saw (so the timestamps still
+        point at these frames)."""
         if key in self._checked:
             return
         for rel, size in self.media[key].get("files", {}).items():
-            f = self.source / rel
+            f = inside(self.source, self.source / check_relative_file(self.path / "manifest.json", rel, "video"))
             if not f.is_file():
                 raise EqrlError(f, f"missing: the frames of {key!r} are read from the source dataset's videos")
             if f.stat().st_size != size:
@@ -155,11 +175,12 @@ class FrameReader:
         if key not in self.media:
             raise EqrlError(self.path, f"has no image feature {key!r}; it has {', '.join(self.media) or 'none'}")
         rows = np.asarray(rows, dtype=np.int64)
-        c, h, w = self.media[key]["shape"]
-        out = np.empty((len(rows), c, h, w), np.uint8)
+        out = np.empty((0, *self.media[key]["shape"]), np.uint8)
         eps = np.searchsorted(self.bounds[:, 0], rows, side="right") - 1
-        for e in np.unique(eps):
+        for i, e in enumerate(np.unique(eps)):
             frames = self._episode(key, int(e))
+            if i == 0:  # sized by frames that decoded to the manifest's shape, never by the manifest alone
+                out = np.empty((len(rows), *frames.shape[1:]), np.uint8)
             sel = np.flatnonzero(eps == e)
             out[sel] = frames[rows[sel] - self.bounds[e, 0]]
         return out
@@ -174,8 +195,12 @@ class FrameReader:
         cols = [f"{key}@bytes"] if embedded else [f"{key}@file", f"{key}@ts"]
         try:
             t = self._refs().read_row_group(e, columns=cols)
-        except (pa.ArrowInvalid, OSError) as err:
-            raise EqrlError(self.path / IMAGES_FILE, f"corrupt ({str(err).splitlines()[0][:100]}); re-run 'eqrl ingest'") from None
+        except (pa.ArrowException, OSError, ValueError, IndexError) as err:
+            raise read_failure(err, self.path / IMAGES_FILE, "corrupt", REINGEST) from None
+        n = int(self.bounds[e, 1] - self.bounds[e, 0])
+        if t.num_rows != n or any(t.column(c).null_count for c in cols):
+            raise EqrlError(self.path / IMAGES_FILE, f"episode {e}'s row group holds {t.num_rows} frames (or nulls); the "
+                                                     f"store has {n}{REINGEST}")
         if embedded:
             frames = _decode_images(t.column(f"{key}@bytes").to_pylist(), key, self.path / IMAGES_FILE,
                                     tuple(self.media[key]["shape"]))
@@ -192,32 +217,58 @@ class FrameReader:
         from lerobot.datasets.video_utils import decode_video_frames
 
         files = t.column(f"{key}@file").to_pylist()
-        ts = t.column(f"{key}@ts").to_numpy()
+        ts = float_column(t, f"{key}@ts", self.path / IMAGES_FILE, 0.0, REINGEST)
         want = tuple(self.media[key]["shape"])
-        frames = np.empty((len(files), *want), np.uint8)
+        listed = self.media[key].get("files", {})
+        frames = None
         for rel in dict.fromkeys(files):  # an episode lies in one file (v2.1 and v3.0 alike); kept general
+            if rel not in listed:  # only the videos checked above (inside the source, the size ingest saw) are read
+                raise EqrlError(self.path / IMAGES_FILE, f"a frame of {key!r} lies in {str(rel)[:80]!r}, which is not "
+                                                         f"among the manifest's videos of it{REINGEST}")
             sel = np.flatnonzero(pc.equal(t.column(f"{key}@file"), rel).to_numpy(zero_copy_only=False))
             try:
                 x = decode_video_frames(self.source / rel, ts[sel].tolist(), VIDEO_TOLERANCE_S, backend="pyav",
                                         return_uint8=True)
             except Exception as e:  # noqa: BLE001 - the decoders raise several types for a bad file or timestamp
-                raise EqrlError(self.source / rel, f"could not decode {key!r} ({type(e).__name__}: {str(e).splitlines()[0][:120]})") from None
+                raise EqrlError(self.source / rel, f"could not decode {key!r} ({type(e).__name__}: {str(e).splitlines()[0][:120] if str(e) else ''})") from None
             if tuple(x.shape) != (len(sel), *want):
                 raise EqrlError(self.source / rel, f"{key!r} decodes to {tuple(x.shape[1:])} (CxHxW); info.json says {want}")
+            if frames is None:
+                frames = np.empty((len(files), *want), np.uint8)
             frames[sel] = x.numpy()
-        return frames
+        return frames if frames is not None else np.empty((0, *want), np.uint8)
+
+
+REINGEST = "; re-run 'eqrl ingest'"
+
+
+def _is_binary(t: pa.DataType) -> bool:
+    return pa.types.is_binary(t) or pa.types.is_large_binary(t)
+
+
+def _is_text(t: pa.DataType) -> bool:
+    return pa.types.is_string(t) or pa.types.is_large_string(t)
 
 
 def _decode_images(blobs: list[bytes], key: str, where: Path, shape: tuple[int, int, int]) -> np.ndarray:
     from PIL import Image
 
-    out = np.empty((len(blobs), *shape), np.uint8)
+    out = np.empty((0, *shape), np.uint8)
     for i, b in enumerate(blobs):
         try:
-            x = np.asarray(Image.open(io.BytesIO(b)).convert("RGB")).transpose(2, 0, 1)
+            im = Image.open(io.BytesIO(b))
+            if (im.height, im.width) != shape[1:]:  # read from the header: a huge one is never decoded
+                raise EqrlError(where, f"an embedded {key!r} image is {im.height}x{im.width}; info.json says "
+                                       f"{shape[1]}x{shape[2]}")
+            x = np.asarray(im.convert("RGB")).transpose(2, 0, 1)
+        except EqrlError:
+            raise
         except Exception as e:  # noqa: BLE001 - PIL raises several types for a damaged image
-            raise EqrlError(where, f"an embedded {key!r} image does not decode ({type(e).__name__}: {e})") from None
+            msg = str(e).splitlines()[0][:120] if str(e) else ""
+            raise EqrlError(where, f"an embedded {key!r} image does not decode ({type(e).__name__}: {msg})") from None
         if x.shape != shape:
             raise EqrlError(where, f"an embedded {key!r} image is {x.shape} (CxHxW); info.json says {shape}")
+        if i == 0:  # sized once the first image has the manifest's shape
+            out = np.empty((len(blobs), *shape), np.uint8)
         out[i] = x
     return out

@@ -9,7 +9,6 @@ tool version.
 from __future__ import annotations
 
 import hashlib
-import json
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -22,11 +21,20 @@ from eqrl_offline import __version__
 from eqrl_offline.data.inputs import Inputs, InputSpec, fit_frames
 from eqrl_offline.data.lerobot_io import LeRobotSource, read_dataset
 from eqrl_offline.data.media import IMAGES_FILE, FrameReader, image_refs, write_refs
+from eqrl_offline.data.store_check import (
+    REINGEST,
+    STORE_FORMAT,
+    check_episode_table,
+    check_frame_order,
+    check_frames_schema,
+    check_frames_table,
+    check_manifest,
+    read_metadata,
+)
+from eqrl_offline.data.tables import PAGE_CHECKSUMS, read_json, read_parquet, to_polars
 from eqrl_offline.errors import EqrlError
 from eqrl_offline.fsutil import atomic_dir, check_out, write_json_atomic
 from eqrl_offline.ranges import parse_int_set
-
-STORE_FORMAT = 1
 
 
 def fingerprint(files: list[Path], root: Path) -> str:
@@ -159,8 +167,9 @@ def ingest(
         "source_fingerprint": fingerprint(src.data_files + src.meta_files, src.root),
     }
     with atomic_dir(out, force=force) as tmp:
-        pq.write_table(frames, tmp / "frames.parquet", row_group_size=65536, use_dictionary=False)  # 3x faster, smaller
-        pq.write_table(ep_table, tmp / "episodes.parquet")
+        pq.write_table(frames, tmp / "frames.parquet", row_group_size=65536, use_dictionary=False,  # 3x faster, smaller
+                       **PAGE_CHECKSUMS)
+        pq.write_table(ep_table, tmp / "episodes.parquet", **PAGE_CHECKSUMS)
         if refs is not None:
             write_refs(refs, tmp / IMAGES_FILE, np.stack([ep_table.column("from_row").to_numpy(),
                                                           ep_table.column("to_row").to_numpy()], 1))
@@ -184,28 +193,26 @@ class Store:
         mpath = self.path / "manifest.json"
         if not mpath.is_file():
             raise EqrlError(self.path, "not an eqrl store: manifest.json is missing (make one with 'eqrl ingest')")
-        try:
-            self.manifest = json.loads(mpath.read_text())
-        except json.JSONDecodeError as e:
-            raise EqrlError(mpath, f"not valid JSON ({e})") from None
-        if self.manifest.get("format") != STORE_FORMAT:
-            raise EqrlError(mpath, f"store format {self.manifest.get('format')!r}; expected {STORE_FORMAT}")
-        need = {"frames.parquet": ("episode_index", "frame_index", "observation.state", "action"),
+        self.manifest = check_manifest(read_json(mpath, "a store manifest (a JSON object)"), mpath)
+        need = {"frames.parquet": ("episode_index", "frame_index", "task_index", "observation.state", "action"),
                 "episodes.parquet": ("episode_index", "from_row", "to_row", "length")}
         for name, cols in need.items():
             f = self.path / name
             if not f.is_file():
                 raise EqrlError(f, "missing from the store")
-            try:
-                md = pq.read_metadata(f)
-                schema = md.schema.to_arrow_schema()
-            except Exception as e:  # noqa: BLE001 - pyarrow raises several types for a damaged file
-                raise EqrlError(f, f"corrupt or truncated parquet file ({str(e).splitlines()[0][:100]}); re-run 'eqrl ingest'") from None
+            md, schema = read_metadata(f)
             missing = [c for c in cols if c not in schema.names]
             if missing:
-                raise EqrlError(f, f"not a store table: column {missing[0]!r} is missing; re-run 'eqrl ingest'")
-            if name == "frames.parquet" and md.num_rows != self.manifest.get("frames", md.num_rows):
-                raise EqrlError(f, f"holds {md.num_rows} frames, the manifest says {self.manifest.get('frames')}; re-run 'eqrl ingest'")
+                raise EqrlError(f, f"not a store table: column {missing[0]!r} is missing{REINGEST}")
+            if name == "frames.parquet":
+                if md.num_rows != self.manifest["frames"]:
+                    raise EqrlError(f, f"holds {md.num_rows} frames, the manifest says {self.manifest['frames']}{REINGEST}")
+                check_frames_schema(schema, self.manifest, f)
+        ep = read_parquet(self.path / "episodes.parquet", verify=True, hint=REINGEST)  # one row per episode: small
+        check_episode_table(ep, self.manifest["frames"], self.manifest, self.path / "episodes.parquet")
+        f = self.path / "frames.parquet"  # two integer columns, read whole: cheap beside any later stage
+        check_frame_order(read_parquet(f, ["episode_index", "frame_index"], verify=True, hint=REINGEST), ep, f)
+        self._episodes = to_polars(ep, self.path / "episodes.parquet", REINGEST)
         self._frames: pl.DataFrame | None = None
         self._state: np.ndarray | None = None
         self._action: np.ndarray | None = None
@@ -232,17 +239,26 @@ class Store:
 
     @property
     def episodes(self) -> pl.DataFrame:
-        return pl.read_parquet(self.path / "episodes.parquet")
+        """One row per episode (checked at open: row ranges that tile the frames)."""
+        return self._episodes
 
     @property
     def frames(self) -> pl.DataFrame:
         if self._frames is None:
-            self._frames = pl.read_parquet(self.path / "frames.parquet")
+            f = self.path / "frames.parquet"
+            self._frames = to_polars(check_frames_table(read_parquet(f, verify=True, hint=REINGEST), f), f, REINGEST)
         return self._frames
 
     def _matrix(self, col: str) -> np.ndarray:
-        t = pq.read_table(self.path / "frames.parquet", columns=[col]).column(col).combine_chunks()
-        return np.asarray(t.flatten(), dtype=np.float32).reshape(len(t), -1)
+        f = self.path / "frames.parquet"
+        t = read_parquet(f, [col], verify=True, hint=REINGEST).column(col).combine_chunks()
+        if t.null_count:
+            raise EqrlError(f, f"column {col!r} has {t.null_count} null rows; ingest writes none{REINGEST}")
+        x = np.asarray(t.flatten(), dtype=np.float32).reshape(len(t), self.manifest["features"][col]["shape"][0])
+        if not np.isfinite(x).all():
+            row = int(np.flatnonzero(~np.isfinite(x).all(axis=1))[0])
+            raise EqrlError(f, f"column {col!r} has NaN or Inf (first at row {row}); ingest writes finite values{REINGEST}")
+        return x
 
     def states(self) -> np.ndarray:
         """(N, S) float32 states in frame order."""

@@ -101,15 +101,17 @@ def save_run(run: Run, out: Path, checkpoint: bool) -> None:
 
 
 def check_numerics(meta: dict, where: Path) -> None:
-    """A run resumes exactly only under the oneMKL branch it started under (``eqrl_offline/numerics.py``); a
-    checkpoint from before the branch was recorded is let through."""
+    """A run resumes exactly only under the oneMKL branch it started under (``eqrl_offline/numerics.py``: the
+    ``--numerics`` mode, or an ``MKL_CBWR`` the user set); a checkpoint from before the branch was recorded is let
+    through."""
     import os
 
     then = (meta.get("numerics") or {}).get("mkl_cbwr")
     now = os.environ.get("MKL_CBWR", "AUTO")
     if then is not None and then != now:
+        how = "--numerics reproducible" if then.upper().startswith("COMPATIBLE") else f"MKL_CBWR={then}"
         raise EqrlError(where, f"was started under MKL_CBWR={then}, this process runs under {now}; resume with "
-                               f"MKL_CBWR={then} to continue exactly")
+                               f"{how} to continue exactly")
 
 
 def check_resumable(run: Run, out: Path) -> None:

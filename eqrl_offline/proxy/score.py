@@ -7,6 +7,7 @@ generated and every prefix C is scored from it (:func:`prefix_metrics`): the cos
 
 from __future__ import annotations
 
+import contextlib
 import json
 import time
 from collections.abc import Callable
@@ -19,7 +20,7 @@ import pyarrow.parquet as pq
 
 from eqrl_offline.data.store import Store
 from eqrl_offline.errors import EqrlError
-from eqrl_offline.fsutil import check_out, clean_stale, publish, tmp_sibling, write_json_atomic
+from eqrl_offline.fsutil import atomic_file, check_out, clean_stale, write_json_atomic
 from eqrl_offline.proxy.metrics import discrete_mismatch, drift_after_prefix, per_step_error, prefix_metrics
 from eqrl_offline.ranges import parse_int_set
 
@@ -175,29 +176,29 @@ def score(store: Store, sampler, out: Path, cfg: ScoreConfig, on_block: Callable
         raise EqrlError(out, "is a folder (a ray scores folder?); give a .parquet file path or remove it")
     out.parent.mkdir(parents=True, exist_ok=True)
     clean_stale(out)
-    tmp = tmp_sibling(out)
     nfe0 = sampler.nfe
     t0 = time.perf_counter()
     n_rows = 0
-    writer = None
-    try:
-        for start in range(0, len(rows), per_block):
-            block = rows[start:start + per_block]
-            cols = score_block(sampler, store, block, latents.draw(block, cfg.seeds), cfg.ks, cfg.cs, continuous, discrete)
-            table = _to_table(cols, store)
-            if writer is None:
-                writer = pq.ParquetWriter(tmp, table.schema)
-            writer.write_table(table)
-            n_rows += table.num_rows
-            if on_block is not None:
-                on_block(min(start + per_block, len(rows)), len(rows))
+    with atomic_file(out, force=force) as tmp:  # a disk-full or permission fault comes out naming ``out``
+        writer = None
+        try:
+            for start in range(0, len(rows), per_block):
+                block = rows[start:start + per_block]
+                cols = score_block(sampler, store, block, latents.draw(block, cfg.seeds), cfg.ks, cfg.cs, continuous,
+                                   discrete)
+                table = _to_table(cols, store)
+                if writer is None:
+                    writer = pq.ParquetWriter(tmp, table.schema)
+                writer.write_table(table)
+                n_rows += table.num_rows
+                if on_block is not None:
+                    on_block(min(start + per_block, len(rows)), len(rows))
+        except BaseException:
+            if writer is not None:
+                with contextlib.suppress(Exception):  # closing may fail too (a full disk): the first error counts
+                    writer.close()
+            raise
         writer.close()
-        publish(tmp, out, replace=force)
-    except BaseException:
-        if writer is not None:
-            writer.close()
-        tmp.unlink(missing_ok=True)
-        raise
     seconds = time.perf_counter() - t0
     meta = {
         "grid": {"K": cfg.ks, "C": cfg.cs}, "config": asdict(cfg), "metrics": METRIC_DOC,

@@ -32,6 +32,12 @@ from eqrl_offline.data.inputs import Inputs, InputSpec, fit_frames
 from eqrl_offline.errors import EqrlError
 from eqrl_offline.fsutil import file_digest
 from eqrl_offline.sampler.interface import FrozenSampler, tile_latent
+from eqrl_offline.sampler.policy_folder import (
+    PROCESSOR_FILES,
+    check_policy_folder,
+    remote_code_overrides,
+    trust_remote_code,
+)
 
 KINDS = ("pi0", "pi05", "smolvla", "diffusion")
 ENV_KEY = "observation.environment_state"
@@ -194,9 +200,6 @@ class LeRobotChunkSampler(FrozenSampler):
         return self._to_units(out)
 
 
-PROCESSOR_FILES = ("policy_preprocessor.json", "policy_postprocessor.json")
-
-
 def load_lerobot_sampler(path: Path, device: str = "cpu", latent: str | None = None, raw_units: bool = False) -> LeRobotChunkSampler:
     """Load a LeRobot policy saved with ``save_pretrained`` (a ``pretrained_model/`` folder of ``lerobot-train``) from a
     local folder, no hub access, with its pre- and post-processor pipelines (LeRobot's own loader): inputs and outputs
@@ -209,6 +212,7 @@ def load_lerobot_sampler(path: Path, device: str = "cpu", latent: str | None = N
     if not has_processors and not raw_units:
         raise EqrlError(path, "has no policy_preprocessor.json / policy_postprocessor.json (LeRobot >= 0.4 keeps the "
                               "normalization there); pass --raw-units if the policy takes and returns dataset units as they are")
+    check_policy_folder(path, with_processors=has_processors)
     try:
         from lerobot.configs.policies import PreTrainedConfig
         from lerobot.policies.factory import get_policy_class, make_pre_post_processors
@@ -222,7 +226,7 @@ def load_lerobot_sampler(path: Path, device: str = "cpu", latent: str | None = N
             policy = get_policy_class(cfg.type).from_pretrained(path, config=cfg, local_files_only=True)
         pre = post = None
         if has_processors:
-            over = {"device_processor": {"device": device}}
+            over = {**remote_code_overrides(path), "device_processor": {"device": device}}
             pre, post = make_pre_post_processors(cfg, pretrained_path=str(path), preprocessor_overrides=over,
                                                  postprocessor_overrides=over)
     except EqrlError:
@@ -230,6 +234,6 @@ def load_lerobot_sampler(path: Path, device: str = "cpu", latent: str | None = N
     except Exception as e:  # noqa: BLE001 - LeRobot raises many types for an unusable folder
         raise EqrlError(path, f"could not load a LeRobot policy ({type(e).__name__}: {str(e).splitlines()[0][:160]})") from None
     digest = file_digest(path / "model.safetensors") if (path / "model.safetensors").is_file() else path.name
-    units = "" if has_processors else "+raw"
+    units = ("" if has_processors else "+raw") + ("+remote-code" if trust_remote_code() else "")
     return LeRobotChunkSampler(policy, latent=latent, device=device, sampler_id=f"lerobot-{cfg.type}:{digest}{units}",
                                preprocessor=pre, postprocessor=post)

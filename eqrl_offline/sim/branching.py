@@ -14,7 +14,6 @@ Every branch of every state runs through the one elastic loop (:func:`sim.elasti
 
 from __future__ import annotations
 
-import multiprocessing as mp
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -142,6 +141,39 @@ def _replay_reset(table: dict[int, BranchState], reset_env):
     return reset
 
 
+def _pool_worker(share: tuple, conn) -> None:
+    from eqrl_offline.sim.worker_pool import report_error
+
+    try:
+        rows = _work(share)
+    except (BrokenPipeError, ConnectionResetError):
+        raise  # the main process is gone: nothing to report to
+    except Exception as e:  # noqa: BLE001 - report to the parent, which decides
+        conn.send(("error", report_error(e)))
+        return
+    conn.send(("rows", rows))
+
+
+def _run_pool(shares: list[tuple]) -> list:
+    """The shares over one worker process each (``sim/worker_pool.py``): a worker that dies is an
+    :class:`~eqrl_offline.errors.EqrlFault` naming it, and the others are ended (no wait on a killed worker's task)."""
+    from eqrl_offline.sim.worker_pool import WorkerPool
+
+    pool = WorkerPool(_pool_worker, [(s,) for s in shares], "sensitivity worker")
+    parts: dict[int, list] = {}
+    try:
+        while len(parts) < len(shares):
+            i, (kind, payload) = pool.recv_any([j for j in range(len(shares)) if j not in parts],
+                                               "; the sensitivity report is not written")
+            pool.finished(i)
+            if kind == "error":
+                raise payload if isinstance(payload, EqrlError) else EqrlError(f"sensitivity worker {i + 1}", payload)
+            parts[i] = payload
+    finally:
+        pool.close()
+    return [row for i in range(len(shares)) for row in parts[i]]
+
+
 def _work(args) -> list[tuple[int, float]]:
     spec, states, waves, firsts = args
     import torch
@@ -190,11 +222,7 @@ def branch_outcomes(spec: BranchSpec, states: list[BranchState]) -> np.ndarray:
             firsts.append(spec.cells[name])
     shares = [(spec, states, waves[w::spec.workers], firsts[w::spec.workers]) for w in range(spec.workers)]
     shares = [s for s in shares if s[2]]
-    if len(shares) == 1:
-        rows = _work(shares[0])
-    else:
-        with mp.get_context("spawn").Pool(len(shares)) as pool:
-            rows = [row for part in pool.map(_work, shares) for row in part]
+    rows = _work(shares[0]) if len(shares) == 1 else _run_pool(shares)
     out = np.zeros((len(states), len(BRANCHES), spec.rollouts))
     for key, success in rows:
         out[key // 1000 // len(BRANCHES), key // 1000 % len(BRANCHES), key % 1000] = success

@@ -8,8 +8,6 @@ takes the same spec and returns the same results; the caller picks the engine.
 
 from __future__ import annotations
 
-import multiprocessing as mp
-import queue as queue_mod
 import time
 from collections.abc import Callable
 from dataclasses import dataclass, field, replace
@@ -204,19 +202,17 @@ def run_job(job: EvalJob, on_done: OnDone | None = None) -> dict[str, list[Episo
     return out
 
 
-def _worker(job: EvalJob, queue) -> None:
-    import signal
-
-    signal.signal(signal.SIGINT, signal.SIG_IGN)  # the parent handles Ctrl-C and ends the workers
-
-    def on_done(name, r):
-        queue.put(("done", name, r))
+def _worker(job: EvalJob, conn) -> None:
+    from eqrl_offline.sim.worker_pool import report_error
 
     try:
-        run_job(job, on_done)
-        queue.put(("end", None, None))
-    except BaseException as e:  # noqa: BLE001 - report to the parent, which decides
-        queue.put(("error", None, f"{type(e).__name__}: {e}"))
+        run_job(job, lambda name, r: conn.send(("done", name, r)))
+    except (BrokenPipeError, ConnectionResetError):
+        raise  # the main process is gone: nothing to report to
+    except Exception as e:  # noqa: BLE001 - report to the parent, which decides
+        conn.send(("error", None, report_error(e)))
+        return
+    conn.send(("end", None, None))
 
 
 def deal_waves(waves: list[list[Episode]], workers: int) -> list[list[list[Episode]]]:
@@ -255,28 +251,23 @@ def evaluate_local(spec: EvalSpec, on_done: OnDone | None = None, address: str |
 
 
 def _run_pool(jobs: list[EvalJob], collect: OnDone) -> None:
-    ctx = mp.get_context("spawn")
-    queue = ctx.Queue()
-    procs = [ctx.Process(target=_worker, args=(j, queue), daemon=True) for j in jobs]
-    for p in procs:
-        p.start()
-    ended = 0
+    """The jobs over one worker process each (``sim/worker_pool.py``); every finished episode goes to ``collect`` as it
+    comes. A worker that dies is an :class:`~eqrl_offline.errors.EqrlFault` naming it, and the others are ended."""
+    from eqrl_offline.sim.worker_pool import WorkerPool
+
+    pool = WorkerPool(_worker, [(j,) for j in jobs], "eval worker")
     try:
-        while ended < len(procs):
-            try:
-                kind, name, payload = queue.get(timeout=1.0)
-            except queue_mod.Empty:
-                dead = [p for p in procs if p.exitcode not in (None, 0)]
-                if dead:
-                    raise EqrlError("--workers", f"an eval worker died with exit code {dead[0].exitcode}") from None
-                continue
+        working = list(range(len(jobs)))
+        while working:
+            i, (kind, name, payload) = pool.recv_any(working, "; the eval writes nothing")
             if kind == "done":
                 collect(name, payload)
             elif kind == "end":
-                ended += 1
+                working.remove(i)
+                pool.finished(i)
+            elif isinstance(payload, EqrlError):
+                raise payload
             else:
-                raise EqrlError("eval worker", payload)
+                raise EqrlError(f"eval worker {i + 1} of {len(jobs)}", payload)
     finally:
-        for p in procs:
-            p.terminate()
-            p.join(timeout=5)
+        pool.close()

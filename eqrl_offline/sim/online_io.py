@@ -23,7 +23,7 @@ from eqrl_offline.eqrl.config import config_dict
 from eqrl_offline.eqrl.policy_io import CONFIG, WEIGHTS, load_agent_tensors, read_adaptor_config, save_adaptor
 from eqrl_offline.eqrl.resume import check_numerics, link_tree, load_state_tensors, state_tensors
 from eqrl_offline.errors import EqrlError
-from eqrl_offline.fsutil import atomic_dir, check_run_out
+from eqrl_offline.fsutil import atomic_dir, check_run_out, signals_deferred
 from eqrl_offline.sim.online import OnlineRun, OnlineSpec, auc, train_online, validate
 
 STATE_T, STATE_J = "online_state.safetensors", "online_state.json"
@@ -50,8 +50,7 @@ def curve_doc(spec: OnlineSpec, run: OnlineRun, method: str) -> dict:
 
 def save(run: OnlineRun, spec: OnlineSpec, out: Path, replace: bool, final: bool, method: str) -> None:
     """Publish ``out`` whole: the adaptor, the resume state, every checkpoint so far (and at the end curve.json)."""
-
-    with atomic_dir(out, force=replace) as tmp:
+    with signals_deferred(), atomic_dir(out, force=replace) as tmp:
         if (out / "checkpoints").is_dir():
             link_tree(out / "checkpoints", tmp / "checkpoints")
         meta = {**run.meta, "env_steps": run.env_steps, "grad_steps": run.grad_steps, "step": run.env_steps,

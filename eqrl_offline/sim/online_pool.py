@@ -9,18 +9,23 @@ one process: transitions, updates and evals stay there.
 
 With ``--workers 1`` the wave runs in the main process (the path of the committed online reports). A run with N
 workers is deterministic for that N, but not equal to one process: each worker's running statistics see only its own
-queries during a wave, and its sampling draws come from its own seed.
+queries during a wave, and its sampling draws come from its own seed. ``--resume`` with the same N continues exactly:
+a worker keeps nothing from one wave to the next that the message does not bring (its envs start every episode from
+a seeded reset; its torch seed comes from the run's generator, which the checkpoint holds).
+
+A worker that dies is an environment fault naming it (``sim/worker_pool.py``: pid, signal or exit code, exit 3); the
+others are ended, and the run's folder is its last checkpoint, whole, for ``--resume``.
 """
 
 from __future__ import annotations
 
-import multiprocessing as mp
 from dataclasses import dataclass
 
 import numpy as np
 import torch
 
 from eqrl_offline.errors import EqrlError
+from eqrl_offline.sim.worker_pool import WorkerPool, report_error
 
 
 @dataclass
@@ -45,17 +50,15 @@ def load_acting_state(agent, state: dict) -> None:
 
 
 def _worker(setup: _Setup, conn) -> None:
-    import signal
-
     from eqrl_offline.eqrl.agent import EQRLAgent
     from eqrl_offline.sampler import load_sampler
     from eqrl_offline.sim.elastic_loop import run_episodes
     from eqrl_offline.sim.evaluate import sim_profile
     from eqrl_offline.sim.online import CollectSchedule, KeptEnv
 
-    signal.signal(signal.SIGINT, signal.SIG_IGN)  # the parent handles Ctrl-C and ends the workers
     torch.set_num_threads(1)
     spec = setup.spec
+    envs = []
     try:
         sampler = load_sampler(spec.sampler_dir, raw_units=spec.raw_units)
         profile = sim_profile("metaworld", spec.task, sampler.input_spec, setup.cameras, probe=False)
@@ -63,10 +66,10 @@ def _worker(setup: _Setup, conn) -> None:
         agent = EQRLAgent(spec.cfg, sampler.obs_dim, int(np.prod(sampler.latent_shape)),
                           np.zeros(sampler.obs_dim), np.ones(sampler.obs_dim))
         sched = CollectSchedule(agent, sampler.latent_shape)
-        conn.send(("ready", None))
-    except BaseException as e:  # noqa: BLE001 - report to the parent, which decides
-        conn.send(("error", f"{type(e).__name__}: {e}"))
+    except Exception as e:  # noqa: BLE001 - report to the parent, which decides
+        conn.send(("error", report_error(e)))
         return
+    conn.send(("ready", None))
     handed = iter(range(10**12))
     try:
         while True:
@@ -79,41 +82,42 @@ def _worker(setup: _Setup, conn) -> None:
             try:
                 res = run_episodes(lambda: KeptEnv(envs[next(handed) % len(envs)]), profile.reset, sampler, sched,
                                    [episodes], spec.max_steps, latent_seed=latent_seed, log_steps=True)
-                conn.send(("ok", res))
-            except BaseException as e:  # noqa: BLE001
-                conn.send(("error", f"{type(e).__name__}: {e}"))
+            except Exception as e:  # noqa: BLE001
+                conn.send(("error", report_error(e)))
+                continue
+            conn.send(("ok", res))
     finally:
         for e in envs:
             e.close()
 
 
+_RESUME_HINT = "; --out keeps its last checkpoint, and --resume continues it exactly"
+
+
 class CollectPool:
-    """N worker processes that run the waves of :func:`~eqrl_offline.sim.online.train_online`."""
+    """N worker processes that run the waves of :func:`~eqrl_offline.sim.online.train_online`. A worker that dies
+    is an :class:`~eqrl_offline.errors.EqrlFault` naming it (``sim/worker_pool.py``); :meth:`close` ends them all."""
 
     def __init__(self, spec, cameras: dict[str, str], workers: int):
         if workers > spec.envs:
             raise EqrlError("--workers", f"{workers} workers for {spec.envs} envs; expected at most one worker per env")
-        ctx = mp.get_context("spawn")
         shares = [spec.envs // workers + (i < spec.envs % workers) for i in range(workers)]
         self.shares = shares
-        self.conns, self.procs = [], []
-        for n in shares:
-            parent, child = ctx.Pipe()
-            p = ctx.Process(target=_worker, args=(_Setup(spec, dict(cameras), n), child), daemon=True)
-            p.start()
-            self.conns.append(parent)
-            self.procs.append(p)
-        for c in self.conns:
-            self._receive(c)
+        self.pool = WorkerPool(_worker, [(_Setup(spec, dict(cameras), n),) for n in shares], "online worker",
+                               duplex=True)
+        try:
+            for i in range(len(shares)):
+                self._receive(i)
+        except BaseException:
+            self.pool.close()
+            raise
 
-    def _receive(self, conn):
-        while not conn.poll(1.0):
-            dead = [p for p in self.procs if p.exitcode not in (None, 0)]
-            if dead:
-                raise EqrlError("--workers", f"an online worker died with exit code {dead[0].exitcode}")
-        kind, payload = conn.recv()
+    def _receive(self, i: int, hint: str = ""):
+        kind, payload = self.pool.recv(i, hint)
         if kind == "error":
-            raise EqrlError("online worker", payload)
+            if isinstance(payload, EqrlError):
+                raise payload
+            raise EqrlError(f"online worker {i + 1} of {len(self.shares)}", payload)
         return payload
 
     def collect(self, agent, wave: list, latent_seed: int, rng: np.random.Generator) -> list:
@@ -121,22 +125,15 @@ class CollectPool:
         query's q_std into ``agent``'s running statistics, in that order."""
         state = acting_state(agent)
         start = 0
-        for conn, n in zip(self.conns, self.shares, strict=True):
-            conn.send((state, wave[start:start + n], latent_seed, int(rng.integers(2**31))))
+        for i, n in enumerate(self.shares):
+            self.pool.send(i, (state, wave[start:start + n], latent_seed, int(rng.integers(2**31))), _RESUME_HINT)
             start += n
-        results = sorted((r for conn in self.conns for r in self._receive(conn)), key=lambda r: r.episode)
+        results = sorted((r for i in range(len(self.shares)) for r in self._receive(i, _RESUME_HINT)),
+                         key=lambda r: r.episode)
         for r in results:
             if r.queries:
                 agent.running.update(torch.tensor([q["q_std"] for q in r.queries], dtype=torch.float32))
         return results
 
     def close(self) -> None:
-        for c in self.conns:
-            try:
-                c.send(None)
-            except (BrokenPipeError, OSError):
-                pass
-        for p in self.procs:
-            p.join(timeout=5)
-            if p.is_alive():
-                p.terminate()
+        self.pool.close()

@@ -1,0 +1,228 @@
+"""A policy folder is data, not code: every vector a poisoned copy of the shipped DDIM folder could use is refused in
+one line before anything of it runs, by every verb that loads a sampler; ``--trust-remote-code`` is the only way past
+a step that names code (docs/SECURITY.md)."""
+
+from __future__ import annotations
+
+import json
+import shutil
+import sys
+import time
+from pathlib import Path
+
+import pytest
+from typer.testing import CliRunner
+
+from eqrl_cli.main import app
+
+REPO = Path(__file__).resolve().parents[1]
+POLICY = REPO / "models" / "reach-wall-strict-v3-ddim"
+FIX = Path(__file__).parent / "fixtures" / "lerobot_diffusion_envstate"
+PRE = "policy_preprocessor.json"
+
+
+@pytest.fixture
+def store(envstate_store):
+    return envstate_store
+
+
+def poisoned(tmp_path: Path, edit) -> Path:
+    """A copy of the shipped folder with ``edit(folder, preprocessor steps)`` applied."""
+    folder = tmp_path / "poisoned"
+    shutil.copytree(POLICY, folder)
+    doc = json.loads((folder / PRE).read_text())
+    edit(folder, doc["steps"])
+    (folder / PRE).write_text(json.dumps(doc))
+    return folder
+
+
+def popen_step(canary: Path) -> dict:
+    return {"class": "subprocess.Popen", "config": {"args": ["touch", str(canary)]}}
+
+
+def verb_args(verb: str, folder: Path, store: Path, tmp_path: Path) -> list[str]:
+    out = tmp_path / f"out-{verb}"
+    return {
+        "score": ["score", str(store), "--sampler", str(folder), "--out", str(out), "--k", "2", "--c", "2"],
+        "train-offline": ["train-offline", str(store), "--sampler", str(folder), "--out", str(out), "--steps", "2"],
+        "eval": ["eval", "--sim", "metaworld:reach-wall-strict-v3", "--sampler", str(folder), "--method", "base",
+                 "--episodes", "1", "--out", str(out)],
+        "viz": ["viz", "trajectory", str(store), "--episode", "0", "--adaptor", str(tmp_path), "--sampler", str(folder),
+                "--out", str(tmp_path / "t.rrd")],
+        "sensitivity": ["sensitivity", "--sim", "metaworld:reach-wall-strict-v3", "--sampler", str(folder),
+                        "--episodes", "1", "--report-dir", str(out)],
+    }[verb]
+
+
+def one_line(r, *needles: str) -> str:
+    lines = [x for x in r.output.strip().splitlines() if x.strip()]
+    assert len(lines) == 1, r.output
+    for n in needles:
+        assert n in lines[0], r.output
+    return lines[0]
+
+
+@pytest.mark.parametrize("verb", ["score", "train-offline", "eval", "viz", "sensitivity"])
+def test_a_step_that_names_code_is_refused_before_it_runs_by_every_verb(verb, store, tmp_path):
+    canary = tmp_path / "CANARY"
+    folder = poisoned(tmp_path, lambda f, steps: steps.append(popen_step(canary)))
+    r = CliRunner().invoke(app, verb_args(verb, folder, store, tmp_path))
+    assert r.exit_code == 2, r.output
+    one_line(r, "policy_preprocessor.json", "step 4 (subprocess.Popen)", "--trust-remote-code")
+    time.sleep(0.2)
+    assert not canary.exists()
+    assert not (tmp_path / f"out-{verb}").exists() and not (tmp_path / "t.rrd").exists()
+
+
+def test_trust_remote_code_is_the_only_way_past_and_then_lerobot_runs_the_step(store, tmp_path):
+    """With the flag, LeRobot's loader imports and calls the class (the canary appears), then refuses its type."""
+    canary = tmp_path / "CANARY"
+    folder = poisoned(tmp_path, lambda f, steps: steps.append(popen_step(canary)))
+    r = CliRunner().invoke(app, [*verb_args("score", folder, store, tmp_path), "--trust-remote-code"])
+    assert r.exit_code == 2 and "must inherit from ProcessorStep" in r.output, r.output
+    for _ in range(50):
+        if canary.exists():
+            break
+        time.sleep(0.1)
+    assert canary.exists()
+    import os
+
+    assert "EQRL_TRUST_REMOTE_CODE" not in os.environ  # the flag is for that run only
+
+
+def test_a_class_from_a_module_of_the_folder_is_never_imported(store, tmp_path, monkeypatch):
+    """A module placed where Python would find it (``sys.path``), named by a step: not imported."""
+    mods = tmp_path / "mods"
+    mods.mkdir()
+    (mods / "eqrl_canary_mod.py").write_text(f"open({str(tmp_path / 'IMPORTED')!r}, 'w').close()\nclass Step: pass\n")
+    monkeypatch.syspath_prepend(str(mods))
+    folder = poisoned(tmp_path, lambda f, steps: steps.insert(0, {"class": "eqrl_canary_mod.Step", "config": {}}))
+    r = CliRunner().invoke(app, verb_args("score", folder, store, tmp_path))
+    assert r.exit_code == 2
+    one_line(r, "step 0 (eqrl_canary_mod.Step)")
+    assert "eqrl_canary_mod" not in sys.modules and not (tmp_path / "IMPORTED").exists()
+
+
+def _state_file(value):
+    def edit(folder, steps):
+        steps[3]["state_file"] = value
+    return edit
+
+
+def _symlinked_state(folder, steps):
+    outside = folder.parent / "outside.safetensors"
+    shutil.copy(folder / steps[3]["state_file"], outside)
+    (folder / steps[3]["state_file"]).unlink()
+    (folder / steps[3]["state_file"]).symlink_to(outside)
+
+
+def _unregistered(folder, steps):
+    steps[1]["registry_name"] = "not_a_registered_step"
+
+
+def _remote_tokenizer_flag(folder, steps):
+    steps.append({"registry_name": "tokenizer_processor", "config": {"tokenizer_name": "x", "trust_remote_code": True}})
+
+
+def _tokenizer_with_code(folder, steps):
+    tok = folder.parent / "tok"
+    tok.mkdir()
+    (tok / "tokenization_evil.py").write_text("raise SystemExit('ran')\n")
+    (tok / "tokenizer_config.json").write_text(json.dumps({"auto_map": {"AutoTokenizer": ["tokenization_evil.Tok", None]}}))
+    steps.append({"registry_name": "tokenizer_processor", "config": {"tokenizer_name": str(tok)}})
+
+
+def _step_pretrained_path(folder, steps):
+    steps.append({"registry_name": "reward_classifier_processor", "config": {"pretrained_path": "/etc"}})
+
+
+@pytest.mark.parametrize("edit,needle", [
+    (_state_file("../policy_preprocessor_step_3_normalizer_processor.safetensors"), "points outside the policy folder"),
+    (_state_file("/etc/passwd"), "points outside the policy folder"),
+    (_symlinked_state, "is a link to"),
+    (_unregistered, "not a processor step LeRobot registers"),
+    (_remote_tokenizer_flag, "turns trust_remote_code on"),
+    (_tokenizer_with_code, "brings its own code (tokenization_evil.py"),
+    (_step_pretrained_path, "pretrained_path '/etc' points outside"),
+])
+def test_every_other_vector_of_a_processor_file_is_refused_in_one_line(store, tmp_path, edit, needle):
+    folder = poisoned(tmp_path, edit)
+    r = CliRunner().invoke(app, verb_args("score", folder, store, tmp_path))
+    assert r.exit_code == 2, r.output
+    one_line(r, "policy_preprocessor.json", needle)
+    assert not (tmp_path / "out-score").exists()
+
+
+@pytest.mark.parametrize("kind,needle", [("act", "has no adapter"), ("os.system", "is not one LeRobot registers"),
+                                         (7, "is not one LeRobot registers")])
+def test_a_config_type_lerobot_does_not_register_or_we_do_not_adapt_is_refused(store, tmp_path, kind, needle):
+    folder = poisoned(tmp_path, lambda f, steps: None)
+    cfg = json.loads((folder / "config.json").read_text())
+    cfg["type"] = kind
+    (folder / "config.json").write_text(json.dumps(cfg))
+    r = CliRunner().invoke(app, verb_args("score", folder, store, tmp_path))
+    assert r.exit_code == 2
+    one_line(r, "config.json", needle)
+
+
+def test_a_vlm_folder_with_its_own_code_is_refused(store, tmp_path):
+    folder = poisoned(tmp_path, lambda f, steps: None)
+    vlm = tmp_path / "vlm"
+    vlm.mkdir()
+    (vlm / "config.json").write_text(json.dumps({"auto_map": {"AutoConfig": "configuration_evil.Cfg"}}))
+    cfg = json.loads((folder / "config.json").read_text())
+    cfg["vlm_model_name"] = str(vlm)
+    (folder / "config.json").write_text(json.dumps(cfg))
+    r = CliRunner().invoke(app, verb_args("score", folder, store, tmp_path))
+    assert r.exit_code == 2
+    one_line(r, "config.json", "vlm_model_name", "brings its own code (config.json: auto_map)")
+
+
+def test_a_config_linked_from_outside_is_refused(store, tmp_path):
+    folder = poisoned(tmp_path, lambda f, steps: None)
+    outside = tmp_path / "cfg.json"
+    shutil.move(folder / "config.json", outside)
+    (folder / "config.json").symlink_to(outside)
+    r = CliRunner().invoke(app, verb_args("score", folder, store, tmp_path))
+    assert r.exit_code == 2
+    one_line(r, "config.json", "is a link to")
+
+
+def test_the_shipped_folder_passes_and_steps_with_a_trust_field_load_with_it_off():
+    from eqrl_offline.sampler.policy_folder import check_policy_folder, remote_code_overrides
+
+    assert check_policy_folder(POLICY, with_processors=True) == "diffusion"
+    assert remote_code_overrides(POLICY) == {}  # none of its steps loads a tokenizer
+
+
+def test_a_tokenizer_step_whose_default_trusts_remote_code_is_given_it_off(tmp_path, monkeypatch):
+    from eqrl_offline.sampler.policy_folder import TRUST_ENV, remote_code_overrides
+
+    folder = poisoned(tmp_path, lambda f, steps: steps.append(
+        {"registry_name": "action_tokenizer_processor", "config": {}}))
+    assert remote_code_overrides(folder) == {"action_tokenizer_processor": {"trust_remote_code": False}}
+    monkeypatch.setenv(TRUST_ENV, "1")
+    assert remote_code_overrides(folder) == {}
+
+
+def test_a_hub_cache_snapshot_of_a_policy_loads_and_its_blobs_count_as_inside(tmp_path):
+    """``models--A--B/snapshots/REV`` with every file a link into ``../../blobs``, as huggingface_hub caches it."""
+    from eqrl_offline.sampler import load_sampler
+
+    repo = tmp_path / "models--local--ddim"
+    snap = repo / "snapshots" / "rev1"
+    shutil.copytree(POLICY, snap)
+    (repo / "blobs").mkdir()
+    for i, f in enumerate(sorted(snap.iterdir())):
+        shutil.move(f, repo / "blobs" / f"b{i}")
+        f.symlink_to(Path("../../blobs") / f"b{i}")
+    assert load_sampler(snap).action_dim == 4
+    state = next(snap.glob("policy_preprocessor_step_*.safetensors"))
+    outside = tmp_path / "x.safetensors"
+    shutil.copy(state.resolve(), outside)
+    state.unlink()
+    state.symlink_to(outside)
+    from eqrl_offline.errors import EqrlError
+
+    with pytest.raises(EqrlError, match="outside the policy folder"):
+        load_sampler(snap)
