@@ -23,8 +23,7 @@ from rich.progress import (
 from typer.core import TyperGroup
 
 from eqrl_offline.errors import EXIT_BAD_INPUT, EXIT_FAULT, EqrlError, EqrlFault, fault_from_oserror
-from eqrl_offline.numerics import apply as apply_numerics
-from eqrl_offline.numerics import mode_from_env
+from eqrl_offline.numerics import numerics_mode
 from eqrl_offline.quiet import quiet_libraries
 from eqrl_offline.sampler.policy_folder import trusting
 
@@ -95,8 +94,8 @@ def handles_errors(fn: Callable[..., Any]) -> Callable[..., Any]:
             previous = None
         verb = fn.__name__.removesuffix("_cmd").replace("_", "-")
         try:
-            apply_numerics(kwargs.get("numerics") or mode_from_env())  # --numerics, before any matrix product
-            with trusting(bool(kwargs.get("trust_remote_code", False))):  # --trust-remote-code, for this verb's run
+            # --numerics (else EQRL_NUMERICS) before any matrix product, and --trust-remote-code: for this run only
+            with numerics_mode(kwargs.get("numerics")), trusting(bool(kwargs.get("trust_remote_code", False))):
                 return fn(*args, **kwargs)
         except EqrlFault as e:
             fail(escape(_one_line(str(e))), EXIT_FAULT)

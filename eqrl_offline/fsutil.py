@@ -96,26 +96,30 @@ def _alive(pid: int) -> bool:
 
 @contextlib.contextmanager
 def signals_deferred() -> Iterator[None]:
-    """SIGTERM and Ctrl-C that arrive inside the block take effect when it ends (the CLI's handlers then raise
-    ``Terminated`` / ``KeyboardInterrupt``, which unwind as usual). :func:`publish` runs under it, so an interrupt
-    cannot fall between its rename and the removal of what it swapped out, which would leave that ``.NAME.tmp-PID``
-    behind until the next run. Only the main thread owns signal handlers: elsewhere the block runs as it is."""
+    """SIGTERM and Ctrl-C that arrive inside the block are held and delivered when it ends (the CLI's handlers then
+    raise ``Terminated`` / ``KeyboardInterrupt``, which unwind as usual). :func:`publish` runs under it, so an
+    interrupt cannot fall between its rename and the removal of what it swapped out, which would leave that
+    ``.NAME.tmp-PID`` behind until the next run. The handlers are swapped, not the signal mask: a process-directed
+    signal goes to any thread that does not block it, and Python runs its handler in the main thread regardless. Only
+    the main thread may set handlers: elsewhere the block runs as it is."""
     if threading.current_thread() is not threading.main_thread():
         yield
         return
     held: list[int] = []
-    before = {s: signal.signal(s, lambda signum, frame: held.append(signum)) for s in (signal.SIGINT, signal.SIGTERM)}
+    before: dict = {}
     try:
+        for s in (signal.SIGINT, signal.SIGTERM):
+            before[s] = signal.signal(s, lambda signum, frame: held.append(signum))
         yield
     finally:
         for s, h in before.items():
             signal.signal(s, h if h is not None else signal.SIG_DFL)
-        if held:
+        if held:  # delivered now, as if it had come now
             h = before[held[0]]
             if callable(h):
                 h(held[0], None)  # the CLI's: Terminated, or KeyboardInterrupt
             elif h != signal.SIG_IGN:
-                os.kill(os.getpid(), held[0])  # the default action, as if it had come now
+                os.kill(os.getpid(), held[0])
 
 
 def publish(tmp: Path, out: Path, replace: bool, flag: str = "--out") -> None:
@@ -221,10 +225,9 @@ def replacing_run(out: Path, force: bool, resume: bool) -> Iterator[Path]:
     _remove(target)
     try:
         yield target
-    except BaseException:
-        _remove(target)
-        raise
-    publish(target, out, replace=True)
+        publish(target, out, replace=True)
+    finally:
+        _remove(target)  # published: nothing left there; an error or a signal: the staging folder goes
 
 
 @contextlib.contextmanager
@@ -259,18 +262,16 @@ def _staged(tmp: Path, out: Path, force: bool, flag: str) -> Iterator[None]:
     """The block writes ``tmp``; an exception removes it, success publishes it at ``out``. An ``OSError`` (disk full,
     permission denied) comes out as an :class:`~eqrl_offline.errors.EqrlFault` naming ``out``."""
     try:
-        yield
-    except OSError as e:
-        _remove(tmp)
-        raise fault_from_oserror(e, "writing", out, prefer_path=True) from None
-    except BaseException:
-        _remove(tmp)
-        raise
-    try:
-        publish(tmp, out, replace=force, flag=flag)
-    except OSError as e:
-        _remove(tmp)
-        raise fault_from_oserror(e, "publishing", out, prefer_path=True) from None
+        try:
+            yield
+        except OSError as e:
+            raise fault_from_oserror(e, "writing", out, prefer_path=True) from None
+        try:
+            publish(tmp, out, replace=force, flag=flag)
+        except OSError as e:
+            raise fault_from_oserror(e, "publishing", out, prefer_path=True) from None
+    finally:
+        _remove(tmp)  # after a publish, nothing is left there; after an error or a signal, the temporary goes
 
 
 def write_json_atomic(path: Path, obj: Any) -> None:

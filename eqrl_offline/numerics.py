@@ -31,7 +31,9 @@ refuses a run started under another branch.
 
 from __future__ import annotations
 
+import contextlib
 import os
+from collections.abc import Iterator
 
 MKL_BRANCH = "COMPATIBLE"
 MODES = ("fast", "reproducible")
@@ -48,25 +50,57 @@ def mode_from_env() -> str:
     return mode
 
 
-def apply(mode: str) -> None:
-    """``reproducible``: oneMKL's COMPATIBLE branch, for this process and the workers it starts (call it before the
-    first matrix product). ``fast``: the environment as it is."""
+_PINNED_BY_US = False  # whether MKL_CBWR was set here (by the import or by apply), not by the user
+
+
+def apply(mode: str, forced: bool = True) -> None:
+    """``reproducible``: oneMKL's COMPATIBLE branch, for this process and the workers it starts (before the first
+    matrix product). ``forced`` (``--numerics reproducible``) sets it over an ``MKL_CBWR`` the user exported; otherwise
+    (the mode came from ``EQRL_NUMERICS``) the user's ``MKL_CBWR`` wins, as at import. ``fast``: a pin made here is
+    undone; an ``MKL_CBWR`` the user exported stays."""
+    global _PINNED_BY_US
     if mode not in MODES:
         from eqrl_offline.errors import EqrlError
 
         raise EqrlError("--numerics", f"{mode!r}; expected one of {', '.join(MODES)}")
     if mode == "reproducible":
         os.environ[ENV] = "reproducible"
-        os.environ["MKL_CBWR"] = MKL_BRANCH
-    elif os.environ.pop(ENV, "").strip().lower() == "reproducible" and os.environ.get("MKL_CBWR") == MKL_BRANCH:
-        del os.environ["MKL_CBWR"]  # the pin the import made for EQRL_NUMERICS, undone (before any matrix product)
+        if forced or "MKL_CBWR" not in os.environ:
+            _PINNED_BY_US = _PINNED_BY_US or os.environ.get("MKL_CBWR") is None or forced
+            os.environ["MKL_CBWR"] = MKL_BRANCH
+    else:
+        os.environ.pop(ENV, None)
+        if _PINNED_BY_US:
+            os.environ.pop("MKL_CBWR", None)
+            _PINNED_BY_US = False
 
 
 def apply_from_env() -> None:
     """At import: pin oneMKL when ``EQRL_NUMERICS=reproducible`` (an ``MKL_CBWR`` the user set wins); otherwise leave
     the environment alone. An unknown value is left for the CLI to refuse."""
-    if os.environ.get(ENV, "").strip().lower() == "reproducible":
-        os.environ.setdefault("MKL_CBWR", MKL_BRANCH)
+    global _PINNED_BY_US
+    if os.environ.get(ENV, "").strip().lower() == "reproducible" and "MKL_CBWR" not in os.environ:
+        os.environ["MKL_CBWR"] = MKL_BRANCH
+        _PINNED_BY_US = True
+
+
+@contextlib.contextmanager
+def numerics_mode(flag: str | None) -> Iterator[None]:
+    """The CLI's ``--numerics`` (or, without it, ``EQRL_NUMERICS``) for the block; the environment as it was after.
+    (oneMKL reads its branch once, at its first call: in-process the block's mode holds only if nothing ran before.)"""
+    global _PINNED_BY_US
+    before = {k: os.environ.get(k) for k in (ENV, "MKL_CBWR")}
+    pinned = _PINNED_BY_US
+    apply(flag, forced=True) if flag is not None else apply(mode_from_env(), forced=False)
+    try:
+        yield
+    finally:
+        for k, v in before.items():
+            if v is None:
+                os.environ.pop(k, None)
+            else:
+                os.environ[k] = v
+        _PINNED_BY_US = pinned
 
 
 def current_mode() -> str:

@@ -117,9 +117,10 @@ def seed_permutation_p(a: list[float], b: list[float], max_exact: int = 200_000,
 
 
 def smallest_seed_p(n_a: int, n_b: int) -> float:
-    """The smallest two-sided p :func:`seed_permutation_p` can return for n_a and n_b seeds, 2 / C(n_a + n_b, n_a)
-    (the observed split and its mirror): 0.10 for 3 against 3, so no 3-seed table can reach p < 0.05."""
-    return min(1.0, 2.0 / math.comb(n_a + n_b, n_a))
+    """The smallest two-sided p :func:`seed_permutation_p` can return for n_a and n_b seeds: 2 / C(n_a + n_b, n_a)
+    when n_a = n_b (the observed split and its mirror are equally extreme), else 1 / C(n_a + n_b, n_a). 0.10 for 3
+    against 3, so no 3-seed table can reach p < 0.05; 1/35 ≈ 0.029 for 3 against 4."""
+    return min(1.0, (2.0 if n_a == n_b else 1.0) / math.comb(n_a + n_b, n_a))
 
 
 def holm(p_values: dict[str, float]) -> dict[str, float]:
@@ -158,8 +159,8 @@ def seed_level_verdict(a: list[tuple[int, int]], b: list[tuple[int, int]], alpha
     ra, rb = seed_rates(a), seed_rates(b)
     diff = float(np.mean(ra) - np.mean(rb))
     p = seed_permutation_p(ra, rb)
-    spread = float(np.sqrt((np.var(ra, ddof=1) * (len(ra) - 1) + np.var(rb, ddof=1) * (len(rb) - 1))
-                           / max(len(ra) + len(rb) - 2, 1))) if len(ra) + len(rb) > 2 else 0.0
+    squares = float(np.sum((np.asarray(ra) - np.mean(ra)) ** 2) + np.sum((np.asarray(rb) - np.mean(rb)) ** 2))
+    spread = math.sqrt(squares / (len(ra) + len(rb) - 2)) if len(ra) + len(rb) > 2 else 0.0  # pooled within-row sd
     episodes = np.mean([n for _, n in a + b])
     binomial = math.sqrt(0.25 / episodes)  # the largest binomial sd of one seed's rate, at p = 0.5
     return {"a_per_seed": ra, "b_per_seed": rb, "diff": diff, "p_value": p, "test": "seed permutation",

@@ -198,3 +198,30 @@ def test_a_signal_mid_run_removes_the_temporary_and_keeps_the_old_adaptor(store,
     assert [x for x in err.strip().splitlines() if x.strip()][-1].strip() == word, err
     assert "Traceback" not in err
     assert digest(out) == before and leftovers(tmp_path) == []
+
+
+def test_a_signal_held_during_publish_is_delivered_after_it_and_leaves_no_temporary(tmp_path, monkeypatch):
+    """SIGINT arriving inside publish waits for the rename (the artifact is whole), then interrupts; one arriving
+    while the block writes leaves no temporary either."""
+    from eqrl_offline import fsutil
+
+    out = tmp_path / "a.json"
+    real = fsutil._publish
+
+    def interrupted(*args):
+        os.kill(os.getpid(), signal.SIGINT)
+        time.sleep(0.05)  # held: delivered only once publish is done
+        real(*args)
+
+    monkeypatch.setattr(fsutil, "_publish", interrupted)
+    with pytest.raises(KeyboardInterrupt):
+        fsutil.write_json_atomic(out, {"x": 1})
+    assert out.read_text().strip().endswith("}") and leftovers(tmp_path) == []
+    monkeypatch.setattr(fsutil, "_publish", real)
+    with pytest.raises(KeyboardInterrupt):
+        with fsutil.atomic_file(tmp_path / "b.json") as tmp:
+            tmp.write_text("half")
+            with fsutil.signals_deferred():
+                os.kill(os.getpid(), signal.SIGINT)
+                raise ValueError("the block fails while a signal is held")
+    assert not (tmp_path / "b.json").exists() and leftovers(tmp_path) == []

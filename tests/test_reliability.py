@@ -120,7 +120,7 @@ def test_resume_under_another_onemkl_branch_is_refused(store3, smp, adaptor, tmp
     cfg["numerics"]["mkl_cbwr"] = "AUTO"
     (ad / "config.json").write_text(json.dumps(cfg))
     r = run("train-offline", store3, "--sampler", smp, "--steps", "10", "--out", ad, "--resume", *TINY)
-    one_line_error(r, "was started under MKL_CBWR=AUTO", "resume with MKL_CBWR=AUTO")
+    one_line_error(r, "was started under MKL_CBWR=AUTO", "resume with --numerics fast, with MKL_CBWR unset")
 
 
 def test_killed_force_run_leaves_the_old_adaptor_whole(store3, smp, adaptor, tmp_path):
@@ -414,6 +414,29 @@ def test_importing_the_package_leaves_onemkl_alone_unless_asked():
            for mode, extra in (("default", {}), ("reproducible", {"EQRL_NUMERICS": "reproducible"}),
                                ("user", {"EQRL_NUMERICS": "reproducible", "MKL_CBWR": "AVX2"}))}
     assert got == {"default": "-", "reproducible": "COMPATIBLE", "user": "AVX2"}
+
+
+def test_numerics_mode_for_a_run_respects_the_users_mkl_cbwr_and_restores_the_environment(monkeypatch):
+    """The flag forces the pin; EQRL_NUMERICS alone lets an MKL_CBWR the user exported win; --numerics fast undoes
+    only a pin made by the package; the environment is as it was after the run."""
+    import eqrl_offline.numerics as nm
+
+    monkeypatch.setattr(nm, "_PINNED_BY_US", False)
+    monkeypatch.setenv("EQRL_NUMERICS", "reproducible")
+    monkeypatch.setenv("MKL_CBWR", "AVX2")
+    with nm.numerics_mode(None):
+        assert os.environ["MKL_CBWR"] == "AVX2"  # the user's choice wins over the environment's mode
+    with nm.numerics_mode("reproducible"):
+        assert os.environ["MKL_CBWR"] == "COMPATIBLE"  # the flag is explicit
+    assert os.environ["MKL_CBWR"] == "AVX2" and os.environ["EQRL_NUMERICS"] == "reproducible"
+    monkeypatch.setenv("MKL_CBWR", "COMPATIBLE")  # exported by the user, not by the package
+    with nm.numerics_mode("fast"):
+        assert os.environ["MKL_CBWR"] == "COMPATIBLE" and "EQRL_NUMERICS" not in os.environ
+    monkeypatch.delenv("MKL_CBWR")
+    nm.apply_from_env()  # the import's pin
+    with nm.numerics_mode("fast"):
+        assert "MKL_CBWR" not in os.environ
+    assert os.environ["MKL_CBWR"] == "COMPATIBLE"
 
 
 def test_an_unknown_numerics_mode_is_refused_in_one_line(store3, smp, tmp_path, monkeypatch):

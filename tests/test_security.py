@@ -132,8 +132,18 @@ def _tokenizer_with_code(folder, steps):
     steps.append({"registry_name": "tokenizer_processor", "config": {"tokenizer_name": str(tok)}})
 
 
-def _step_pretrained_path(folder, steps):
-    steps.append({"registry_name": "reward_classifier_processor", "config": {"pretrained_path": "/etc"}})
+def _reward_classifier(folder, steps):
+    """Registered by LeRobot, but no policy's processor: it loads a classifier (remote code on) from a hub id."""
+    steps.append({"registry_name": "reward_classifier_processor", "config": {"pretrained_path": "attacker/clf"}})
+
+
+def _registry_name_not_a_string(folder, steps):
+    steps[1]["registry_name"] = ["to_batch_processor"]
+
+
+def _state_file_loop(folder, steps):
+    (folder / "loop").symlink_to("loop")
+    steps[3]["state_file"] = "loop"
 
 
 @pytest.mark.parametrize("edit,needle", [
@@ -143,7 +153,9 @@ def _step_pretrained_path(folder, steps):
     (_unregistered, "not a processor step LeRobot registers"),
     (_remote_tokenizer_flag, "turns trust_remote_code on"),
     (_tokenizer_with_code, "brings its own code (tokenization_evil.py"),
-    (_step_pretrained_path, "pretrained_path '/etc' points outside"),
+    (_reward_classifier, "is not a step of LeRobot's pi0 / pi05 / SmolVLA / diffusion processors"),
+    (_registry_name_not_a_string, "is not a processor step LeRobot registers"),
+    (_state_file_loop, "cannot be resolved"),
 ])
 def test_every_other_vector_of_a_processor_file_is_refused_in_one_line(store, tmp_path, edit, needle):
     folder = poisoned(tmp_path, edit)
@@ -188,21 +200,40 @@ def test_a_config_linked_from_outside_is_refused(store, tmp_path):
     one_line(r, "config.json", "is a link to")
 
 
-def test_the_shipped_folder_passes_and_steps_with_a_trust_field_load_with_it_off():
-    from eqrl_offline.sampler.policy_folder import check_policy_folder, remote_code_overrides
+def test_the_shipped_folder_passes_and_every_step_it_has_is_a_policy_step():
+    from eqrl_offline.sampler.policy_folder import POLICY_STEPS, check_policy_folder
 
     assert check_policy_folder(POLICY, with_processors=True) == "diffusion"
-    assert remote_code_overrides(POLICY) == {}  # none of its steps loads a tokenizer
+    for name in ("policy_preprocessor.json", "policy_postprocessor.json"):
+        assert {st["registry_name"] for st in json.loads((POLICY / name).read_text())["steps"]} <= POLICY_STEPS
 
 
-def test_a_tokenizer_step_whose_default_trusts_remote_code_is_given_it_off(tmp_path, monkeypatch):
-    from eqrl_offline.sampler.policy_folder import TRUST_ENV, remote_code_overrides
+def test_a_folder_whose_postprocessor_has_no_device_step_loads(tmp_path):
+    """Each pipeline gets the overrides of its own steps (LeRobot refuses one for a step it lacks)."""
+    from eqrl_offline.sampler import load_sampler
+    from eqrl_offline.sampler.policy_folder import step_overrides
 
-    folder = poisoned(tmp_path, lambda f, steps: steps.append(
-        {"registry_name": "action_tokenizer_processor", "config": {}}))
-    assert remote_code_overrides(folder) == {"action_tokenizer_processor": {"trust_remote_code": False}}
-    monkeypatch.setenv(TRUST_ENV, "1")
-    assert remote_code_overrides(folder) == {}
+    folder = poisoned(tmp_path, lambda f, steps: None)
+    post = json.loads((folder / "policy_postprocessor.json").read_text())
+    post["steps"] = [st for st in post["steps"] if st["registry_name"] != "device_processor"]
+    (folder / "policy_postprocessor.json").write_text(json.dumps(post))
+    assert step_overrides(folder, "policy_postprocessor.json", "cpu") == {}
+    assert step_overrides(folder, PRE, "cpu") == {"device_processor": {"device": "cpu"}}
+    assert load_sampler(folder).action_dim == 4
+
+
+def test_nothing_is_downloaded_while_a_folder_loads_whatever_hf_hub_offline_says(monkeypatch):
+    import huggingface_hub.constants as hub
+
+    from eqrl_offline.sampler.policy_folder import hub_offline
+
+    monkeypatch.setenv("HF_HUB_OFFLINE", "0")
+    monkeypatch.setattr(hub, "HF_HUB_OFFLINE", False)
+    with hub_offline():
+        import os
+
+        assert hub.HF_HUB_OFFLINE is True and os.environ["HF_HUB_OFFLINE"] == "1"
+    assert hub.HF_HUB_OFFLINE is False and os.environ["HF_HUB_OFFLINE"] == "0"
 
 
 def test_a_hub_cache_snapshot_of_a_policy_loads_and_its_blobs_count_as_inside(tmp_path):

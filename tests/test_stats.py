@@ -137,3 +137,14 @@ def test_the_demo_summary_states_its_verdict_at_the_seed_level_and_names_its_num
     assert "per seed  DSRL 0.84 / 0.88 / 0.94   EQRL 0.94 / 0.98 / 0.96" in text
     assert "p = 0.20, within noise; the smallest p these seeds allow is 0.10" in text
     assert "pooled-episode Fisher p = 0.028 (better if episodes were independent)" in text
+
+
+def test_the_smallest_p_of_unequal_seed_counts_has_no_mirror_and_one_seed_gives_no_nan():
+    import math
+
+    from eqrl_offline.stats import seed_level_verdict, seed_permutation_p, smallest_seed_p
+
+    assert smallest_seed_p(2, 3) == pytest.approx(0.1) == seed_permutation_p([1.0, 1.0], [0.0, 0.0, 0.0])
+    assert smallest_seed_p(3, 4) == pytest.approx(1 / 35) and smallest_seed_p(3, 4) < 0.05
+    v = seed_level_verdict([(40, 50)], [(30, 50), (32, 50), (28, 50)])
+    assert not math.isnan(v["mde_80"]) and v["smallest_p"] == pytest.approx(0.25)

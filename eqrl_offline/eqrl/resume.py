@@ -109,7 +109,8 @@ def check_numerics(meta: dict, where: Path) -> None:
     then = (meta.get("numerics") or {}).get("mkl_cbwr")
     now = os.environ.get("MKL_CBWR", "AUTO")
     if then is not None and then != now:
-        how = "--numerics reproducible" if then.upper().startswith("COMPATIBLE") else f"MKL_CBWR={then}"
+        how = ("--numerics reproducible" if then.upper().startswith("COMPATIBLE") else
+               "--numerics fast, with MKL_CBWR unset" if then.upper() == "AUTO" else f"MKL_CBWR={then}")
         raise EqrlError(where, f"was started under MKL_CBWR={then}, this process runs under {now}; resume with "
                                f"{how} to continue exactly")
 

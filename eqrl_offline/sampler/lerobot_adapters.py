@@ -35,7 +35,8 @@ from eqrl_offline.sampler.interface import FrozenSampler, tile_latent
 from eqrl_offline.sampler.policy_folder import (
     PROCESSOR_FILES,
     check_policy_folder,
-    remote_code_overrides,
+    hub_offline,
+    step_overrides,
     trust_remote_code,
 )
 
@@ -204,7 +205,8 @@ def load_lerobot_sampler(path: Path, device: str = "cpu", latent: str | None = N
     """Load a LeRobot policy saved with ``save_pretrained`` (a ``pretrained_model/`` folder of ``lerobot-train``) from a
     local folder, no hub access, with its pre- and post-processor pipelines (LeRobot's own loader): inputs and outputs
     are then in dataset units. A folder without them is refused unless ``raw_units`` says the policy takes and returns
-    dataset units as they are."""
+    dataset units as they are. Before LeRobot reads any of it, the folder is checked to name no code
+    (:mod:`~eqrl_offline.sampler.policy_folder`); a run that trusts remote code marks the sampler id ``+remote-code``."""
     path = Path(path)
     if not (path / "config.json").is_file():
         raise EqrlError(path, "not a sampler checkpoint: config.json is missing")
@@ -213,26 +215,31 @@ def load_lerobot_sampler(path: Path, device: str = "cpu", latent: str | None = N
         raise EqrlError(path, "has no policy_preprocessor.json / policy_postprocessor.json (LeRobot >= 0.4 keeps the "
                               "normalization there); pass --raw-units if the policy takes and returns dataset units as they are")
     check_policy_folder(path, with_processors=has_processors)
-    try:
-        from lerobot.configs.policies import PreTrainedConfig
-        from lerobot.policies.factory import get_policy_class, make_pre_post_processors
+    with hub_offline():  # no download, whatever HF_HUB_OFFLINE says: a name it lacks fails to load
+        try:
+            from lerobot.configs.policies import PreTrainedConfig
+            from lerobot.policies.factory import get_policy_class, make_pre_post_processors
 
-        cfg = PreTrainedConfig.from_pretrained(path, local_files_only=True)
-        cfg.device = device
-        if not has_processors and str(cfg.type).lower() in ("pi0", "pi05", "smolvla"):
-            raise EqrlError(path, f"a {cfg.type} folder needs its policy_preprocessor.json: its tokenizer step turns the "
-                                  "task string into the language tokens the model reads (--raw-units cannot stand in)")
-        with contextlib.redirect_stdout(io.StringIO()):  # LeRobot prints "Loading weights from local directory"
-            policy = get_policy_class(cfg.type).from_pretrained(path, config=cfg, local_files_only=True)
-        pre = post = None
-        if has_processors:
-            over = {**remote_code_overrides(path), "device_processor": {"device": device}}
-            pre, post = make_pre_post_processors(cfg, pretrained_path=str(path), preprocessor_overrides=over,
-                                                 postprocessor_overrides=over)
-    except EqrlError:
-        raise
-    except Exception as e:  # noqa: BLE001 - LeRobot raises many types for an unusable folder
-        raise EqrlError(path, f"could not load a LeRobot policy ({type(e).__name__}: {str(e).splitlines()[0][:160]})") from None
+            cfg = PreTrainedConfig.from_pretrained(path, local_files_only=True)
+            cfg.device = device
+            if not has_processors and str(cfg.type).lower() in ("pi0", "pi05", "smolvla"):
+                raise EqrlError(path, f"a {cfg.type} folder needs its policy_preprocessor.json: its tokenizer step turns the "
+                                      "task string into the language tokens the model reads (--raw-units cannot stand in)")
+            with contextlib.redirect_stdout(io.StringIO()):  # LeRobot prints "Loading weights from local directory"
+                policy = get_policy_class(cfg.type).from_pretrained(path, config=cfg, local_files_only=True)
+            pre = post = None
+            if has_processors:
+                pre_over, post_over = (step_overrides(path, f, device) for f in PROCESSOR_FILES)
+                pre, post = make_pre_post_processors(cfg, pretrained_path=str(path), preprocessor_overrides=pre_over,
+                                                     postprocessor_overrides=post_over)
+        except EqrlError:
+            raise
+        except FileNotFoundError as e:  # a file the folder names and lacks
+            raise EqrlError(path, f"could not load a LeRobot policy: {str(e).splitlines()[0][:160]}") from None
+        except OSError:
+            raise  # an unreadable file (permissions, I/O): the environment's fault (exit 3), named by the CLI
+        except Exception as e:  # noqa: BLE001 - LeRobot raises many types for an unusable folder
+            raise EqrlError(path, f"could not load a LeRobot policy ({type(e).__name__}: {str(e).splitlines()[0][:160]})") from None
     digest = file_digest(path / "model.safetensors") if (path / "model.safetensors").is_file() else path.name
     units = ("" if has_processors else "+raw") + ("+remote-code" if trust_remote_code() else "")
     return LeRobotChunkSampler(policy, latent=latent, device=device, sampler_id=f"lerobot-{cfg.type}:{digest}{units}",

@@ -5,7 +5,9 @@ LeRobot's processor loader imports the ``module.Class`` that a step's ``class`` 
 (``auto_map``) and ``trust_remote_code`` is on, which LeRobot's action-tokenizer step defaults to. A folder downloaded
 from the hub is therefore refused, in one line naming the file and the step, when:
 
-* a processor step names a ``class`` (code) instead of a ``registry_name``, or a name LeRobot's registry lacks;
+* a processor step names a ``class`` (code) instead of a ``registry_name``, a name LeRobot's registry lacks, or a
+  registered step that LeRobot's pi0 / pi05 / SmolVLA / diffusion processors do not use (:data:`POLICY_STEPS`: the
+  others load models of their own, a reward classifier with remote code on);
 * a step's ``config`` turns ``trust_remote_code`` on;
 * a ``state_file`` (or a step's ``pretrained_path`` / ``checkpoint_path``) is absolute, climbs out with ``..``, or is a
   link that resolves outside the folder; likewise ``config.json``, ``model.safetensors`` and the processor files;
@@ -14,8 +16,8 @@ from the hub is therefore refused, in one line naming the file and the step, whe
   ``auto_map`` that points at its own code.
 
 ``trust_remote_code`` (``--trust-remote-code``, or ``EQRL_TRUST_REMOTE_CODE=1`` in the environment, which worker
-processes inherit) lets all of these through except the paths, which stay inside the folder. Otherwise every step
-that has a ``trust_remote_code`` field is loaded with it off (:func:`remote_code_overrides`).
+processes and Ray actors inherit) lets all of these through except the paths, which stay inside the folder. Whatever
+``HF_HUB_OFFLINE`` says, nothing is downloaded while a folder loads (:func:`hub_offline`).
 """
 
 from __future__ import annotations
@@ -33,6 +35,12 @@ TRUST_FLAG = "--trust-remote-code"
 PROCESSOR_FILES = ("policy_preprocessor.json", "policy_postprocessor.json")
 ADAPTED_TYPES = ("pi0", "pi05", "smolvla", "diffusion")
 PATH_KEYS = ("pretrained_path", "checkpoint_path")  # step config values that are files to load
+# the steps LeRobot's own pi0 / pi05 / SmolVLA / diffusion processors are made of; other registered steps (a reward
+# classifier, other VLAs' encoders) load models of their own, some with remote code on and no way to turn it off
+POLICY_STEPS = frozenset({
+    "rename_observations_processor", "to_batch_processor", "device_processor", "normalizer_processor",
+    "unnormalizer_processor", "tokenizer_processor", "relative_actions_processor", "absolute_actions_processor",
+    "pi0_new_line_processor", "pi05_prepare_state_tokenizer_processor_step", "smolvla_new_line_processor"})
 MODEL_NAME_KEYS = ("tokenizer_name", "action_tokenizer_name", "paligemma_tokenizer_name", "processor_name", "model_name")
 CONFIG_MODEL_KEYS = ("vlm_model_name", "tokenizer_name")  # config.json fields naming a VLM or tokenizer to load
 CODE_FILES = ("config.json", "tokenizer_config.json", "processor_config.json", "preprocessor_config.json")
@@ -68,7 +76,12 @@ def inside(folder: Path, rel: object, where: Path, what: str) -> Path:
     if p.is_absolute() or ".." in p.parts:
         raise EqrlError(where, f"{what} {rel!r} points outside the policy folder; expected a file name inside it")
     full = folder / p
-    if (full.exists() or full.is_symlink()) and not resolves_inside(folder, full):
+    try:
+        outside = (full.exists() or full.is_symlink()) and not resolves_inside(folder, full)
+    except (OSError, RuntimeError) as e:  # a symlink loop: RuntimeError up to Python 3.12, OSError (ELOOP) after
+        raise EqrlError(where, f"{what} {rel!r} cannot be resolved ({str(e).splitlines()[0][:80]}); expected a file "
+                               "inside the policy folder") from None
+    if outside:
         raise EqrlError(where, f"{what} {rel!r} is a link to {full.resolve()}, outside the policy folder; expected a "
                                "file inside it")
     return full
@@ -133,12 +146,16 @@ def check_processor_file(folder: Path, name: str) -> dict:
     for i, step in enumerate(steps):
         if not isinstance(step, dict):
             raise EqrlError(path, f"step {i} is {type(step).__name__}; expected an object")
-        label = f"step {i} ({step.get('registry_name') or step.get('class') or '?'})"
+        name = step.get("registry_name")
+        label = f"step {i} ({name if isinstance(name, str) else step.get('class', '?')})"
         if "class" in step:
             _refuse_code(path, f"{label} names the class {step['class']!r}, which LeRobot would import and call")
-        elif step.get("registry_name") not in known:
+        elif not isinstance(name, str) or name not in known:
             raise EqrlError(path, f"{label} is not a processor step LeRobot registers; expected one of its "
                                   f"registry names (e.g. normalizer_processor)")
+        elif name not in POLICY_STEPS:
+            _refuse_code(path, f"{label} is not a step of LeRobot's pi0 / pi05 / SmolVLA / diffusion processors (it "
+                               "may load a model of its own)")
         if "state_file" in step:
             inside(folder, step["state_file"], path, f"{label}'s state_file")
         config = step.get("config", {})
@@ -175,25 +192,33 @@ def check_policy_folder(folder: Path, with_processors: bool) -> str:
     return kind
 
 
-def remote_code_overrides(folder: Path) -> dict[str, dict]:
-    """``{registry name: {"trust_remote_code": False}}`` for every step of the folder whose class has that field, so
-    that a tokenizer is loaded with remote code off even where the step's own default turns it on. Empty when this run
-    trusts remote code."""
-    import dataclasses
+def step_overrides(folder: Path, name: str, device: str) -> dict[str, dict]:
+    """The overrides LeRobot's loader gets for the processor file ``name``: the device, for its ``device_processor``
+    if it has one (LeRobot refuses an override for a step its pipeline lacks)."""
+    path = Path(folder) / name
+    steps = read_json_object(path).get("steps", []) if path.is_file() else []
+    has_device = any(isinstance(st, dict) and st.get("registry_name") == "device_processor" for st in steps)
+    return {"device_processor": {"device": device}} if has_device else {}
 
-    if trust_remote_code():
-        return {}
-    from lerobot.processor.pipeline import ProcessorStepRegistry
 
-    over = {}
-    for name in PROCESSOR_FILES:
-        path = Path(folder) / name
-        if not path.is_file():
-            continue
-        for step in read_json_object(path).get("steps", []):
-            reg = step.get("registry_name") if isinstance(step, dict) else None
-            cls = ProcessorStepRegistry._registry.get(reg)
-            if cls is not None and dataclasses.is_dataclass(cls) and any(
-                    f.name == "trust_remote_code" for f in dataclasses.fields(cls)):
-                over[reg] = {"trust_remote_code": False}
-    return over
+@contextlib.contextmanager
+def hub_offline() -> Iterator[None]:
+    """No download while a folder loads, whatever ``HF_HUB_OFFLINE`` the user exported: a name the folder gives that is
+    not on this machine fails to load rather than fetches (and runs) something from the hub."""
+    before = os.environ.get("HF_HUB_OFFLINE")
+    os.environ["HF_HUB_OFFLINE"] = "1"
+    try:
+        import huggingface_hub.constants as hub
+
+        was, hub.HF_HUB_OFFLINE = hub.HF_HUB_OFFLINE, True
+    except ImportError:  # pragma: no cover - LeRobot brings it
+        hub, was = None, None
+    try:
+        yield
+    finally:
+        if hub is not None:
+            hub.HF_HUB_OFFLINE = was
+        if before is None:
+            os.environ.pop("HF_HUB_OFFLINE", None)
+        else:
+            os.environ["HF_HUB_OFFLINE"] = before

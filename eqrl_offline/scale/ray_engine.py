@@ -41,6 +41,18 @@ def init_ray(address: str | None, num_cpus: int | None = None) -> None:
         ray.init(num_cpus=num_cpus, **kwargs)
 
 
+def run_env() -> dict[str, str]:
+    """What every actor and task must see of this run, whatever the cluster's own environment: whether it trusts a
+    policy folder's code, its numerics (oneMKL's branch), and the test hook for a failing shard."""
+    from eqrl_offline.sampler.policy_folder import TRUST_ENV, trust_remote_code
+
+    env = {TRUST_ENV: "1" if trust_remote_code() else "0", "EQRL_NUMERICS": os.environ.get("EQRL_NUMERICS", "fast"),
+           "MKL_CBWR": os.environ.get("MKL_CBWR", "AUTO")}
+    if FAULT_ENV in os.environ:
+        env[FAULT_ENV] = os.environ[FAULT_ENV]
+    return env
+
+
 def shard_rows(rows: np.ndarray, per_block: int, blocks_per_shard: int) -> list[list[int]]:
     """Whole sampler blocks of ``per_block`` query rows, ``blocks_per_shard`` blocks to a shard."""
     size = per_block * blocks_per_shard
@@ -173,9 +185,8 @@ def score_ray(store, sampler, out: Path, cfg, store_path: str, sampler_path: str
     if todo:
         from ray.util import ActorPool
 
-        env = {FAULT_ENV: os.environ[FAULT_ENV]} if FAULT_ENV in os.environ else {}
         remote = ray.remote(ScoreActor).options(num_cpus=num_cpus_per_actor, num_gpus=num_gpus_per_actor, max_restarts=3,
-                                                max_task_retries=3, runtime_env={"env_vars": env} if env else None)
+                                                max_task_retries=3, runtime_env={"env_vars": run_env()})
         kwargs = {"store": store_path, "sampler": sampler_path, "cfg": asdict(cfg), "out_dir": str(out), "device": device,
                   "raw_units": raw_units}
         actors = [remote.remote(**kwargs) for _ in range(min(workers, len(todo)))]
@@ -221,7 +232,8 @@ def eval_ray(spec, on_done=None, address: str | None = None) -> tuple[dict, dict
     def run_wave(job):
         return run_job(job)
 
-    outs = ray.get([run_wave.remote(EvalJob(spec, [w], latency)) for w in spec.waves])
+    task = run_wave.options(runtime_env={"env_vars": run_env()})
+    outs = ray.get([task.remote(EvalJob(spec, [w], latency)) for w in spec.waves])
     merged: dict = {m.name: [] for m in spec.methods}
     for o in outs:
         for name, res in o.items():

@@ -93,8 +93,8 @@ def restorer(spec: OnlineSpec, out: Path) -> Callable[[OnlineRun], None]:
         try:
             tensors, state = load_file(out / STATE_T), json.loads((out / STATE_J).read_text())
             load_agent_tensors(run.agent, load_file(out / WEIGHTS), out / WEIGHTS)
-        except EqrlError:
-            raise
+        except (EqrlError, PermissionError):
+            raise  # ours as they are; a state file this user may not read is the environment's fault (exit 3)
         except Exception as e:  # noqa: BLE001 - a damaged state file is bad input, named
             raise EqrlError(out, f"online state cannot be read ({type(e).__name__}: {str(e)[:120]})") from None
         load_state_tensors(run.agent, _replays(run), tensors, state["optimizers"],

@@ -16,7 +16,7 @@ from pathlib import Path
 import numpy as np
 import polars as pl
 
-from eqrl_offline.errors import EqrlError
+from eqrl_offline.errors import EqrlError, EqrlFault
 
 METAWORLD_LAYOUT = {"ee": slice(0, 3), "object": slice(4, 7), "goal": slice(36, 39)}
 
@@ -198,6 +198,8 @@ def _store_images(store, rows: range) -> dict[str, list]:
     rows_ = np.arange(rows.start, rows.stop)
     try:
         return {k.split(".")[-1]: list(store.frames_of(k, rows_).transpose(0, 2, 3, 1)) for k in store.media}
+    except EqrlFault:
+        raise  # a video this user may not read, or one gone mid-read: a fault, not a store without frames
     except EqrlError:
         return {}
 
