@@ -233,12 +233,16 @@ def test_train_online_terminated_keeps_its_last_checkpoint(tmp_path):
     check_partial_run(out)
 
 
-@pytest.mark.slow
-def test_eval_with_a_worker_killed_fails_in_one_line_and_keeps_the_old_log(eval_log, tmp_path):
+def eval_over_an_old_log(eval_log: Path, tmp_path: Path) -> tuple[Path, str, Watched]:
+    """A copy of an earlier eval log at --out, its digest, and a --force eval over it, running."""
     out = tmp_path / "ev"
     subprocess.run(["cp", "-a", str(eval_log), str(out)], check=True)
-    before = digest(out)
-    w = Watched([*EVAL, "--episodes", "200", "--out", str(out), "--force"], tmp_path / "log")
+    return out, digest(out), Watched([*EVAL, "--episodes", "200", "--out", str(out), "--force"], tmp_path / "log")
+
+
+@pytest.mark.slow
+def test_eval_with_a_worker_killed_fails_in_one_line_and_keeps_the_old_log(eval_log, tmp_path):
+    out, before, w = eval_over_an_old_log(eval_log, tmp_path)
     workers = w.until(lambda: w.stderr().count("done ") >= 2, "two finished episodes")
     assert len(workers) == 2, workers
     victim = workers[0].pid
@@ -253,10 +257,7 @@ def test_eval_with_a_worker_killed_fails_in_one_line_and_keeps_the_old_log(eval_
 
 @pytest.mark.slow
 def test_eval_terminated_keeps_the_old_log(eval_log, tmp_path):
-    out = tmp_path / "ev"
-    subprocess.run(["cp", "-a", str(eval_log), str(out)], check=True)
-    before = digest(out)
-    w = Watched([*EVAL, "--episodes", "200", "--out", str(out), "--force"], tmp_path / "log")
+    out, before, w = eval_over_an_old_log(eval_log, tmp_path)
     w.until(lambda: w.stderr().count("done ") >= 2, "two finished episodes")
     w.p.send_signal(signal.SIGTERM)
     assert w.finish() == 143, w.stderr()

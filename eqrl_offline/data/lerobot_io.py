@@ -17,8 +17,9 @@ import pyarrow.compute as pc
 
 from eqrl_offline.data.lerobot_meta import read_episodes_meta, read_meta_stats, read_tasks
 from eqrl_offline.data.paths import check_template, dataset_file, inside
-from eqrl_offline.data.tables import float_column, int_column, read_json, read_parquet, read_schema
+from eqrl_offline.data.tables import float_column, int_column, read_parquet, read_schema
 from eqrl_offline.errors import EqrlError
+from eqrl_offline.fsutil import read_json_object
 
 SUPPORTED_VERSIONS = ("v2.1", "v3.0")
 INDEX_COLUMNS = ("index", "episode_index", "frame_index", "timestamp", "task_index")
@@ -54,7 +55,7 @@ def read_info(root: Path) -> dict:
     info_path = inside(root, root / "meta" / "info.json")
     if not info_path.is_file():
         raise EqrlError(root, "not a LeRobot dataset: meta/info.json is missing")
-    info = read_json(info_path)
+    info = read_json_object(info_path)
     if "features" not in info:
         raise EqrlError(info_path, "field 'features' is missing")
     if not isinstance(info["features"], dict) or not all(isinstance(v, dict) for v in info["features"].values()):

@@ -10,8 +10,9 @@ from pathlib import Path
 import numpy as np
 
 from eqrl_offline.data.paths import dataset_file, inside
-from eqrl_offline.data.tables import int_column, read_json, read_parquet
+from eqrl_offline.data.tables import int_column, read_parquet
 from eqrl_offline.errors import EqrlError
+from eqrl_offline.fsutil import read_json_object
 
 STATS = ("mean", "std", "min", "max")
 
@@ -118,7 +119,7 @@ def read_meta_stats(root: Path, version: str, dims: dict[str, int]) -> tuple[dic
         path = inside(root, root / "meta" / "stats.json")
         if not path.is_file():
             return {}, []
-        raw = read_json(path, "a JSON object of feature -> stats")
+        raw = read_json_object(path, "a JSON object of feature -> stats")
         return {k: _stat_arrays(raw[k], dims[k], path, k) for k in dims if k in raw}, [path]
     path = inside(root, root / "meta" / "episodes_stats.jsonl")
     if not path.is_file():

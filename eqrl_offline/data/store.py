@@ -31,9 +31,9 @@ from eqrl_offline.data.store_check import (
     check_manifest,
     read_metadata,
 )
-from eqrl_offline.data.tables import PAGE_CHECKSUMS, read_json, read_parquet, to_polars
+from eqrl_offline.data.tables import PAGE_CHECKSUMS, read_parquet, to_polars
 from eqrl_offline.errors import EqrlError
-from eqrl_offline.fsutil import atomic_dir, check_out, write_json_atomic
+from eqrl_offline.fsutil import atomic_dir, check_out, read_json_object, write_json_atomic
 from eqrl_offline.ranges import parse_int_set
 
 
@@ -193,7 +193,7 @@ class Store:
         mpath = self.path / "manifest.json"
         if not mpath.is_file():
             raise EqrlError(self.path, "not an eqrl store: manifest.json is missing (make one with 'eqrl ingest')")
-        self.manifest = check_manifest(read_json(mpath, "a store manifest (a JSON object)"), mpath)
+        self.manifest = check_manifest(read_json_object(mpath, "a store manifest (a JSON object)"), mpath)
         need = {"frames.parquet": ("episode_index", "frame_index", "task_index", "observation.state", "action"),
                 "episodes.parquet": ("episode_index", "from_row", "to_row", "length")}
         for name, cols in need.items():

@@ -14,7 +14,6 @@ import pyarrow as pa
 import pyarrow.parquet as pq
 
 from eqrl_offline.errors import EqrlError, fault_from_oserror
-from eqrl_offline.fsutil import read_json_object
 
 CORRUPT = "corrupt or truncated parquet file"
 PAGE_CHECKSUMS = {"write_page_checksum": True}  # a store's tables: every page carries a CRC, checked when read
@@ -101,11 +100,6 @@ def float_column(table: pa.Table, name: str, path: Path, min_value: float | None
         floor = f" >= {min_value:g}" if min_value is not None else ""
         raise EqrlError(path, f"column {name!r} row {int(bad[0])} is {v[bad[0]]}; expected finite numbers{floor}{hint}")
     return v
-
-
-def read_json(path: Path, expected: str = "a JSON object") -> dict:
-    """``fsutil.read_json_object`` (a document nested past the parser's recursion limit is refused there too)."""
-    return read_json_object(path, expected)
 
 
 def to_polars(t: pa.Table, path: Path, hint: str = ""):
