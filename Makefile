@@ -9,7 +9,7 @@ export PYTHONUNBUFFERED := 1
 # fast (the CPU's own kernels) or reproducible (oneMKL's COMPATIBLE branch: the same bits on any x86-64 CPU)
 NUMERICS ?= $(or $(EQRL_NUMERICS),fast)
 
-.PHONY: setup test test-fast lint demo bench bench-quick testbed lerobot-pipeline lerobot-images online clean
+.PHONY: setup test test-fast lint demo bench bench-quick testbed headroom variants lerobot-pipeline lerobot-images online docs clean
 
 $(STAMP): pyproject.toml
 	@set -e; \
@@ -44,6 +44,15 @@ bench-quick: $(STAMP)
 
 testbed: $(STAMP)
 	bash scripts/testbed.sh full
+
+headroom: $(STAMP)
+	bash scripts/headroom.sh full
+
+variants: $(STAMP)
+	bash scripts/variants.sh
+
+docs: $(STAMP)
+	$(PY) -m eqrl_cli.docs
 
 lerobot-pipeline: $(STAMP)
 	bash scripts/lerobot_pipeline.sh

@@ -35,7 +35,7 @@ def eval_cmd(
     sim: Annotated[str, typer.Option("--sim", help="SIM:TASK, e.g. metaworld:peg-insert-side-v3")],
     sampler: SamplerDir,
     out_dir: Annotated[Path, typer.Option("--out", help="eval output folder (summary.json, queries/steps parquet)")],
-    method: Annotated[list[str], typer.Option("--method", help="base | base-zero | fixed:K,C | NAME=ADAPTOR_DIR (schedule heads sampled) | NAME=mode:ADAPTOR_DIR (their mode) (repeatable)")] = [],  # noqa: B006
+    method: Annotated[list[str], typer.Option("--method", help="base | base-zero | fixed:K,C | fixed-zero:K,C | NAME=ADAPTOR_DIR (schedule heads sampled) | NAME=mode:ADAPTOR_DIR (their mode) | bid:N,K,C | aac:N,K,TAU[,CMIN,CMAX] | dvac:K,M,TAU[,CMIN,CMAX] | classifier-steps[:Q]=DIR | phase:KA,CA,KB,CB[:band|shadow] (privileged: K, C from the wall task's phase; phase-zero: with w = 0) (repeatable)")] = [],  # noqa: B006
     fixed_grid: Annotated[bool, typer.Option("--fixed-grid", help="evaluate the whole fixed-schedule table")] = False,
     grid_k: Annotated[str, typer.Option("--grid-k", help="--fixed-grid: the K values of the table (list or inclusive a:b range)")] = "1,2,3,5,10,15",
     grid_c: Annotated[str, typer.Option("--grid-c", help="--fixed-grid: the C values of the table")] = "5,10,20,40",
@@ -72,9 +72,9 @@ def eval_cmd(
     from eqrl_offline.sim.cameras import parse_camera_map
     from eqrl_offline.sim.eval_io import write_eval_log
     from eqrl_offline.sim.evaluate import EvalSpec, episode_list, evaluate_local
-    from eqrl_offline.sim.metaworld_env import parse_sim
     from eqrl_offline.sim.methods import fixed_grid_methods, parse_method
     from eqrl_offline.sim.summary import summarize_methods
+    from eqrl_offline.sim.tasks import parse_sim
 
     kind, task = parse_sim(sim)
     file_label(label, "--label")

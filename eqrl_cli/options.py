@@ -39,6 +39,17 @@ def _device(text: str) -> str:
 
     if not re.fullmatch(r"cpu|mps|cuda(:\d+)?", text):
         raise typer.BadParameter(f"{text!r}; expected cpu, cuda, cuda:N or mps")
+    if text == "cpu":
+        return text
+    import torch
+
+    if text == "mps" and not torch.backends.mps.is_available():
+        raise typer.BadParameter("mps; this machine has no MPS device")
+    if text.startswith("cuda"):
+        n = torch.cuda.device_count() if torch.cuda.is_available() else 0
+        index = int(text.split(":")[1]) if ":" in text else 0
+        if index >= n:
+            raise typer.BadParameter(f"{text}; this machine has {n} CUDA device(s)")
     return text
 
 

@@ -28,8 +28,9 @@ def record_cmd(
     force: bool = typer.Option(False, "--force", help="replace an existing --out (the old one stays until the new one is whole)"),
 ) -> None:
     """Record scripted Meta-World experts into a LeRobot v3.0 dataset (LeRobot's own writer)."""
-    from eqrl_offline.sim.metaworld_env import ExpertNoise, parse_sim
+    from eqrl_offline.sim.metaworld_env import ExpertNoise
     from eqrl_offline.sim.record import RecordConfig, record, validate
+    from eqrl_offline.sim.tasks import parse_sim
 
     kind, task = parse_sim(sim)
     if kind != "metaworld":

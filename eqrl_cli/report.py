@@ -68,7 +68,8 @@ def scores_cmd(
         from eqrl_offline.analysis.fidelity import write_fidelity_report
 
         doc = write_fidelity_report(scores, fidelity, out_dir)
-        out.print(f"proxy fidelity default: {doc['default']} ({doc['variants'][doc['default']]:+.2f})")
+        out.print(f"proxy fidelity: {doc['headline']} {doc['variants'][doc['headline']]:+.2f} (fixed in advance); in-sample "
+                  f"best {doc['in_sample_best']} {doc['variants'][doc['in_sample_best']]:+.2f}")
 
 
 @report_app.command("testbed")
@@ -77,20 +78,67 @@ def testbed_cmd(
     tables: list[Path] = typer.Argument(..., help="fixed-schedule tables (base-schedule-*.json from 'eqrl eval --fixed-grid')"),
     out_dir: Path = typer.Option(Path("reports"), "--report-dir", help="where testbed.md/.json go"),
     preset: str = typer.Option("metaworld", "--preset", help="the EQRL preset whose base schedule (K0, C0) is judged"),
+    headroom: list[Path] = typer.Option([], "--headroom", help="headroom-<name>.json ('eqrl report headroom'): "
+                                        "criterion (e) of its task and sampler (repeatable)"),
 ) -> None:
-    """The testbed criteria (a)-(d) of each table: is cutting compute costly on this task and sampler?"""
+    """The testbed criteria (a)-(e) of each table: is cutting compute costly on this task and sampler, and can a
+    non-uniform schedule beat every uniform cell?"""
     from eqrl_offline.analysis.testbed import judge_tables, passing_tasks
     from eqrl_offline.eqrl.config import build_config
     from eqrl_offline.report.testbed_report import write_testbed_report
 
+    for h in headroom:
+        existing(h, "--headroom", "headroom report")
     cfg = build_config(preset)
-    doc = judge_tables(tables, cfg.k0, cfg.c0)
+    doc = judge_tables(tables, cfg.k0, cfg.c0, headroom)
     path = write_testbed_report(out_dir, doc)
     for task, rows in doc["tasks"].items():
         for sampler, r in rows.items():
-            marks = " ".join(f"({k}) {v['value']:.2f}{'' if v['pass'] else '✗'}" for k, v in r["criteria"].items())
+            marks = " ".join(f"({k}) {v['value']:.2f}{'' if v['pass'] else '✗'}" if "value" in v else f"({k}) -"
+                             for k, v in r["criteria"].items())
             out.print(f"{task:>22} {sampler:>10}: {'pass' if r['pass'] else 'FAIL'}  {marks}")
-    out.print(f"{len(passing_tasks(doc))} task(s) pass all four; report -> {path}")
+    out.print(f"{len(passing_tasks(doc))} task(s) pass (a)-(d), {len(passing_tasks(doc, 'e'))} (a)-(e); report -> {path}")
+
+
+@report_app.command("headroom")
+@handles_errors
+def headroom_cmd(
+    calibration: list[Path] = typer.Argument(..., help="the calibration eval folder(s): fixed:/fixed-zero: cells and "
+                                            "phase:/phase-zero: candidates, each latent's on the same episodes"),
+    held_out: list[Path] = typer.Option([], "--held-out", help="eval folder(s) of the picks on other seeds: criterion "
+                                        "(e) (repeatable)"),
+    name: str = typer.Option(None, "--name", help="report name suffix: headroom-<name>.md/.json (with --held-out)"),
+    out_dir: Path = typer.Option(Path("reports"), "--report-dir", help="where headroom-<name>.md/.json go"),
+    picks: bool = typer.Option(False, "--picks", help="print the calibration's picks as --method arguments, one per "
+                               "line, and write nothing"),
+) -> None:
+    """Criterion (e): does a privileged phase schedule beat the best uniform cell at no more NFE?"""
+    from eqrl_offline.analysis.headroom import headroom_doc, held_out_methods
+    from eqrl_offline.errors import EqrlError
+    from eqrl_offline.report.headroom_report import write_headroom_report
+
+    for c in calibration:
+        existing(c, "CALIBRATION", "eval folder")
+    for h in held_out:
+        existing(h, "--held-out", "eval folder")
+    file_label(name, "--name")
+    if not picks and (not held_out or name is None):
+        raise EqrlError("--held-out", "the report needs --held-out DIR and --name NAME (or --picks to print the picks)")
+    doc = headroom_doc(calibration, [] if picks else held_out)
+    if picks:
+        for e in doc["latents"].values():
+            for m in held_out_methods(e["pick"]):
+                print(m)
+        return
+    path = write_headroom_report(out_dir, name, doc)
+    for latent, e in doc["latents"].items():
+        h = e["held_out"]
+        c = h["criterion"]
+        out.print(f"{latent:>8}: {h['phase']['method']} {h['phase']['success']:.2f} at {h['phase']['rel_nfe']:.3f} vs "
+                  f"{h['uniform']['method']} {h['uniform']['success']:.2f} at {h['uniform']['rel_nfe']:.3f}: "
+                  f"{c['value']:+.2f}, p = {c['p']:.3g}; vs the uniform hull {c['value_hull']:+.2f}, p = "
+                  f"{c['p_hull']:.3g}: (e) {'pass' if c['pass'] else 'fail'}")
+    out.print(f"report -> {path}")
 
 
 @report_app.command("steps")

@@ -128,4 +128,4 @@ def score_cmd(
 
         doc = write_fidelity_report(out_path, fidelity, report_dir)
         ranked = ", ".join(f"{k} {v:+.2f}" for k, v in sorted(doc["variants"].items(), key=lambda kv: -kv[1]))
-        out.print(f"proxy fidelity (Spearman vs closed-loop success): {ranked}; default {doc['default']}")
+        out.print(f"proxy fidelity (Spearman vs closed-loop success): {ranked}; headline {doc['headline']} (fixed in advance), in-sample best {doc['in_sample_best']}")

@@ -54,7 +54,7 @@ def sensitivity_cmd(
     from eqrl_offline.naming import task_slug
     from eqrl_offline.report.sensitivity_report import write_sensitivity
     from eqrl_offline.sim.cameras import parse_camera_map
-    from eqrl_offline.sim.metaworld_env import parse_sim
+    from eqrl_offline.sim.tasks import parse_sim
 
     kind, task = parse_sim(sim)
     if kind != "metaworld":

@@ -8,7 +8,7 @@ from typing import Annotated
 import typer
 
 from .common import handles_errors, out
-from .options import Cameras, Force, Numerics, RawUnits, SamplerDir, TrustRemoteCode, existing
+from .options import Cameras, DeviceOpt, Force, Numerics, RawUnits, SamplerDir, TrustRemoteCode, existing
 
 
 @handles_errors
@@ -40,6 +40,7 @@ def train_online_cmd(
     trust_remote_code: TrustRemoteCode = False,
     camera: Cameras = [],  # noqa: B006
     numerics: Numerics = None,
+    device: DeviceOpt = "cpu",
 ) -> None:
     """Train the adaptor in the simulator's closed loop, on the env's own success (from scratch or from an offline
     adaptor), with a deterministic eval on held-out seeds at every checkpoint."""
@@ -48,9 +49,9 @@ def train_online_cmd(
     from eqrl_offline.eqrl.config import build_config
     from eqrl_offline.errors import EqrlError
     from eqrl_offline.sim.cameras import parse_camera_map
-    from eqrl_offline.sim.metaworld_env import parse_sim
     from eqrl_offline.sim.online import OnlineSpec
     from eqrl_offline.sim.online_io import run_to_folder
+    from eqrl_offline.sim.tasks import parse_sim
 
     kind, task = parse_sim(sim)
     if kind != "metaworld":
@@ -75,7 +76,7 @@ def train_online_cmd(
                       eval_episodes=eval_episodes, init=str(init) if init else None,
                       offline_store=str(offline_store) if offline_store else None, offline_ratio=offline_ratio,
                       offline_transitions=offline_transitions,
-                      max_steps=max_steps, raw_units=raw_units, cameras=parse_camera_map(camera))
+                      max_steps=max_steps, raw_units=raw_units, cameras=parse_camera_map(camera), device=device)
 
     def on_point(p: dict) -> None:
         out.print(f"env steps {p['env_steps']:>7}  grad steps {p['grad_steps']:>6}  success {p['success']:.2f}  "

@@ -56,7 +56,7 @@ def flatten_optimizer(name: str, opt: torch.optim.Optimizer) -> tuple[dict[str, 
     for pid, st in sd["state"].items():
         for k, v in st.items():
             if isinstance(v, torch.Tensor):
-                tensors[f"opt.{name}.{pid}.{k}"] = v.detach().clone().contiguous()
+                tensors[f"opt.{name}.{pid}.{k}"] = v.detach().cpu().clone().contiguous()
             else:
                 meta["scalars"][f"{pid}.{k}"] = v
     return tensors, meta

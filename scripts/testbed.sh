@@ -104,8 +104,16 @@ for t in reach-wall push-wall pick-place-wall; do
     [ -f "$f" ] && TABLES+=("$f")
   done
 done
+# the harder variants of scripts/variants.sh, where their tables are in the report folder
+for f in "$R"/base-schedule-*-strict-*.json; do
+  [ -f "$f" ] || continue
+  case " ${TABLES[*]} " in *" $f "*) ;; *) TABLES+=("$f") ;; esac
+done
 OLD=()
 for t in peg-insert-side assembly pick-out-of-hole; do
   [ -f "$R/base-schedule-$t.json" ] && OLD+=("$R/base-schedule-$t.json")
 done
-$E report testbed "${OLD[@]}" "${TABLES[@]}" --report-dir "$R"
+# criterion (e) from the headroom reports of scripts/headroom.sh, where they exist
+HEAD=()
+for f in "$R"/headroom-*.json; do [ -f "$f" ] && HEAD+=(--headroom "$f"); done
+$E report testbed "${OLD[@]}" "${TABLES[@]}" "${HEAD[@]}" --report-dir "$R"

@@ -52,25 +52,33 @@ def test_imports_go_one_way():
     assert not bad, "\n".join(bad)
 
 
+def find_cycle(graph: dict[str, set[str]]) -> list[str] | None:
+    """A cycle of the directed graph as the list of its nodes (first node repeated at the end), or None."""
+    state: dict[str, int] = {}
+
+    def visit(n: str, path: list[str]) -> list[str] | None:
+        state[n] = 1
+        for m in sorted(graph.get(n, ())):
+            if state.get(m) == 1:
+                return [*path[path.index(m):], n, m] if m in path else [n, m]
+            if m not in state and (loop := visit(m, [*path, n])):
+                return loop
+        state[n] = 2
+        return None
+
+    for n in sorted(graph):
+        if n not in state and (loop := visit(n, [])):
+            return loop
+    return None
+
+
 def test_no_import_cycle_between_subpackages():
     graph: dict[str, set[str]] = {}
     for a, b, _ in imports():
         if b != "eqrl_cli" and a != b:
             graph.setdefault(a, set()).add(b)
-    state: dict[str, int] = {}
-
-    def visit(n: str, path: list[str]) -> None:
-        state[n] = 1
-        for m in graph.get(n, ()):
-            if state.get(m) == 1:
-                pytest.fail(f"import cycle: {' -> '.join([*path, n, m])}")
-            if m not in state:
-                visit(m, [*path, n])
-        state[n] = 2
-
-    for n in list(graph):
-        if n not in state:
-            visit(n, [])
+    loop = find_cycle(graph)
+    assert loop is None, "import cycle: " + " -> ".join(loop)
 
 
 def test_report_only_writes():
@@ -116,3 +124,28 @@ def test_the_wheel_holds_every_subpackage(tmp_path):
     want = {f"eqrl_offline/{p.relative_to(ROOT).as_posix()}" for p in ROOT.rglob("*.py")}
     assert want <= names, sorted(want - names)[:5]
     assert "eqrl_cli/main.py" in names and "eqrl_cli/options.py" in names
+
+
+def test_no_import_circle_between_files():
+    """No two files import each other, even lazily or for type checking only (a circle between files is a module
+    that should be split or merged)."""
+    graph: dict[str, set[str]] = {}
+    names = {".".join(f.relative_to(ROOT.parent).with_suffix("").parts).removesuffix(".__init__")
+             for f in ROOT.rglob("*.py")}
+    for f in sorted(ROOT.rglob("*.py")):
+        me = ".".join(f.relative_to(ROOT.parent).with_suffix("").parts).removesuffix(".__init__")
+        for node in ast.walk(ast.parse(f.read_text())):
+            if isinstance(node, ast.ImportFrom) and node.module and node.level == 0:
+                cands = [node.module] + [f"{node.module}.{a.name}" for a in node.names]
+            elif isinstance(node, ast.Import):
+                cands = [a.name for a in node.names]
+            else:
+                continue
+            graph.setdefault(me, set()).update(c for c in cands if c in names and c != me)
+    loop = find_cycle(graph)
+    assert loop is None, "import circle: " + " -> ".join(loop)
+
+
+def test_the_cycle_finder_finds_a_circle_and_passes_a_tree():
+    assert find_cycle({"a": {"b"}, "b": {"c"}, "c": set()}) is None
+    assert find_cycle({"a": {"b"}, "b": {"c"}, "c": {"b"}}) == ["b", "c", "b"]

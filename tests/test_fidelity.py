@@ -38,7 +38,8 @@ def test_cell_scores_of_each_variant():
 def test_best_of_draws_ranks_like_closed_loop_and_the_mean_does_not():
     doc = fidelity(_scores(), _base())
     assert doc["variants"]["best_of_draws"] == pytest.approx(1.0)
-    assert doc["variants"]["mean_draws"] < 0 and doc["default"] in ("best_of_draws", "best_of_draws_drift")
+    assert doc["variants"]["mean_draws"] < 0 and doc["in_sample_best"] in ("best_of_draws", "best_of_draws_drift")
+    assert doc["headline"] == "best_of_draws_drift" and doc["drift_weight"] == 1.0  # fixed in advance, not picked here
     with pytest.raises(EqrlError, match="cells in common"):
         fidelity(_scores().filter(pl.col("K") == 1), _base())
 

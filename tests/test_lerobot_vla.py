@@ -177,7 +177,7 @@ def test_eval_gives_smolvla_the_rendered_camera_and_the_task_string(tmp_path):
     changes the actions from the first query on. That the rendered frame is the recorded one is
     test_lerobot_images.py::test_eval_renders_the_recorded_camera_for_the_policy."""
     from eqrl_offline.sampler import load_sampler
-    from eqrl_offline.sim.metaworld_env import task_text
+    from eqrl_offline.sim.tasks import task_text
 
     root = tmp_path / "mw"
     r = CliRunner().invoke(app, ["record", "--sim", "metaworld:reach-wall-strict", "--episodes", "2", "--out", str(root),

@@ -12,10 +12,10 @@ def _curve(successes, nfe):
     return [{"env_steps": 1000 * i, "success": s, "rel_nfe": nfe, "episodes": 20} for i, s in enumerate(successes)]
 
 
-def _fake_runs(out):
+def _fake_runs(out, seeds=(0, 1)):
     rising, flat = [0.5, 0.6, 0.8, 0.9, 0.95], [0.5, 0.5, 0.55, 0.5, 0.5]
     for method, nfe in (("eqrl", 0.2), ("dsrl", 0.5), ("budget-only", 0.3)):
-        for seed in (0, 1):
+        for seed in seeds:
             for start, s in (("scratch", flat), ("offline-online", [0.9, 0.95, 1.0, 1.0, 1.0] if method == "eqrl" else rising)):
                 d = out / f"{method}-{start}-s{seed}"
                 d.mkdir(parents=True)
@@ -34,7 +34,10 @@ def test_the_report_has_every_method_and_start_and_tests_each_question(tmp_path)
     assert e["offline-online"]["final_success"] == 1.0 and e["offline-online"]["final_successes"] == [[20, 20], [20, 20]]
     assert e["scratch"]["auc"] == pytest.approx((0.5 + 0.525 + 0.525 + 0.5) / 4)  # trapezoids over 4 intervals
     q = doc["questions"]
-    assert q["offline_pretraining"]["eqrl"]["verdict"] == "better"  # 40/40 against 20/40
+    # 2 seeds against 2: no split reaches p < 0.05 at the seed level (smallest p 1/3), however large the gap
+    c = q["offline_pretraining"]["eqrl"]  # 40/40 against 20/40
+    assert c["verdict"] == "within noise" and c["p_seed"] == pytest.approx(1 / 3) and c["mde_80"] == float("inf")
+    assert c["fisher_p"] < 1e-5 and c["per_seed_counts"] == [[[20, 20], [20, 20]], [[10, 20], [10, 20]]]
     assert q["online_training"]["eqrl"]["verdict"] == "within noise"  # 40/40 against 36/40
     assert q["eqrl_vs_dsrl"]["offline-online"]["rel_nfe"] == [0.2, 0.5]
     assert q["eqrl_vs_budget_only"]["offline-online"]["rel_nfe"] == [0.2, 0.3]
@@ -76,4 +79,16 @@ def test_the_cells_report_puts_dsrl_at_a_cheaper_cell_beside_eqrl_online(tmp_pat
     cells_report(tmp_path / "runs", [("reach-wall", 3, 20)], [0, 1], reports)
     rows = json.loads((reports / "online-dsrl-cells.json").read_text())["rows"]
     assert [(r["eqrl_start"], r["dsrl_success"], r["eqrl_success"]) for r in rows] == [("scratch", 0.5, 0.5), ("offline-online", 0.5, 1.0)]
-    assert rows[1]["verdict"] == "better" and rows[0]["verdict"] == "within noise" and rows[0]["dsrl_rel_nfe"] == 0.15
+    assert rows[1]["verdict"] == "within noise" and rows[1]["p_seed"] == pytest.approx(1 / 3)  # 2 seeds against 2
+    assert rows[0]["verdict"] == "within noise" and rows[0]["dsrl_rel_nfe"] == 0.15
+
+
+def test_with_ten_seeds_a_consistent_gap_is_a_verdict_after_holm(tmp_path):
+    from eqrl_offline.experiments.online_table import collect
+
+    seeds = list(range(10))
+    _fake_runs(tmp_path / "runs", seeds)
+    q = collect("reach-wall-strict-v3", tmp_path / "runs", seeds, 4000)["questions"]
+    c = q["offline_pretraining"]["eqrl"]  # every seed 20/20 against 10/20
+    assert c["verdict"] == "better" and c["p_holm"] < 0.05 and c["p_holm"] >= c["p_seed"]
+    assert q["online_training"]["eqrl"]["verdict"] == "better"  # 20/20 against 18/20 on every seed: no spread at all

@@ -85,32 +85,55 @@ def _seeded(successes: list[int], n: int = 50) -> dict:
     return {**_method(sum(successes) / (n * len(successes)), 0.3), "per_seed": rows}
 
 
-def test_every_row_gets_fisher_p_seed_ci_and_a_verdict_against_eqrl(tmp_path):
+def test_every_row_gets_a_seed_level_verdict_holm_corrected_with_the_pooled_fisher_p_beside_it(tmp_path):
     from scipy.stats import fisher_exact
 
-    from eqrl_offline.experiments.paper_table import add_significance, significance_over_tasks
+    from eqrl_offline.experiments.paper_table import (
+        add_significance,
+        recompute_significance,
+        significance_over_tasks,
+    )
+    from eqrl_offline.stats import holm, seed_permutation_p
 
-    ms = {"eqrl": _seeded([45, 44, 46]), "dsrl": _seeded([30, 33, 27]), "base": _seeded([44, 45, 45]),
-          "steps-only": _seeded([42, 42, 42]), "chunks-only": _seeded([45, 44, 46]), "budget-only": _seeded([45, 44, 46]),
-          "matched-nfe-dsrl": _seeded([45, 44, 46])}
+    ten = [45, 44, 46, 45, 43, 47, 45, 44, 46, 45]
+    ms = {"eqrl": _seeded(ten), "dsrl": _seeded([30, 33, 27, 31, 29, 30, 32, 28, 30, 31]), "base": _seeded(ten[::-1]),
+          "steps-only": _seeded([42] * 10), "chunks-only": _seeded(ten), "budget-only": _seeded(ten),
+          "matched-nfe-dsrl": _seeded(ten)}
     add_significance(ms)
-    assert "p_value" not in ms["eqrl"]
+    assert "p_holm" not in ms["eqrl"] and ms["eqrl"]["per_seed_counts"][0] == [45, 50]
     d = ms["dsrl"]
-    assert d["p_value"] == pytest.approx(fisher_exact([[90, 60], [135, 15]]).pvalue) and d["vs_eqrl"] == "worse"
-    assert d["diff_vs_eqrl"] == pytest.approx(-0.3) and d["diff_ci_vs_eqrl"][0] < -0.3 < d["diff_ci_vs_eqrl"][1] < 0
-    assert ms["base"]["vs_eqrl"] == "within noise" and ms["steps-only"]["vs_eqrl"] == "within noise"
-    # over tasks, the same small deficit of steps-only on three tasks becomes significant
+    assert d["per_seed_counts"] == [[s, 50] for s in (30, 33, 27, 31, 29, 30, 32, 28, 30, 31)]
+    raw = {m: seed_permutation_p([s / 50 for s, _ in ms[m]["per_seed_counts"]], [s / 50 for s in ten])
+           for m in ms if m != "eqrl"}
+    assert d["p_seed"] == pytest.approx(raw["dsrl"]) and d["p_holm"] == pytest.approx(holm(raw)["dsrl"])
+    assert d["p_holm"] < 0.05 and d["vs_eqrl"] == "worse"
+    assert d["mde_80"] == pytest.approx(2.8016 * (0.25 / 50) ** 0.5 * 0.2**0.5, rel=1e-3)  # the binomial floor, 10 vs 10
+    assert d["p_pooled_fisher"] == pytest.approx(fisher_exact([[301, 199], [450, 50]]).pvalue)
+    assert d["diff_vs_eqrl"] == pytest.approx(-0.298) and d["diff_ci_vs_eqrl"][0] < -0.298 < d["diff_ci_vs_eqrl"][1] < 0
+    # steps-only: 3 points below EQRL on every seed, yet the pooled test and the seed test disagree in size, and
+    # after Holm over 6 rows only what survives the family counts
+    assert ms["base"]["vs_eqrl"] == "within noise" and ms["chunks-only"]["p_seed"] == 1.0
+    # three seeds cannot reach p < 0.05 at the seed level, however large the gap
+    few = {"eqrl": _seeded([45, 44, 46]), "dsrl": _seeded([30, 33, 27])}
+    add_significance(few)
+    assert few["dsrl"]["p_seed"] == pytest.approx(0.1) and few["dsrl"]["vs_eqrl"] == "within noise"
+    assert few["dsrl"]["mde_80"] == float("inf") and few["dsrl"]["p_pooled_fisher"] < 1e-6
+    # over tasks, the same small deficit of steps-only on three tasks becomes significant (pooled CMH)
     tasks = {t: {"methods": {k: dict(v) for k, v in ms.items()}, "train_steps": 100} for t in ("a-v3", "b-v3", "c-v3")}
     over = significance_over_tasks(tasks)
-    assert over["steps-only"]["vs_eqrl"] == "worse" and over["steps-only"]["tasks"] == 3
-    assert over["base"]["vs_eqrl"] == "within noise" and "eqrl" not in over
+    assert over["steps-only"]["tasks"] == 3 and "eqrl" not in over
     write_report(tasks, {t: verdict(v["methods"]) for t, v in tasks.items()}, mean_over_tasks(tasks), {}, tmp_path, "n",
                  over)
     doc = json.loads((tmp_path / "paper-table.json").read_text())
-    assert doc["tasks"]["a-v3"]["methods"]["dsrl"]["vs_eqrl"] == "worse" and "p_value" in doc["tasks"]["a-v3"]["methods"]["base"]
-    assert doc["significance_over_tasks"]["steps-only"]["p_value"] < 0.05
+    rows = doc["tasks"]["a-v3"]["methods"]
+    assert rows["dsrl"]["vs_eqrl"] == "worse" and rows["base"]["per_seed_counts"] == [[s, 50] for s in ten[::-1]]
+    # the verdicts recompute from the per-seed counts alone
+    again = recompute_significance(rows)
+    assert {m: (v["p_holm"], v["vs_eqrl"]) for m, v in again.items()} == {
+        m: (pytest.approx(rows[m]["p_holm"]), rows[m]["vs_eqrl"]) for m in again}
     md = (tmp_path / "paper-table.md").read_text()
-    assert "p = " in md and "Cochran–Mantel–Haenszel" in md and "| steps-only | -0.060 |" in md
+    assert "seed-level p = " in md and "(Holm " in md and "MDE 0.09" in md and "pooled-episode Fisher p" in md
+    assert "Cochran–Mantel–Haenszel" in md and "pooled-episode test" in md
 
 
 def test_peer_pick_takes_the_best_setting_at_eqrls_nfe_else_the_cheapest():

@@ -80,8 +80,9 @@ def test_report_testbed_cli_writes_the_schema(tmp_path):
     rows = doc["tasks"]["reach-wall-v3"]
     assert rows["full"]["pass"] and not rows["tiled"]["pass"]
     assert rows["full"]["table"] == str(paths[0]) and (rows["full"]["k0"], rows["full"]["c0"]) == (10, 20)
-    assert set(rows["tiled"]["criteria"]) == {"a", "b", "c", "d"}
-    assert "1 task(s) pass all four" in r.output
+    assert set(rows["tiled"]["criteria"]) == {"a", "b", "c", "d", "e"}
+    assert rows["full"]["criteria"]["e"] == {"measured": False, "pass": False} and not rows["full"]["pass_e"]
+    assert "1 task(s) pass (a)-(d), 0 (a)-(e)" in r.output
     md = (tmp_path / "rep/testbed.md").read_text()
     assert "| reach-wall-v3 | full |" in md and "**pass**" in md
 

@@ -10,6 +10,7 @@ from __future__ import annotations
 
 from pathlib import Path
 
+from eqrl_offline.analysis.headroom import MIN_HEADROOM
 from eqrl_offline.errors import EqrlError
 from eqrl_offline.fsutil import read_json_object
 
@@ -78,21 +79,58 @@ def read_table(path: Path) -> dict:
     return doc
 
 
-def judge_tables(tables: list[Path], k0: int, c0: int) -> dict:
-    """``{"tasks": {TASK: {SAMPLER: {"table": path, "k0", "c0", "criteria", "pass"}}}}`` over the given tables.
+def criterion_e(headroom: dict | None, path: str | None = None) -> dict:
+    """(e) There is headroom: a privileged phase schedule beats the best uniform cell at no more NFE by ≥ 0.10 with
+    p < 0.05 on held-out episodes (``analysis/headroom.py``, either latent); ``measured: False`` without a report."""
+    if headroom is None:
+        return {"measured": False, "pass": False}
+    c = headroom["criterion"]
+    latents = {}
+    for latent, e in headroom["latents"].items():
+        h = e["held_out"]
+        one, hull = h["criterion_single"], h["criterion_hull"]
+        latents[latent] = {
+            **{k: {f: h[k][f] for f in ("method", "success", "successes", "episodes", "rel_nfe")} if h[k] else None
+               for k in ("phase", "uniform")},
+            "value": one["value"], "p": one["p"], "value_hull": hull["value"], "p_hull": hull["p"],
+            "hull_success": hull["hull_success"], "pass": bool(h["criterion"]["pass"])}
+    return {"measured": True, "value": c["value"], "p": c["p"], "pass": bool(c["pass"]), "report": path,
+            "latents": latents}
 
-    The sampler's name is the table's ``label`` (``eqrl eval --label``), else its ``sampler`` folder name.
+
+def judge_tables(tables: list[Path], k0: int, c0: int, headroom: list[Path] = ()) -> dict:
+    """``{"tasks": {TASK: {SAMPLER: {"table": path, "k0", "c0", "criteria", "pass", "pass_e"}}}}`` over the given
+    tables; ``pass`` is (a)-(d), ``pass_e`` (a)-(e) (criterion (e) from the ``headroom`` report of that task and
+    sampler, unmeasured without one).
+
+    The sampler's name is the table's ``label`` (``eqrl eval --label``), else its ``sampler`` folder name; a headroom
+    report's sampler is its ``label`` too (the sampler folder's name, e.g. ``push-wall-strict-v3-full``), matched on the
+    folder name's last part (``full``) as well.
     """
+    from eqrl_offline.analysis.headroom import read_headroom
+
+    rooms = {}
+    for h in headroom:
+        d = read_headroom(h)
+        label = str(d.get("label"))  # the sampler folder's name, e.g. push-wall-strict-v3-full
+        for key in {(d["task"], label), (d["task"], label.removeprefix(d["task"]).removeprefix("-"))}:
+            if key in rooms:
+                raise EqrlError(h, f"is a second headroom report of {key[0]} / {key[1]} (the first: {rooms[key][1]})")
+            rooms[key] = (d, str(h))
     tasks: dict[str, dict] = {}
     for path in tables:
         doc = read_table(path)
         sampler = doc.get("label") or Path(str(doc.get("sampler", "base"))).name
         row = judge_table(doc["cells"], k0, c0, str(path))
+        room, where = rooms.get((doc["task"], sampler), (None, None))
+        row["criteria"]["e"] = criterion_e(room, where)
+        row["pass_e"] = row["pass"] and row["criteria"]["e"]["pass"]
         tasks.setdefault(doc["task"], {})[sampler] = {"table": str(path), **row}
     return {"k0": k0, "c0": c0, "thresholds": {"a": MIN_BASE_SUCCESS, "b": MIN_FEW_STEP_DROP, "c": MAX_GAP_TO_BEST_K,
-                                                "d": MIN_C_SPREAD}, "tasks": tasks}
+                                                "d": MIN_C_SPREAD, "e": MIN_HEADROOM}, "tasks": tasks}
 
 
-def passing_tasks(doc: dict) -> list[str]:
-    """Tasks with at least one sampler that passes all four criteria."""
-    return [t for t, rows in doc["tasks"].items() if any(r["pass"] for r in rows.values())]
+def passing_tasks(doc: dict, through: str = "d") -> list[str]:
+    """Tasks with at least one sampler that passes (a)-(d) (``through="e"``: (a)-(e))."""
+    key = "pass_e" if through == "e" else "pass"
+    return [t for t, rows in doc["tasks"].items() if any(r.get(key, False) for r in rows.values())]

@@ -39,27 +39,43 @@ class Decision:
     q_std: torch.Tensor
     logp: torch.Tensor
 
+    def cpu(self) -> Decision:
+        """The same decision with every tensor on the CPU (what a rollout hands to numpy)."""
+        return Decision(*(getattr(self, f).cpu() for f in self.__dataclass_fields__))
+
+
+def as_floats(info: dict) -> dict:
+    """An update's metrics (0-d tensors, left on their device so that an update never waits for it) as floats."""
+    return {k: float(v) for k, v in info.items()}
+
 
 class EQRLAgent:
-    def __init__(self, cfg: EQRLConfig, obs_dim: int, w_dim: int, obs_mean: np.ndarray, obs_std: np.ndarray):
+    """Every parameter, buffer and intermediate on ``device``; :meth:`act` takes numpy observations and returns its
+    decision on the CPU (the running q_std statistics live there too)."""
+
+    def __init__(self, cfg: EQRLConfig, obs_dim: int, w_dim: int, obs_mean: np.ndarray, obs_std: np.ndarray,
+                 device: str | torch.device = "cpu"):
         self.cfg = cfg
+        self.device = dev = torch.device(device)
         self.obs_dim, self.w_dim = obs_dim, w_dim
         self.u_dim = w_dim + 2
-        self.obs_mean = torch.as_tensor(obs_mean, dtype=torch.float32)
-        self.obs_std = torch.as_tensor(obs_std, dtype=torch.float32).clamp_min(1e-2)
-        self.actor = Actor(obs_dim, w_dim, cfg.hidden, cfg.action_magnitude)
-        self.critic = CriticEnsemble(obs_dim, self.u_dim, cfg.hidden, cfg.num_qs)
+        self.obs_mean = torch.as_tensor(obs_mean, dtype=torch.float32).to(dev)
+        self.obs_std = torch.as_tensor(obs_std, dtype=torch.float32).clamp_min(1e-2).to(dev)
+        # built on the CPU and moved, so that a seed gives the same initial weights on every device
+        self.actor = Actor(obs_dim, w_dim, cfg.hidden, cfg.action_magnitude).to(dev)
+        self.critic = CriticEnsemble(obs_dim, self.u_dim, cfg.hidden, cfg.num_qs).to(dev)
         self.critic_targ = copy.deepcopy(self.critic).requires_grad_(False)
-        self.log_alpha = torch.tensor(float(np.log(cfg.init_temperature)), requires_grad=True)
+        self.log_alpha = torch.tensor(float(np.log(cfg.init_temperature)), device=dev, requires_grad=True)
         # fused: one Adam kernel per optimizer over all its parameters (the same algorithm as the per-parameter loop)
-        self.opt_actor = torch.optim.Adam(self.actor.parameters(), lr=cfg.lr_actor, fused=True)
-        self.opt_critic = torch.optim.Adam(self.critic.parameters(), lr=cfg.lr_critic, fused=True)
-        self.opt_alpha = torch.optim.Adam([self.log_alpha], lr=cfg.lr_temp, fused=True)
+        fused = dev.type in ("cpu", "cuda")
+        self.opt_actor = torch.optim.Adam(self.actor.parameters(), lr=cfg.lr_actor, fused=fused)
+        self.opt_critic = torch.optim.Adam(self.critic.parameters(), lr=cfg.lr_critic, fused=fused)
+        self.opt_alpha = torch.optim.Adam([self.log_alpha], lr=cfg.lr_temp, fused=fused)
         active = w_dim + int(cfg.elastic_k) + int(cfg.elastic_c)
         self.target_entropy = cfg.resolved_target_entropy(active)
         self.running = S.RunningStats(cfg.running_momentum)
-        self.k0_bar = S.normalize_k(torch.tensor(float(cfg.k0)), cfg)
-        self.c0_bar = S.normalize_c(torch.tensor(float(cfg.c0)), cfg)
+        self.k0_bar = S.normalize_k(torch.tensor(float(cfg.k0), device=dev), cfg)
+        self.c0_bar = S.normalize_c(torch.tensor(float(cfg.c0), device=dev), cfg)
 
     # ---- difficulty ---------------------------------------------------------------------------------
     def norm_obs(self, obs: torch.Tensor) -> torch.Tensor:
@@ -82,13 +98,13 @@ class EQRLAgent:
 
     def difficulty_running(self, obs_n: torch.Tensor, update: bool = True) -> tuple[torch.Tensor, torch.Tensor]:
         """s(o) with running statistics (during rollout), so a single query has a defined rank."""
-        q = self.q_std(obs_n)
+        q = self.q_std(obs_n).cpu()
         d = self.running.normalize(q)
         rank = self.running.percentile(q)
         s = S.signed_difficulty(d, self.cfg, rank=rank)
         if update:
             self.running.update(q)
-        return s, q
+        return s.to(obs_n.device), q.to(obs_n.device)
 
     # ---- acting -------------------------------------------------------------------------------------
     def decide(self, obs_n: torch.Tensor, s: torch.Tensor, q: torch.Tensor, deterministic: bool = False,
@@ -103,9 +119,9 @@ class EQRLAgent:
     def act(self, obs: np.ndarray, deterministic: bool = False, update_stats: bool = True,
             deterministic_z: bool | None = None) -> Decision:
         with torch.no_grad():
-            obs_n = self.norm_obs(torch.as_tensor(obs, dtype=torch.float32))
+            obs_n = self.norm_obs(torch.as_tensor(obs, dtype=torch.float32).to(self.device))
             s, q = self.difficulty_running(obs_n, update=update_stats)
-            return self.decide(obs_n, s, q, deterministic, deterministic_z)
+            return self.decide(obs_n, s, q, deterministic, deterministic_z).cpu()
 
     @property
     def alpha(self) -> torch.Tensor:
@@ -130,7 +146,7 @@ class EQRLAgent:
             y = b["reward"] + self.cfg.discount ** b["length"] * (1.0 - b["done"]) * q_targ
         q = self.critic(obs_n, b["u"])
         loss = ((q - y[None]) ** 2).mean(1).sum()
-        return loss, {"critic_loss": float(loss.detach()), "q_mean": float(q.mean().detach()), "y_mean": float(y.mean())}
+        return loss, {"critic_loss": loss.detach(), "q_mean": q.mean().detach(), "y_mean": y.mean()}
 
     def actor_loss(self, b: dict[str, torch.Tensor]) -> tuple[torch.Tensor, torch.Tensor, dict]:
         """L_sac = E[α log π − Q̄(o, ũ)] plus λ_align · L_align(a_alloc, s); returns log π for the α loss.
@@ -146,14 +162,13 @@ class EQRLAgent:
         q_bar = torch.func.functional_call(self.critic, frozen, (obs_n, d.u)).mean(0)
         sac = (self.alpha.detach() * d.logp - q_bar).mean()
         loss = sac
-        align = torch.zeros(())
+        align = torch.zeros((), device=obs_n.device)
         if self.cfg.difficulty_weight > 0 and (self.cfg.elastic_k or self.cfg.elastic_c):
             a_alloc = S.allocation(S.normalize_k(d.k_hat, self.cfg), S.normalize_c(d.c_hat, self.cfg))
             align = S.alignment_loss(a_alloc, s)
             loss = loss + self.cfg.difficulty_weight * align
-        info = {"actor_loss": float(sac.detach()), "align_loss": float(align.detach()), "q_std": float(q_std.mean()),
-                "entropy": float(-d.logp.mean().detach()), "mean_K_hat": float(d.k_hat.mean().detach()),
-                "mean_C_hat": float(d.c_hat.mean().detach())}
+        info = {"actor_loss": sac.detach(), "align_loss": align.detach(), "q_std": q_std.mean(),
+                "entropy": -d.logp.mean().detach(), "mean_K_hat": d.k_hat.mean().detach(), "mean_C_hat": d.c_hat.mean().detach()}
         return loss, d.logp.detach(), info
 
     def temperature_loss(self, logp: torch.Tensor) -> torch.Tensor:

@@ -79,8 +79,9 @@ class AdaptorScheduler:
 
     def latent_mode(self, obs: np.ndarray) -> np.ndarray:
         with torch.no_grad():
-            w = self.agent.actor.mode_w(self.agent.norm_obs(torch.as_tensor(obs, dtype=torch.float32)))
-        return w.numpy().reshape(len(obs), *self.latent_shape)
+            x = torch.as_tensor(obs, dtype=torch.float32).to(self.agent.device)
+            w = self.agent.actor.mode_w(self.agent.norm_obs(x))
+        return w.cpu().numpy().reshape(len(obs), *self.latent_shape)
 
 
 def load_adaptor_scheduler(path, sampler, name: str = "adaptor", allow_partial: bool = False,

@@ -29,10 +29,12 @@ WEIGHTS = "adaptor.safetensors"
 
 
 def agent_tensors(agent: EQRLAgent) -> dict[str, torch.Tensor]:
-    out = {f"{name}.{k}": v.detach().clone().contiguous() for name, m in agent.modules().items() for k, v in m.state_dict().items()}
-    out["log_alpha"] = agent.log_alpha.detach().clone().reshape(1)
-    out["obs_mean"] = agent.obs_mean.clone()
-    out["obs_std"] = agent.obs_std.clone()
+    """Every tensor of the adaptor, on the CPU (a checkpoint reads the same wherever it was trained)."""
+    out = {f"{name}.{k}": v.detach().cpu().clone().contiguous() for name, m in agent.modules().items()
+           for k, v in m.state_dict().items()}
+    out["log_alpha"] = agent.log_alpha.detach().cpu().clone().reshape(1)
+    out["obs_mean"] = agent.obs_mean.cpu().clone()
+    out["obs_std"] = agent.obs_std.cpu().clone()
     return out
 
 
@@ -41,8 +43,8 @@ def load_agent_tensors(agent: EQRLAgent, tensors: dict[str, torch.Tensor], where
         m.load_state_dict(match_state_dict(m.state_dict(), tensors, where, CONFIG, prefix=f"{name}.", strict=False))
     with torch.no_grad():
         agent.log_alpha.copy_(tensors["log_alpha"].reshape(()))
-    agent.obs_mean = tensors["obs_mean"].clone()
-    agent.obs_std = tensors["obs_std"].clone()
+    agent.obs_mean = tensors["obs_mean"].clone().to(agent.device)
+    agent.obs_std = tensors["obs_std"].clone().to(agent.device)
 
 
 def save_adaptor(out: Path, agent: EQRLAgent, meta: dict) -> None:
@@ -60,7 +62,7 @@ def read_adaptor_config(path: Path) -> tuple[dict, dict]:
     return raw["eqrl"], raw
 
 
-def load_agent(path: Path, sampler=None, allow_partial: bool = True) -> tuple[EQRLAgent, dict]:
+def load_agent(path: Path, sampler=None, allow_partial: bool = True, device: str = "cpu") -> tuple[EQRLAgent, dict]:
     """Rebuild the agent; refuse it by name if it was trained for another sampler or observation size, or (unless
     ``allow_partial``) if its run stopped before ``train_steps``."""
     path = Path(path)
@@ -78,7 +80,8 @@ def load_agent(path: Path, sampler=None, allow_partial: bool = True) -> tuple[EQ
             raise EqrlError(path, f"adaptor observation size {meta.get('obs_dim')} does not match the sampler's {sampler.obs_dim}")
     if not (path / WEIGHTS).is_file():
         raise EqrlError(path / WEIGHTS, "missing from the adaptor")
-    agent = EQRLAgent(cfg, int(meta["obs_dim"]), int(np.prod(meta["latent_shape"])), np.zeros(meta["obs_dim"]), np.ones(meta["obs_dim"]))
+    agent = EQRLAgent(cfg, int(meta["obs_dim"]), int(np.prod(meta["latent_shape"])), np.zeros(meta["obs_dim"]),
+                      np.ones(meta["obs_dim"]), device)
     load_agent_tensors(agent, load_tensors(path / WEIGHTS), path / WEIGHTS)
     state_path = path / "train_state.json"
     if state_path.is_file():

@@ -31,9 +31,10 @@ class Replay:
         self.pos = (self.pos + 1) % self.capacity
         self.size = min(self.size + 1, self.capacity)
 
-    def sample(self, batch: int, rng: np.random.Generator) -> dict[str, torch.Tensor]:
+    def sample(self, batch: int, rng: np.random.Generator, device: str | torch.device = "cpu") -> dict[str, torch.Tensor]:
+        """``batch`` transitions drawn uniformly (with replacement) by ``rng``, as tensors on ``device``."""
         idx = rng.integers(0, self.size, size=batch)
-        return {k: torch.as_tensor(v[idx]) for k, v in self.data.items()}
+        return {k: torch.as_tensor(v[idx]).to(device) for k, v in self.data.items()}
 
     def tensors(self) -> dict[str, torch.Tensor]:
         return {k: torch.as_tensor(v[: self.size].copy()) for k, v in self.data.items()}

@@ -27,6 +27,7 @@ import torch
 from safetensors.torch import load_file, save_file
 
 from eqrl_offline.checkpoint import flatten_optimizer, restore_optimizer
+from eqrl_offline.eqrl.agent import as_floats
 from eqrl_offline.eqrl.config import config_dict
 from eqrl_offline.eqrl.offline_mdp import EpisodeStats
 from eqrl_offline.eqrl.policy_io import CONFIG, WEIGHTS, load_agent_tensors, read_adaptor_config, save_adaptor
@@ -34,7 +35,7 @@ from eqrl_offline.errors import EqrlError
 from eqrl_offline.fsutil import atomic_dir
 
 if TYPE_CHECKING:
-    from eqrl_offline.eqrl.train import Run
+    from eqrl_offline.eqrl.run import Run
 
 STATE_T = "train_state.safetensors"
 STATE_J = "train_state.json"
@@ -61,6 +62,8 @@ def state_tensors(agent, replays: dict) -> tuple[dict[str, torch.Tensor], dict]:
         t, opt_meta[name] = flatten_optimizer(name, opt)
         tensors |= t
     tensors["torch_rng"] = torch.get_rng_state()
+    if agent.device.type == "cuda":  # the actor's sampling noise is drawn on the device
+        tensors["cuda_rng"] = torch.cuda.get_rng_state(agent.device)
     return tensors, opt_meta
 
 
@@ -72,6 +75,15 @@ def load_state_tensors(agent, replays: dict, tensors: dict[str, torch.Tensor], o
     for name, rep in replays.items():
         rep.load({k.removeprefix(f"{name}."): v for k, v in tensors.items() if k.startswith(f"{name}.")}, positions[name])
     torch.set_rng_state(tensors["torch_rng"])
+    if "cuda_rng" in tensors:
+        torch.cuda.set_rng_state(tensors["cuda_rng"], agent.device)
+
+
+def check_device(meta: dict, agent, where: Path) -> None:
+    """Refuse to resume on another device than the run's (its random draws and kernels would differ)."""
+    saved, now = meta.get("device", "cpu"), "cpu" if agent.device.type == "cpu" else str(agent.device)
+    if saved != now:
+        raise EqrlError("--device", f"{now}: the run in {where.parent} was trained on {saved}; resume it there")
 
 
 def save_run(run: Run, out: Path, checkpoint: bool) -> None:
@@ -86,7 +98,7 @@ def save_run(run: Run, out: Path, checkpoint: bool) -> None:
         save_file(tensors, tmp / STATE_T)
         state = {"step": run.step, "rounds": run.rounds, "replay_pos": run.replay.pos, "optimizers": opt_meta,
                  "numpy_rng": run.rng.bit_generator.state, "running": agent.running.state(), "mdp": run.mdp.state(),
-                 "recent": [e.__dict__ for e in run.recent], "last_update": run.last_update}
+                 "recent": [e.__dict__ for e in run.recent], "last_update": as_floats(run.last_update)}
         (tmp / STATE_J).write_text(json.dumps(state))
         if run.metrics:
             pl.DataFrame(run.metrics).write_parquet(tmp / "metrics.parquet")
@@ -129,6 +141,7 @@ def check_resumable(run: Run, out: Path) -> None:
         raise EqrlError(out / CONFIG, f"checkpoint was trained on store {meta.get('store')} (fingerprint "
                                       f"{meta.get('store_fingerprint')}), not on {run.store.path} ({run.store.fingerprint})")
     check_numerics(meta, out / CONFIG)
+    check_device(meta, run.agent, out / CONFIG)
     for f in (STATE_T, STATE_J, WEIGHTS):
         if not (out / f).is_file():
             raise EqrlError(out / f, "missing; nothing to resume from")

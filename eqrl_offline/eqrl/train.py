@@ -11,44 +11,19 @@ from __future__ import annotations
 
 import time
 from collections.abc import Callable
-from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
 import torch
 
 from eqrl_offline.data.store import Store
-from eqrl_offline.eqrl.agent import EQRLAgent
+from eqrl_offline.eqrl.agent import EQRLAgent, as_floats
 from eqrl_offline.eqrl.config import EQRLConfig
-from eqrl_offline.eqrl.offline_mdp import EpisodeStats, OfflineMDP
+from eqrl_offline.eqrl.offline_mdp import OfflineMDP
 from eqrl_offline.eqrl.replay import Replay
 from eqrl_offline.eqrl.resume import save_run
+from eqrl_offline.eqrl.run import Run
 from eqrl_offline.errors import EqrlError
-
-
-@dataclass
-class Run:
-    """Everything a training run holds; ``eqrl/resume.py`` saves and restores it whole."""
-
-    cfg: EQRLConfig
-    store: Store
-    sampler: object
-    agent: EQRLAgent
-    replay: Replay
-    mdp: OfflineMDP
-    rng: np.random.Generator
-    step: int = 0
-    rounds: int = 0
-    metrics: list[dict] = field(default_factory=list)
-    recent: list[EpisodeStats] = field(default_factory=list)
-    last_update: dict = field(default_factory=dict)
-    replace_out: bool = False  # False until this run published its folder (or resumed one): a first save never replaces
-
-    def meta(self) -> dict:
-        return {"sampler_id": self.sampler.sampler_id, "latent_shape": list(self.sampler.latent_shape),
-                "obs_dim": self.store.state_dim, "action_dim": self.store.action_dim, "horizon": self.sampler.horizon,
-                "store": str(self.store.path), "store_fingerprint": self.store.fingerprint, "step": self.step,
-                "final": self.step >= self.cfg.train_steps}
 
 
 def new_run(cfg: EQRLConfig, store: Store, sampler) -> Run:
@@ -62,7 +37,7 @@ def new_run(cfg: EQRLConfig, store: Store, sampler) -> Run:
     rng = np.random.default_rng(cfg.seed)
     st = store.stats("observation.state")
     w_dim = int(np.prod(sampler.latent_shape))
-    agent = EQRLAgent(cfg, store.state_dim, w_dim, st["mean"], st["std"])
+    agent = EQRLAgent(cfg, store.state_dim, w_dim, st["mean"], st["std"], getattr(sampler, "device", "cpu"))
     replay = Replay(cfg.replay_size, store.state_dim, agent.u_dim)
     mdp = OfflineMDP(store, sampler, cfg, rng, cfg.episodes_per_collection)
     return Run(cfg, store, sampler, agent, replay, mdp, rng)
@@ -91,7 +66,7 @@ def sac_update(agent: EQRLAgent, b: dict[str, torch.Tensor]) -> dict:
     agent.opt_alpha.step()
     # target: θ_targ ← (1 − τ) θ_targ + τ θ
     agent.polyak()
-    return {**info, **actor_info, "alpha": float(agent.alpha.detach())}
+    return {**info, **actor_info, "alpha": agent.alpha.detach()}  # 0-d tensors (as_floats when logged)
 
 
 def log_row(run: Run) -> dict:
@@ -100,7 +75,7 @@ def log_row(run: Run) -> dict:
     def mean(key: str) -> float:
         return float(np.mean([getattr(e, key) for e in r])) if r else float("nan")
 
-    return {"step": run.step, "round": run.rounds, **run.last_update, "episode_nfe": mean("nfe"), "mean_K": mean("mean_k"),
+    return {"step": run.step, "round": run.rounds, **as_floats(run.last_update), "episode_nfe": mean("nfe"), "mean_K": mean("mean_k"),
             "mean_C": mean("mean_c"), "proxy_success": mean("success"), "proxy_err": mean("mean_err")}
 
 
@@ -125,7 +100,7 @@ def train(run: Run, out: Path, on_progress: Callable[[dict], None] | None = None
             for _ in range(cfg.grad_steps_per_collection):
                 if run.step >= cfg.train_steps:
                     break
-                run.last_update = sac_update(agent, replay.sample(cfg.batch, rng))
+                run.last_update = sac_update(agent, replay.sample(cfg.batch, rng, agent.device))
                 run.step += 1
                 if run.step % cfg.log_every == 0:
                     run.metrics.append(log_row(run))

@@ -91,21 +91,41 @@ def collect(task: str, out: Path, seeds: list[int], env_steps: int) -> dict:
 
 
 def _compare(a: dict, b: dict) -> dict:
-    from eqrl_offline.stats import fisher_p, seed_bootstrap_diff_ci, verdict
+    """Run a against run b at the seed level (``stats.seed_level_verdict``: permutation over the training seeds' final
+    successes; the verdict is set after Holm over the question's rows, :func:`questions`), with the pooled-episode
+    Fisher p and the seed-bootstrap CI beside it."""
+    from eqrl_offline.stats import fisher_p, seed_bootstrap_diff_ci, seed_level_verdict
 
-    sa, na = (sum(x[i] for x in a["final_successes"]) for i in (0, 1))
-    sb, nb = (sum(x[i] for x in b["final_successes"]) for i in (0, 1))
-    p = fisher_p(sa, na, sb, nb)
-    diff = sa / na - sb / nb
-    lo, hi = seed_bootstrap_diff_ci([tuple(x) for x in a["final_successes"]], [tuple(x) for x in b["final_successes"]])
-    return {"success": [sa / na, sb / nb], "diff": diff, "fisher_p": p, "bootstrap_ci": [lo, hi],
-            "verdict": verdict(p, diff), "auc": [a["auc"], b["auc"]], "rel_nfe": [a["final_rel_nfe"], b["final_rel_nfe"]]}
+    ca, cb = [tuple(x) for x in a["final_successes"]], [tuple(x) for x in b["final_successes"]]
+    sa, na = (sum(x[i] for x in ca) for i in (0, 1))
+    sb, nb = (sum(x[i] for x in cb) for i in (0, 1))
+    sl = seed_level_verdict(ca, cb)
+    lo, hi = seed_bootstrap_diff_ci(ca, cb)
+    return {"success": [sa / na, sb / nb], "diff": sl["diff"], "p_seed": sl["p_value"], "smallest_p": sl["smallest_p"],
+            "mde_80": sl["mde_80"], "fisher_p": fisher_p(sa, na, sb, nb), "bootstrap_ci": [lo, hi],
+            "per_seed_counts": [[list(x) for x in ca], [list(x) for x in cb]],
+            "auc": [a["auc"], b["auc"]], "rel_nfe": [a["final_rel_nfe"], b["final_rel_nfe"]]}
+
+
+def _holm_verdicts(rows: dict) -> dict:
+    """Each row's verdict from its seed-level p, Holm-adjusted over the rows of one question."""
+    from eqrl_offline.stats import holm, verdict
+
+    for k, p in holm({k: r["p_seed"] for k, r in rows.items()}).items():
+        rows[k]["p_holm"] = p
+        rows[k]["verdict"] = verdict(p, rows[k]["diff"])
+    return rows
 
 
 def questions(runs: dict) -> dict:
-    return {"offline_pretraining": {m: _compare(runs[m]["offline-online"], runs[m]["scratch"]) for m in METHODS},
-            "online_training": {m: _compare(runs[m]["offline-online"], runs[m]["offline"]) for m in METHODS},
-            **{f"eqrl_vs_{r.replace('-', '_')}": {s: _compare(runs["eqrl"][s], runs[r][s]) for s in STARTS} for r in RIVALS}}
+    return {"offline_pretraining": _holm_verdicts({m: _compare(runs[m]["offline-online"], runs[m]["scratch"]) for m in METHODS}),
+            "online_training": _holm_verdicts({m: _compare(runs[m]["offline-online"], runs[m]["offline"]) for m in METHODS}),
+            **{f"eqrl_vs_{r.replace('-', '_')}": _holm_verdicts({s: _compare(runs["eqrl"][s], runs[r][s]) for s in STARTS})
+               for r in RIVALS}}
+
+
+def _mde(c: dict) -> str:
+    return "∞" if c["mde_80"] == float("inf") else f"{c['mde_80']:.2f}"
 
 
 def write(doc: dict, report_dir: Path, name: str) -> Path:
@@ -142,19 +162,24 @@ def write(doc: dict, report_dir: Path, name: str) -> Path:
         for s in STARTS:
             r = doc["runs"][m][s]
             lines.append(f"| {m} | {s} | {r['final_success']:.2f} | {r['final_rel_nfe']:.3f} | {r['auc']:.3f} |")
-    lines += ["", "| question | comparison | success | Fisher p | seed-bootstrap CI | verdict | Rel. NFE |",
-              "|---|---|---|---|---|---|---|"]
+    lines += ["", "Verdicts at the seed level: a permutation test over the training seeds' final successes, Holm over each "
+              "question's rows; the pooled-episode Fisher p (as if every episode were independent) beside it. MDE: the "
+              "smallest difference these seeds detect with 80 % power (∞: no split of so few seeds reaches p < 0.05).", "",
+              "| question | comparison | success | seed-level p (Holm) | MDE | pooled Fisher p | seed-bootstrap CI | verdict | "
+              "Rel. NFE |", "|---|---|---|---|---|---|---|---|---|"]
     for qname, label in (("offline_pretraining", "offline-online vs scratch"), ("online_training", "offline-online vs offline")):
         for m, c in q[qname].items():
-            lines.append(f"| {qname} | {m}: {label} | {c['success'][0]:.2f} vs {c['success'][1]:.2f} | {c['fisher_p']:.3f} | "
+            lines.append(f"| {qname} | {m}: {label} | {c['success'][0]:.2f} vs {c['success'][1]:.2f} | "
+                         f"{c['p_seed']:.3f} ({c['p_holm']:.3f}) | {_mde(c)} | {c['fisher_p']:.3f} | "
                          f"[{c['bootstrap_ci'][0]:+.2f}, {c['bootstrap_ci'][1]:+.2f}] | {c['verdict']} | "
                          f"{c['rel_nfe'][0]:.3f} vs {c['rel_nfe'][1]:.3f} |")
     for rival in RIVALS:
         qname = f"eqrl_vs_{rival.replace('-', '_')}"
         for s, c in q[qname].items():
             lines.append(f"| {qname} | {s}: eqrl vs {rival} | {c['success'][0]:.2f} vs {c['success'][1]:.2f} | "
-                         f"{c['fisher_p']:.3f} | [{c['bootstrap_ci'][0]:+.2f}, {c['bootstrap_ci'][1]:+.2f}] | "
-                         f"{c['verdict']} | {c['rel_nfe'][0]:.3f} vs {c['rel_nfe'][1]:.3f} |")
+                         f"{c['p_seed']:.3f} ({c['p_holm']:.3f}) | {_mde(c)} | {c['fisher_p']:.3f} | "
+                         f"[{c['bootstrap_ci'][0]:+.2f}, {c['bootstrap_ci'][1]:+.2f}] | {c['verdict']} | "
+                         f"{c['rel_nfe'][0]:.3f} vs {c['rel_nfe'][1]:.3f} |")
     (report_dir / f"{name}.md").write_text("\n".join(lines) + "\n")
     return report_dir / f"{name}.md"
 
@@ -197,33 +222,41 @@ def main() -> None:
 
 def cells_report(out: Path, cells: list[tuple[str, int, int]], seeds: list[int], report_dir: Path) -> Path:
     """DSRL trained online at cheaper fixed cells (``scripts/online.sh``'s second part), against EQRL online from each
-    start: the strongest simple online baseline beside each EQRL figure (Fisher exact, final successes pooled)."""
+    start: the strongest simple online baseline beside each EQRL figure (seed level, Holm over the rows)."""
     from eqrl_offline.fsutil import write_json_atomic
-    from eqrl_offline.stats import fisher_p, verdict
+    from eqrl_offline.stats import fisher_p, holm, seed_level_verdict, verdict
 
     rows = []
     for task, k, c in cells:
         finals = [json.loads((out / "cells" / f"{task}-dsrl-{k}-{c}-s{s}" / "curve.json").read_text())["curve"][-1]
                   for s in seeds]
-        ds, dn = sum(round(f["success"] * f["episodes"]) for f in finals), sum(f["episodes"] for f in finals)
+        dsc = [(round(f["success"] * f["episodes"]), f["episodes"]) for f in finals]
+        ds, dn = sum(x[0] for x in dsc), sum(x[1] for x in dsc)
         d_nfe = float(np.mean([f["rel_nfe"] for f in finals]))
         eq = json.loads((report_dir / f"online-{task}-strict.json").read_text())["runs"]["eqrl"]
         for start in ("scratch", "offline-online"):
-            es = sum(x[0] for x in eq[start]["final_successes"])
-            en = sum(x[1] for x in eq[start]["final_successes"])
-            p = fisher_p(es, en, ds, dn)
+            esc = [tuple(x) for x in eq[start]["final_successes"]]
+            es, en = sum(x[0] for x in esc), sum(x[1] for x in esc)
+            sl = seed_level_verdict(esc, dsc)
             rows.append({"task": task, "cell": [k, c], "dsrl_success": ds / dn, "dsrl_rel_nfe": d_nfe, "eqrl_start": start,
-                         "eqrl_success": es / en, "eqrl_rel_nfe": eq[start]["final_rel_nfe"], "fisher_p": p,
-                         "verdict": verdict(p, es / en - ds / dn)})
+                         "eqrl_success": es / en, "eqrl_rel_nfe": eq[start]["final_rel_nfe"], "p_seed": sl["p_value"],
+                         "mde_80": sl["mde_80"], "diff": sl["diff"], "fisher_p": fisher_p(es, en, ds, dn),
+                         "per_seed_counts": [[list(x) for x in esc], [list(x) for x in dsc]]})
+    for i, p in holm({i: r["p_seed"] for i, r in enumerate(rows)}).items():
+        rows[i]["p_holm"] = p
+        rows[i]["verdict"] = verdict(p, rows[i]["diff"])
     doc = {"seeds": seeds, "rows": rows}
     write_json_atomic(report_dir / "online-dsrl-cells.json", doc)
     lines = ["# DSRL online at cheaper cells against EQRL online", "",
              f"Final success over seeds {seeds} × 20 held-out episodes, 8000 env steps each (`make online`).", "",
-             "| task | DSRL cell | DSRL success (Rel. NFE) | EQRL start | EQRL success (Rel. NFE) | Fisher p | EQRL is |",
-             "|---|---|---|---|---|---|---|"]
+             "Verdicts at the seed level (permutation over the training seeds, Holm over the rows); the pooled-episode "
+             "Fisher p beside it.", "",
+             "| task | DSRL cell | DSRL success (Rel. NFE) | EQRL start | EQRL success (Rel. NFE) | seed-level p (Holm) | "
+             "MDE | pooled Fisher p | EQRL is |", "|---|---|---|---|---|---|---|---|---|"]
     for r in rows:
         lines.append(f"| {r['task']} | ({r['cell'][0]}, {r['cell'][1]}) | {r['dsrl_success']:.2f} ({r['dsrl_rel_nfe']:.3f}) | "
-                     f"{r['eqrl_start']} | {r['eqrl_success']:.2f} ({r['eqrl_rel_nfe']:.3f}) | {r['fisher_p']:.3f} | {r['verdict']} |")
+                     f"{r['eqrl_start']} | {r['eqrl_success']:.2f} ({r['eqrl_rel_nfe']:.3f}) | {r['p_seed']:.3f} "
+                     f"({r['p_holm']:.3f}) | {_mde(r)} | {r['fisher_p']:.3f} | {r['verdict']} |")
     (report_dir / "online-dsrl-cells.md").write_text("\n".join(lines) + "\n")
     return report_dir / "online-dsrl-cells.md"
 

@@ -20,6 +20,9 @@ from eqrl_offline.errors import EqrlError
 
 VARIANTS = ("mean_draws_full", "mean_draws", "best_of_draws", "drift", "best_of_draws_drift")
 DRIFT_WEIGHT_FOR = {"drift": 1.0, "best_of_draws_drift": 1.0}
+# The variant every report heads with, fixed before any table is scored (the one ``eqrl recommend`` ranks by); the
+# variant that ranks best on a table is picked on that very table (in-sample) and is shown beside it as such.
+HEADLINE = "best_of_draws_drift"
 
 
 def state_scores(scores: pl.DataFrame) -> pl.DataFrame:
@@ -50,6 +53,5 @@ def fidelity(scores: pl.DataFrame, base_schedule: dict) -> dict:
     for v in VARIANTS:
         rho = spearmanr(-joined[v].to_numpy(), joined["success"].to_numpy()).statistic
         out[v] = float(0.0 if np.isnan(rho) else rho)
-    default = max(out, key=out.get)
-    return {"variants": out, "default": default, "cells": joined.to_dicts(),
-            "drift_weight": DRIFT_WEIGHT_FOR.get(default, 0.0)}
+    return {"variants": out, "headline": HEADLINE, "in_sample_best": max(out, key=out.get), "cells": joined.to_dicts(),
+            "drift_weight": DRIFT_WEIGHT_FOR.get(HEADLINE, 0.0)}

@@ -58,18 +58,24 @@ def learning_curves(path: Path, tasks: dict) -> None:
 
 
 def vs_eqrl(r: dict) -> str:
-    """Success minus EQRL's [seed-bootstrap 95 % CI], Fisher p, verdict; blank for EQRL's own row."""
-    if "p_value" not in r:
-        return ""
+    """Success minus EQRL's [seed-bootstrap 95 % CI], the seed-level p (Holm-adjusted) and verdict, the MDE, and the
+    pooled-episode Fisher p marked as such; blank for EQRL's own row. A table written before the seed-level test shows
+    its pooled Fisher p, marked as a pooled-episode test."""
     ci = r.get("diff_ci_vs_eqrl")
     ci_s = f" [{ci[0]:+.2f}, {ci[1]:+.2f}]" if ci else ""
-    return f"{r['diff_vs_eqrl']:+.2f}{ci_s}, p = {r['p_value']:.3f}: {r['vs_eqrl']}"
+    if "p_holm" in r:
+        mde = "∞" if r["mde_80"] == float("inf") else f"{r['mde_80']:.2f}"
+        return (f"{r['diff_vs_eqrl']:+.2f}{ci_s}, seed-level p = {r['p_seed']:.3f} (Holm {r['p_holm']:.3f}): "
+                f"{r['vs_eqrl']}; MDE {mde}; pooled-episode Fisher p = {r['p_pooled_fisher']:.3f}")
+    if "p_value" not in r:
+        return ""
+    return f"{r['diff_vs_eqrl']:+.2f}{ci_s}, pooled-episode Fisher p = {r['p_value']:.3f}: {r['vs_eqrl']}"
 
 
 def method_rows(ms: dict) -> list[str]:
     ref = ms["dsrl"]
     lines = ["| method | final success [95% CI] | success AUC | Rel. NFE | modeled time (s): measured | π0-desktop | "
-             "mean K / C | vs EQRL: Δ success [seed CI], Fisher p |", "|---|---|---|---|---|---|---|---|"]
+             "mean K / C | vs EQRL: Δ success [seed CI], seed-level p (Holm), MDE at 80 % power |", "|---|---|---|---|---|---|---|---|"]
     for m, r in ms.items():
         ds, dn, dt = deltas(r, ref) if m != "dsrl" else ("", "", "")
         pi0 = r.get("time_s_by_profile", {}).get("pi0-desktop")
@@ -139,7 +145,8 @@ def write_report(tasks: dict, verdicts: dict, means: dict, best_cells: dict, out
     hindsight best fixed cell at EQRL's NFE; the mean over tasks; the paper's own numbers."""
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
-    sig_keys = ("p_value", "diff_vs_eqrl", "diff_ci_vs_eqrl", "vs_eqrl")
+    sig_keys = ("p_value", "diff_vs_eqrl", "diff_ci_vs_eqrl", "vs_eqrl", "per_seed_counts", "p_seed", "p_holm",
+                "smallest_p", "mde_80", "p_pooled_fisher", "test")
     doc = {"tasks": {t: {"methods": {m: {**{k: v[k] for k in ("success", "ci", "auc", "rel_nfe", "time_s", "seeds",
                                                                 "episodes", "mean_K", "mean_C")},
                                          "time_s_by_profile": v.get("time_s_by_profile", {}),
@@ -159,8 +166,9 @@ def write_report(tasks: dict, verdicts: dict, means: dict, best_cells: dict, out
             ds, dn, dt = deltas(r, ref)
             lines.append(f"| {m} | {r['success']:.2f}{ds} | {r['auc']:.2f} | {r['rel_nfe']:.3f}{dn} | {r['time_s']:.2f}{dt} |")
         if over_tasks:
-            lines += ["", "Against EQRL over the tasks (Cochran–Mantel–Haenszel, tasks as strata, pooled seed counts; "
-                      "'better' / 'worse' only at p < 0.05):", "", "| method | mean Δ success vs EQRL | CMH p | verdict |",
+            lines += ["", "Against EQRL over the tasks (Cochran–Mantel–Haenszel, tasks as strata, pooled seed counts: a "
+                      "pooled-episode test, which treats every episode as independent; 'better' / 'worse' only at "
+                      "p < 0.05):", "", "| method | mean Δ success vs EQRL | CMH p | verdict |",
                       "|---|---|---|---|"]
             lines += [f"| {m} | {r['mean_diff_vs_eqrl']:+.3f} | {r['p_value']:.3f} | {r['vs_eqrl']} |" for m, r in over_tasks.items()]
         lines += ["", "| task | target reached | ablations all below EQRL |", "|---|---|---|"]

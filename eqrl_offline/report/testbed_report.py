@@ -11,11 +11,16 @@ RULES = {
     "b": "success(K0, C0) − max(success(1, C0), success(2, C0)) ≥ {b}",
     "c": "max_K success(K, C0) − success(K0, C0) ≤ {c}",
     "d": "max_C success(K0, C) − min_C success(K0, C) ≥ {d}",
+    "e": "a privileged phase schedule beats every uniform cell at no more NFE, and their time-sharing hull at its NFE, "
+         "by ≥ {e} (p < 0.05 split over the two latents, ≥ 100 held-out episodes each; `headroom-<task>.md`)",
 }
 
 
 def _mark(c: dict) -> str:
-    return f"{c['value']:.2f} {'✓' if c['pass'] else '✗'}"
+    if "value" not in c:
+        return "not measured"
+    p = f", p = {c['p']:.2g}" if "p" in c else ""
+    return f"{c['value']:+.2f}{p} {'✓' if c['pass'] else '✗'}" if "p" in c else f"{c['value']:.2f} {'✓' if c['pass'] else '✗'}"
 
 
 def write_testbed_report(out_dir: Path, doc: dict, notes: list[str] | None = None) -> Path:
@@ -26,13 +31,30 @@ def write_testbed_report(out_dir: Path, doc: dict, notes: list[str] | None = Non
              f"Each row is one frozen sampler on one task, judged on its fixed-schedule table (closed-loop success at "
              f"each fixed (K, C), held-out seeds) at the preset's base schedule (K0, C0) = ({doc['k0']}, {doc['c0']}).", ""]
     lines += [f"- **({k})** {rule.format(**th)}" for k, rule in RULES.items()]
-    lines += ["", "| task | sampler | (a) base | (b) few-step drop | (c) gap to best K | (d) C spread | all four | table |",
-              "|---|---|---|---|---|---|---|---|"]
+    lines += ["", "| task | sampler | (a) base | (b) few-step drop | (c) gap to best K | (d) C spread | (a)-(d) | "
+              "(e) headroom | (a)-(e) | table |", "|---|---|---|---|---|---|---|---|---|---|"]
     for task, rows in doc["tasks"].items():
         for sampler, r in rows.items():
             c = r["criteria"]
+            e = c.get("e", {"measured": False, "pass": False})
             lines.append(f"| {task} | {sampler} | {_mark(c['a'])} | {_mark(c['b'])} | {_mark(c['c'])} | {_mark(c['d'])} | "
-                         f"{'**pass**' if r['pass'] else 'fail'} | `{r['table']}` |")
+                         f"{'**pass**' if r['pass'] else 'fail'} | {_mark(e)} | "
+                         f"{'**pass**' if r.get('pass_e') else 'fail'} | `{r['table']}` |")
+    detail = [(task, sampler, latent, d) for task, rows in doc["tasks"].items() for sampler, r in rows.items()
+              for latent, d in r["criteria"].get("e", {}).get("latents", {}).items()]
+    if detail:
+        lines += ["", "Criterion (e) on held-out episodes: the privileged phase schedule picked on calibration episodes "
+                  "against the best uniform cell at no more NFE, and against the uniform cells' time-sharing hull at "
+                  "its NFE (both must pass):", "",
+                  "| task | sampler | latent | privileged pick | success @ NFE | hardest uniform cell at ≤ NFE | success @ NFE | "
+                  "Δ (Fisher p) | hull | Δ to hull (p) | (e) |", "|---|---|---|---|---|---|---|---|---|---|---|"]
+        for task, sampler, latent, d in detail:
+            ph, un = d["phase"], d["uniform"] or {"method": "none", "success": float("nan"), "rel_nfe": float("nan")}
+            lines.append(f"| {task} | {sampler} | {'w ~ N(0, I)' if latent == 'gaussian' else 'w = 0'} | "
+                         f"`{ph['method']}` | {ph['success']:.2f} @ {ph['rel_nfe']:.3f} | `{un['method']}` | "
+                         f"{un['success']:.2f} @ {un['rel_nfe']:.3f} | {d['value']:+.2f} ({d['p']:.2g}) | "
+                         f"{d['hull_success']:.2f} | {d['value_hull']:+.2f} ({d['p_hull']:.2g}) | "
+                         f"{'pass' if d['pass'] else 'fail'} |")
     if notes:
         lines += [""] + notes
     write_json_atomic(out_dir / "testbed.json", doc)

@@ -21,8 +21,9 @@ from eqrl_offline.errors import EqrlError
 from eqrl_offline.numerics import numerics
 from eqrl_offline.sim.cameras import CameraEnv, resolve_cameras, scene_cameras
 from eqrl_offline.sim.elastic_loop import Episode, EpisodeResult, plan_waves, run_episodes
-from eqrl_offline.sim.metaworld_env import CONTROL_HZ, EVAL_SEED_BASE, make_metaworld, reset_seeded, task_text
-from eqrl_offline.sim.methods import MethodSpec, build_scheduler, check_methods
+from eqrl_offline.sim.metaworld_env import CONTROL_HZ, EVAL_SEED_BASE, make_metaworld, reset_seeded
+from eqrl_offline.sim.methods import MethodSpec, bind_task, build_scheduler, check_methods
+from eqrl_offline.sim.tasks import task_text
 
 OnDone = Callable[[str, EpisodeResult], None]
 
@@ -165,6 +166,7 @@ def prepare(spec: EvalSpec) -> tuple[EvalSpec, dict]:
         if env is not None and mine != env:
             raise EqrlError("--sampler", f"{spec.sampler_dir}: sampler {sampler.sampler_id} has {what} dim {mine}; "
                                          f"{spec.sim}:{spec.task} needs {env}")
+    spec = replace(spec, methods=bind_task(spec.methods, spec.task))
     check_methods(spec.methods, sampler)
     for m in spec.methods:  # an adaptor for another sampler, or unfinished, is refused here, not in a worker
         build_scheduler(m, sampler, spec.allow_partial)

@@ -14,36 +14,11 @@ from dataclasses import dataclass
 import numpy as np
 
 from eqrl_offline.errors import EqrlError
+from eqrl_offline.sim.tasks import base_task, task_variant
 
 EVAL_SEED_BASE = 1_000_000  # held-out evaluation seeds start here; recording seeds stay far below
 CONTROL_HZ = 80.0  # Meta-World v3: frame_skip 5 x timestep 0.0025 s
 OBS_DIM = 39  # Meta-World v3 observation: hand (3), gripper (1), two objects (14), the previous frame of those (18), goal (3)
-
-
-def parse_sim(spec: str, flag: str = "--sim") -> tuple[str, str]:
-    """``"metaworld:peg-insert-side-v3"`` -> ("metaworld", "peg-insert-side-v3"); the -v3 suffix is optional."""
-    if ":" not in spec:
-        raise EqrlError(flag, f"{spec!r} is not of the form SIM:TASK, e.g. metaworld:peg-insert-side-v3")
-    sim, task = spec.split(":", 1)
-    if sim == "metaworld" and not task.endswith("-v3"):
-        task = f"{task}-v3"
-    if sim not in ("metaworld", "aloha"):
-        raise EqrlError(flag, f"simulator {sim!r} is unknown; expected metaworld or aloha")
-    return sim, task
-
-
-STRICT_SUFFIX = "-strict-v3"
-
-
-def base_task(task: str) -> str:
-    """The Meta-World task under a variant: ``"reach-wall-strict-v3"`` -> ``"reach-wall-v3"``."""
-    return task.removesuffix(STRICT_SUFFIX) + "-v3" if task.endswith(STRICT_SUFFIX) else task
-
-
-def task_text(task: str) -> str:
-    """The task string ``eqrl record`` writes for every frame, and ``eval --sim`` gives a language-conditioned policy:
-    ``"reach-wall-strict-v3"`` -> ``"reach wall"``."""
-    return base_task(task).removesuffix("-v3").replace("-", " ")
 
 
 def make_metaworld(task: str):
@@ -58,12 +33,19 @@ def make_metaworld(task: str):
     from metaworld.policies import ENV_POLICY_MAP
 
     name = base_task(task)
+    variant, params = task_variant(task)
+    if variant and name != "reach-wall-v3":
+        raise EqrlError("--sim", f"{task!r}: the {variant} variant is defined for reach-wall only")
     if name not in ENV_POLICY_MAP:
         raise EqrlError("--sim", f"Meta-World task {task!r} has no scripted expert; known tasks include {', '.join(sorted(ENV_POLICY_MAP)[:5])}, ...")
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")
         env = gym.make("Meta-World/MT1", env_name=name, seed=0, disable_env_checker=True)
     if name != task:
+        if "hand_init_y" in params:
+            hand = np.array(env.unwrapped.hand_init_pos, dtype=np.float64)
+            hand[1] = params["hand_init_y"]
+            env.unwrapped.hand_init_pos = hand
         env = _wall_contact_fails(env)
     return env
 

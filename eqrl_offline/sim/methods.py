@@ -25,6 +25,8 @@ class MethodSpec:
     peer: tuple | None = None  # a training-free peer (eqrl/peers.py): ("bid", N, K, C), ("aac", N, K, tau, C_min,
     # C_max) or ("dvac", K, M, tau, C_min, C_max)
     classifier: tuple[str, float] | None = None  # classifier-steps: (folder, level q) (eqrl/step_classifier.py)
+    phase: tuple | None = None  # a privileged schedule (eqrl/privileged.py): (K_a, C_a, K_b, C_b, rule, task); the task
+    # None until bind_task names it
 
 
 def parse_method(text: str, base_k: int = 10, base_c: int = 20) -> MethodSpec:
@@ -45,6 +47,8 @@ def parse_method(text: str, base_k: int = 10, base_c: int = 20) -> MethodSpec:
         return MethodSpec(f"{kind}:{k},{c}", k, c, latent="zero" if kind == "fixed-zero" else "gaussian")
     if text.startswith(("bid:", "aac:", "dvac:")):
         return _parse_peer(text)
+    if text.startswith(("phase:", "phase-zero:")):
+        return _parse_phase(text)
     head, _, rest = text.partition("=")
     if rest and (head == "classifier-steps" or head.startswith("classifier-steps:") or rest.startswith("classifier-steps")):
         return _parse_classifier(text)
@@ -60,7 +64,43 @@ def parse_method(text: str, base_k: int = 10, base_c: int = 20) -> MethodSpec:
             raise EqrlError(path, f"adaptor folder for method {name!r} does not exist")
         return MethodSpec(name, adaptor=path, schedule=schedule)
     raise EqrlError("--method", f"{text!r} is not base, base-zero, fixed:K,C, fixed-zero:K,C, bid:N,K,C, aac:N,K,TAU[,CMIN,CMAX], "
-                                "dvac:K,M,TAU[,CMIN,CMAX], classifier-steps[:Q]=DIR or NAME=ADAPTOR_DIR")
+                                "dvac:K,M,TAU[,CMIN,CMAX], phase:KA,CA,KB,CB[:RULE], classifier-steps[:Q]=DIR or "
+                                "NAME=ADAPTOR_DIR")
+
+
+def _parse_phase(text: str) -> MethodSpec:
+    """``phase:KA,CA,KB,CB[:RULE]`` (w ~ N(0, I)) or ``phase-zero:...`` (w = 0): the privileged schedule, (K_a, C_a)
+    while the task's rule RULE (``sim/strategies.py``: ``band`` by default, or ``shadow``) says the state is critical,
+    (K_b, C_b) elsewhere."""
+    from eqrl_offline.sim.strategies import PHASE_RULES
+
+    kind, args = text.split(":", 1)
+    cells, _, rule = args.partition(":")
+    rule = rule or "band"
+    try:
+        ka, ca, kb, cb = (int(v) for v in cells.split(","))
+        if min(ka, ca, kb, cb) < 1 or rule not in PHASE_RULES:
+            raise ValueError
+    except ValueError:
+        raise EqrlError("--method", f"{text!r} is not of the form {kind}:KA,CA,KB,CB[:RULE] (e.g. {kind}:5,10,1,40), "
+                                    f"with K and C >= 1 and RULE one of {', '.join(PHASE_RULES)}") from None
+    return MethodSpec(text, ka, ca, latent="zero" if kind == "phase-zero" else "gaussian", phase=(ka, ca, kb, cb, rule, None))
+
+
+def bind_task(specs: list[MethodSpec], task: str) -> list[MethodSpec]:
+    """The methods with every privileged schedule bound to ``task`` (whose rule decides its phase); refused in one
+    line on a task without such a rule."""
+    from dataclasses import replace
+
+    from eqrl_offline.sim.strategies import phase_rule
+
+    out = []
+    for m in specs:
+        if m.phase is not None:
+            phase_rule(task, m.phase[4], m.name)  # refuses a task without a wall
+            m = replace(m, phase=(*m.phase[:5], task))
+        out.append(m)
+    return out
 
 
 def _parse_classifier(text: str) -> MethodSpec:
@@ -149,8 +189,9 @@ def check_methods(specs: list[MethodSpec], sampler) -> None:
         if m.name in seen:
             raise EqrlError("--method", f"method {m.name!r} is given twice")
         seen.add(m.name)
-        if m.adaptor is None and m.C > sampler.horizon:
-            raise EqrlError("--method", f"{m.name}: C = {m.C} exceeds the sampler's horizon H = {sampler.horizon}")
+        cs = (m.C,) if m.phase is None else (m.phase[1], m.phase[3])
+        if m.adaptor is None and max(cs) > sampler.horizon:
+            raise EqrlError("--method", f"{m.name}: C = {max(cs)} exceeds the sampler's horizon H = {sampler.horizon}")
         if m.classifier is not None or (m.peer is not None and m.peer[0] == "dvac"):
             build_scheduler(m, sampler)  # refuses a classifier of another sampler, or DVAC on a sampler without a trace
 
@@ -166,6 +207,15 @@ def build_scheduler(spec: MethodSpec, sampler, allow_partial: bool = False):
         kind, *args = spec.peer
         cls = {"bid": BidSchedule, "aac": AacSchedule, "dvac": DvacSchedule}[kind]
         return cls(*args, sampler=sampler, name=spec.name)
+    if spec.phase is not None:
+        from eqrl_offline.eqrl.privileged import PhaseSchedule
+        from eqrl_offline.sim.strategies import phase_rule
+
+        ka, ca, kb, cb, rule, task = spec.phase
+        if task is None:
+            raise EqrlError("--method", f"{spec.name}: a privileged schedule needs the task (bind_task)")
+        return PhaseSchedule((ka, ca), (kb, cb), phase_rule(task, rule, spec.name), spec.latent, sampler=sampler,
+                             name=spec.name)
     if spec.adaptor is None:
         return FixedSchedule(spec.K, spec.C, spec.latent, sampler=sampler, name=spec.name)
     return load_adaptor_scheduler(spec.adaptor, sampler, name=spec.name, allow_partial=allow_partial, schedule=spec.schedule)

@@ -33,10 +33,11 @@ import torch
 from eqrl_offline.eqrl.agent import EQRLAgent
 from eqrl_offline.eqrl.budget import budget_rewards
 from eqrl_offline.eqrl.config import EQRLConfig
-from eqrl_offline.eqrl.policy import AdaptorScheduler, QueryDecision
+from eqrl_offline.eqrl.policy import AdaptorScheduler
 from eqrl_offline.eqrl.replay import Replay
 from eqrl_offline.eqrl.train import sac_update
 from eqrl_offline.errors import EqrlError
+from eqrl_offline.sim.collect import CollectSchedule, KeptEnv
 from eqrl_offline.sim.elastic_loop import EpisodeResult, plan_waves, run_episodes
 
 TRAIN_SEED_BASE = 500_000  # online training episodes: far above recording seeds, below the held-out eval seeds
@@ -60,6 +61,7 @@ class OnlineSpec:
     max_steps: int = 500
     raw_units: bool = False
     cameras: dict[str, str] = field(default_factory=dict)
+    device: str = "cpu"  # the learner's agent and sampler (collection workers act on the CPU)
 
 
 def validate(spec: OnlineSpec) -> None:
@@ -77,22 +79,6 @@ def validate(spec: OnlineSpec) -> None:
         raise EqrlError("--workers", f"{spec.workers} workers for {spec.envs} envs; expected at most one worker per env")
 
 
-class CollectSchedule:
-    """The agent acting as in training: every head sampled, running q_std statistics updated; each decision keeps
-    the critic input ũ for the replay."""
-
-    name = "online"
-
-    def __init__(self, agent: EQRLAgent, latent_shape: tuple[int, ...]):
-        self.agent, self.latent_shape = agent, tuple(latent_shape)
-
-    def decide(self, obs: np.ndarray, rng: np.random.Generator) -> QueryDecision:
-        d = self.agent.act(obs, deterministic=False, update_stats=True)
-        w = d.w.numpy().reshape(len(obs), *self.latent_shape).astype(np.float32)
-        return QueryDecision(w=w, K=d.K.numpy(), C=d.C.numpy(), s=d.s.numpy(), q_std=d.q_std.numpy(),
-                             u=d.u.numpy().astype(np.float32))
-
-
 def macro_transitions(r: EpisodeResult, cfg: EQRLConfig, progress: float) -> list[dict]:
     """(o_j, ũ_j, R_j, o_{j+1}, L_j, d_j) of one episode, R_j = b_ep,j + 1[j = N]·1[success]·bonus; the episode's
     last query is terminal (success, failure or the step limit alike, as in the offline MDP). Queries whose chunk was
@@ -106,26 +92,14 @@ def macro_transitions(r: EpisodeResult, cfg: EQRLConfig, progress: float) -> lis
              "length": int(q["L"]), "done": float(j == len(qs) - 1)} for j, q in enumerate(qs)]
 
 
-class KeptEnv:
-    """An env of the pool that survives ``run_episodes`` (whose close is a no-op): envs are built once per run."""
-
-    def __init__(self, env):
-        self.env = env
-
-    def __getattr__(self, name):
-        return getattr(self.env, name)
-
-    def close(self) -> None:
-        pass
-
-
-def mixed_batch(online: Replay, offline: Replay | None, ratio: float, batch: int, rng: np.random.Generator) -> dict:
-    """RLPD's symmetric sampling: round(ratio·B) offline transitions and the rest online, in one batch."""
+def mixed_batch(online: Replay, offline: Replay | None, ratio: float, batch: int, rng: np.random.Generator,
+                device: str | torch.device = "cpu") -> dict:
+    """RLPD's symmetric sampling: round(ratio·B) offline transitions and the rest online, in one batch on ``device``."""
     n_off = int(round(ratio * batch)) if offline is not None else 0
-    b = online.sample(batch - n_off, rng)
+    b = online.sample(batch - n_off, rng, device)
     if n_off == 0:
         return b
-    o = offline.sample(n_off, rng)
+    o = offline.sample(n_off, rng, device)
     return {k: torch.cat([b[k], o[k]]) for k in b}
 
 
@@ -161,7 +135,7 @@ def _start_agent(spec: OnlineSpec, sampler, obs_dim: int) -> tuple[EQRLAgent, st
     if spec.init is not None:
         from eqrl_offline.eqrl.policy_io import load_agent
 
-        agent, _ = load_agent(Path(spec.init), sampler, allow_partial=False)
+        agent, _ = load_agent(Path(spec.init), sampler, allow_partial=False, device=spec.device)
         mine, theirs = config_dict(agent.cfg), config_dict(spec.cfg)
         for k in ("k0", "c0", "k_min", "k_max", "c_min", "c_max", "elastic_k", "elastic_c", "num_qs", "hidden"):
             if mine[k] != theirs[k]:
@@ -173,8 +147,9 @@ def _start_agent(spec: OnlineSpec, sampler, obs_dim: int) -> tuple[EQRLAgent, st
         from eqrl_offline.data.store import Store
 
         st = Store(Path(spec.offline_store)).stats("observation.state")
-        return EQRLAgent(spec.cfg, obs_dim, int(np.prod(sampler.latent_shape)), st["mean"], st["std"]), "store"
-    return EQRLAgent(spec.cfg, obs_dim, int(np.prod(sampler.latent_shape)), np.zeros(obs_dim), np.ones(obs_dim)), "warmup"
+        return EQRLAgent(spec.cfg, obs_dim, int(np.prod(sampler.latent_shape)), st["mean"], st["std"], spec.device), "store"
+    return EQRLAgent(spec.cfg, obs_dim, int(np.prod(sampler.latent_shape)), np.zeros(obs_dim), np.ones(obs_dim),
+                     spec.device), "warmup"
 
 
 def _offline_replay(spec: OnlineSpec, sampler, agent: EQRLAgent, rng: np.random.Generator) -> Replay:
@@ -202,13 +177,13 @@ def evaluate_point(agent: EQRLAgent, sampler, make_env: Callable, reset: Callabl
     from eqrl_offline.sim.summary import summarize
 
     running = agent.running.state()
-    torch_state = torch.get_rng_state()
+    cuda = [agent.device] if agent.device.type == "cuda" else []
     try:
-        sched = AdaptorScheduler(agent, sampler.latent_shape, name="online", schedule="mode")
-        res = run_episodes(make_env, reset, sampler, sched, plan_waves(episodes, envs), max_steps, log_steps=False)
+        with torch.random.fork_rng(devices=cuda):  # the eval leaves training's randomness (CPU and device) as it was
+            sched = AdaptorScheduler(agent, sampler.latent_shape, name="online", schedule="mode")
+            res = run_episodes(make_env, reset, sampler, sched, plan_waves(episodes, envs), max_steps, log_steps=False)
     finally:
         agent.running.load(running)
-        torch.set_rng_state(torch_state)  # the eval leaves training's randomness as it was
     m = summarize(res, fps)
     return {"success": m["success"], "rel_nfe": m["rel_nfe"], "mean_K": m["mean_K"], "mean_C": m["mean_C"],
             "episodes": len(res)}
@@ -224,7 +199,7 @@ def train_online(spec: OnlineSpec, on_point: Callable[[dict], None] | None = Non
 
     validate(spec)
     cfg = spec.cfg
-    sampler = load_sampler(spec.sampler_dir, raw_units=spec.raw_units)
+    sampler = load_sampler(spec.sampler_dir, device=spec.device, raw_units=spec.raw_units)
     profile = sim_profile("metaworld", spec.task, sampler.input_spec, spec.cameras)
     for what, mine, env in (("action", sampler.action_dim, profile.action_dim), ("state", sampler.obs_dim, profile.obs_dim)):
         if mine != env:
@@ -281,15 +256,15 @@ def train_online(spec: OnlineSpec, on_point: Callable[[dict], None] | None = Non
             trs = [t for r in results for t in macro_transitions(r, cfg, run.env_steps / spec.env_steps)]
             if start == "warmup" and run.episodes == 0 and trs:  # WSRL: normalization from the first wave, before updates
                 states = np.stack([s["obs"] for r in results for s in r.steps])
-                agent.obs_mean = torch.as_tensor(states.mean(0), dtype=torch.float32)
-                agent.obs_std = torch.as_tensor(states.std(0), dtype=torch.float32).clamp_min(1e-2)
+                agent.obs_mean = torch.as_tensor(states.mean(0), dtype=torch.float32).to(agent.device)
+                agent.obs_std = torch.as_tensor(states.std(0), dtype=torch.float32).clamp_min(1e-2).to(agent.device)
             for t in trs:
                 run.replay.add(**t)
             run.episodes += len(results)
             run.env_steps += sum(r.length for r in results)
             if run.replay.size >= warmup:
                 for _ in range(int(round(spec.utd * len(trs)))):
-                    sac_update(agent, mixed_batch(run.replay, run.offline, spec.offline_ratio, cfg.batch, rng))
+                    sac_update(agent, mixed_batch(run.replay, run.offline, spec.offline_ratio, cfg.batch, rng, agent.device))
                     run.grad_steps += 1
             if run.env_steps >= run.next_eval or run.env_steps >= spec.env_steps:
                 while run.next_eval <= run.env_steps:

@@ -38,7 +38,8 @@ def _settings(spec: OnlineSpec) -> dict:
             "eval_every": spec.eval_every, "eval_episodes": spec.eval_episodes, "init": spec.init,
             "offline_store": spec.offline_store, "offline_ratio": spec.offline_ratio if spec.offline_store else 0.0,
             "offline_transitions": spec.offline_transitions, "max_steps": spec.max_steps,
-            **({"workers": spec.workers} if spec.workers > 1 else {})}  # absent for one process, as before it existed
+            **({"workers": spec.workers} if spec.workers > 1 else {}),  # absent for one process, as before it existed
+            **({"device": spec.device} if spec.device != "cpu" else {})}  # absent on the CPU, likewise
 
 
 def curve_doc(spec: OnlineSpec, run: OnlineRun, method: str) -> dict:

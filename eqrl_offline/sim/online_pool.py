@@ -3,7 +3,7 @@
 Each worker holds the frozen sampler and its share of the envs (``envs`` split as evenly as it goes). At every wave the
 main process sends each worker the acting state (actor and critic weights, observation normalization, running q_std
 statistics), a torch seed drawn from the run's generator, and its slice of the wave's episodes. Workers act as in
-training (every head sampled, ``online.CollectSchedule``) through the one elastic loop and send their episodes back.
+training (every head sampled, ``collect.CollectSchedule``) through the one elastic loop and send their episodes back.
 The main process then feeds every query's q_std into its running statistics, in episode order, and goes on as with
 one process: transitions, updates and evals stay there.
 
@@ -37,9 +37,10 @@ class _Setup:
 
 def acting_state(agent) -> dict:
     """What a worker needs to act as ``agent`` does: weights, normalization, running statistics."""
-    return {"actor": {k: v.detach().clone() for k, v in agent.actor.state_dict().items()},
-            "critic": {k: v.detach().clone() for k, v in agent.critic.state_dict().items()},
-            "obs_mean": agent.obs_mean.clone(), "obs_std": agent.obs_std.clone(), "running": agent.running.state()}
+    return {"actor": {k: v.detach().cpu().clone() for k, v in agent.actor.state_dict().items()},
+            "critic": {k: v.detach().cpu().clone() for k, v in agent.critic.state_dict().items()},
+            "obs_mean": agent.obs_mean.cpu().clone(), "obs_std": agent.obs_std.cpu().clone(),
+            "running": agent.running.state()}
 
 
 def load_acting_state(agent, state: dict) -> None:
@@ -52,9 +53,9 @@ def load_acting_state(agent, state: dict) -> None:
 def _worker(setup: _Setup, conn) -> None:
     from eqrl_offline.eqrl.agent import EQRLAgent
     from eqrl_offline.sampler import load_sampler
+    from eqrl_offline.sim.collect import CollectSchedule, KeptEnv
     from eqrl_offline.sim.elastic_loop import run_episodes
     from eqrl_offline.sim.evaluate import sim_profile
-    from eqrl_offline.sim.online import CollectSchedule, KeptEnv
 
     torch.set_num_threads(1)
     spec = setup.spec

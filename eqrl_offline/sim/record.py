@@ -18,8 +18,8 @@ from eqrl_offline.sim.metaworld_env import (
     NoisyExpert,
     make_metaworld,
     reset_seeded,
-    task_text,
 )
+from eqrl_offline.sim.tasks import task_text
 
 
 @dataclass

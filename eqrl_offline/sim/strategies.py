@@ -26,10 +26,54 @@ STRATEGIES = {"wall-side": ("left", "right")}
 def check_strategy(strategy: str, task: str, flag: str = "--modes") -> None:
     if strategy not in STRATEGIES:
         raise EqrlError(flag, f"unknown strategy {strategy!r}; expected one of: {', '.join(STRATEGIES)}")
-    from eqrl_offline.sim.metaworld_env import base_task
+    from eqrl_offline.sim.tasks import base_task
 
     if base_task(task) not in WALL_TASKS:
         raise EqrlError(flag, f"{strategy} needs a task with a wall ({', '.join(WALL_TASKS)}), not {task!r}")
+
+
+PHASE_RULES = ("band", "shadow")
+
+
+def phase_rule(task: str, rule: str = "band", flag: str = "--method"):
+    """A wall task's critical phase as a function of the observation batch (a privileged schedule's rule).
+
+    The carried point p is the hand (obs[0:3]) on reach-wall and the object (obs[4:7]) on push-wall and
+    pick-place-wall; B is the expert's branch point, where the two strategies part.
+    - ``band``: B_y - 5 cm <= p_y <= the wall's back + 6 cm (the stretch where a blend of the modes meets the wall);
+    - ``shadow``: in that band, p within the wall's x span (± 1 cm: it has not yet turned past an end), and, on the
+      object tasks, the hand within 4.5 cm of the object (carrying it: about 3-4 cm while the fingers hold it;
+      not still reaching for it)."""
+    from eqrl_offline.sim.tasks import base_task
+
+    name = base_task(task)
+    if name not in WALL_TASKS:
+        raise EqrlError(flag, f"a privileged phase schedule needs a wall task ({', '.join(WALL_TASKS)}), not {task!r}")
+    if rule not in PHASE_RULES:
+        raise EqrlError(flag, f"phase rule {rule!r} is unknown; expected one of {', '.join(PHASE_RULES)}")
+    back = route_clearance(task)[1]
+    y0, y1 = WALL_Y[0] - back - 0.05, WALL_Y[1] + 0.06
+    reach = name == "reach-wall-v3"
+
+    def critical(obs: np.ndarray) -> np.ndarray:
+        p = obs[:, 0:3] if reach else obs[:, 4:7]
+        hard = (p[:, 1] >= y0) & (p[:, 1] <= y1)
+        if rule == "shadow":
+            hard &= (p[:, 0] >= WALL_X[0] - 0.01) & (p[:, 0] <= WALL_X[1] + 0.01)
+            if not reach:
+                hard &= np.linalg.norm(obs[:, 0:3] - obs[:, 4:7], axis=1) <= 0.045
+        return hard
+
+    return critical
+
+
+def route_clearance(task: str) -> tuple[float, float]:
+    """(front, back): how far in front of the wall the expert's diagonal ends, and where its branch point B is
+    (``WallSideExpert.CLEARANCE``, and a harder variant's ``branch_back``, ``sim/metaworld_env.WALL_VARIANTS``)."""
+    from eqrl_offline.sim.tasks import base_task, task_variant
+
+    front, back = WallSideExpert.CLEARANCE.get(base_task(task), (0.03, WALL_Y[0] - WallSideExpert.BRANCH_Y))
+    return front, task_variant(task)[1].get("branch_back", back)
 
 
 def _move(cur: np.ndarray, to: np.ndarray, p: float = 10.0, cap: float = 1.0) -> np.ndarray:
@@ -60,9 +104,10 @@ class WallSideExpert:
     CLEARANCE = {"push-wall-v3": (0.05, 0.12)}
 
     def __init__(self, task: str, margin: float | None = None, low: float = 0.06, grasp_steps: int = 8):
-        from eqrl_offline.sim.metaworld_env import base_task
+        from eqrl_offline.sim.tasks import base_task
 
         check_strategy("wall-side", task)
+        self.front, self.back = route_clearance(task)
         task = base_task(task)
         margin = 0.045 if margin is None else margin
         self.task, self.margin, self.low, self.grasp_steps = task, margin, low, grasp_steps
@@ -84,7 +129,7 @@ class WallSideExpert:
     def route(self, p: np.ndarray, goal: np.ndarray, z: float) -> np.ndarray:
         """Where the carried point ``p`` heads next (the route's stage is the expert's memory)."""
         xs, mid = self.side_x(), 0.5 * (WALL_X[0] + WALL_X[1])
-        front, back = self.CLEARANCE.get(self.task, (0.03, WALL_Y[0] - self.BRANCH_Y))
+        front, back = self.front, self.back
         branch = np.array([mid, WALL_Y[0] - back, z])
         if self.stage == "to-branch":
             if np.linalg.norm(p[:2] - branch[:2]) > 0.015 or abs(p[2] - z) > 0.02:
