@@ -113,7 +113,7 @@ def headroom_cmd(
                                "line, and write nothing"),
 ) -> None:
     """Criterion (e): does a privileged phase schedule beat the best uniform cell at no more NFE?"""
-    from eqrl_offline.analysis.headroom import headroom_doc, held_out_methods
+    from eqrl_offline.analysis.headroom import headroom_doc, held_out_methods, pick_nfe
     from eqrl_offline.errors import EqrlError
     from eqrl_offline.report.headroom_report import write_headroom_report
 
@@ -125,9 +125,10 @@ def headroom_cmd(
     if not picks and (not held_out or name is None):
         raise EqrlError("--held-out", "the report needs --held-out DIR and --name NAME (or --picks to print the picks)")
     doc = headroom_doc(calibration, [] if picks else held_out)
-    if picks:
+    if picks:  # each latent's cells up to the dearest pick of either latent, for the comparison across latents
+        top = max(pick_nfe(e["pick"]) for e in doc["latents"].values())
         for e in doc["latents"].values():
-            for m in held_out_methods(e["pick"]):
+            for m in dict.fromkeys(held_out_methods(e["pick"]) + held_out_methods(e["pick"], top)):
                 print(m)
         return
     path = write_headroom_report(out_dir, name, doc)

@@ -16,6 +16,9 @@ fi
 mkdir -p $W $R
 echo "== throughput benchmarks -> $R"
 $PY -m eqrl_offline.experiments.bench ingest sampler score train eval scale online numerics $Q --report-dir $R
+echo "== several seeds in one process -> $R/seed-batch-bench.md"
+if [ "$MODE" = quick ]; then $PY -m eqrl_offline.experiments.seed_batch --seeds 2 --seconds 2 --report-dir $R
+else $PY -m eqrl_offline.experiments.seed_batch --seeds 2,4,10 --seconds 20 --report-dir $R; fi
 echo "== reader fuzz -> $R/fuzz.md"; $PY scripts/fuzz_readers.py --cases "$([ "$MODE" = quick ] && echo 1000 || echo 10000)" --report-dir $R
 PAPER_TASKS=()
 for t in $TASKS; do

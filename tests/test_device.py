@@ -27,7 +27,14 @@ def batch(n: int, device) -> dict:
     return rep, rep.sample(n, rng, device)
 
 
-def test_every_tensor_of_an_update_is_on_the_requested_device():
+def unfused_adam_on_meta(monkeypatch):
+    """PyTorch's fused Adam has no meta kernel; the unfused one runs the same steps for shapes and devices."""
+    real = torch.optim.Adam
+    monkeypatch.setattr(torch.optim, "Adam", lambda params, **kw: real(params, **{**kw, "fused": False}))
+
+
+def test_every_tensor_of_an_update_is_on_the_requested_device(monkeypatch):
+    unfused_adam_on_meta(monkeypatch)
     cfg = build_config("metaworld", None, ["num_qs=3", "hidden=16", "batch=8"])
     agent = EQRLAgent(cfg, OBS, W, np.zeros(OBS), np.ones(OBS), device="meta")
     owned = [*agent.actor.parameters(), *agent.critic.parameters(), *agent.critic_targ.parameters(), agent.log_alpha,
@@ -83,7 +90,8 @@ def test_the_device_bench_measures_each_loop_and_renders_its_table():
     assert "| cpu |" in md and "(1.00x)" in md
 
 
-def test_a_run_resumes_only_on_the_device_it_was_trained_on(tmp_path):
+def test_a_run_resumes_only_on_the_device_it_was_trained_on(tmp_path, monkeypatch):
+    unfused_adam_on_meta(monkeypatch)
     from eqrl_offline.eqrl.resume import check_device
     from eqrl_offline.errors import EqrlError
 

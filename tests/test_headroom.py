@@ -161,6 +161,10 @@ def test_report_headroom_through_the_cli(tmp_path):
     assert doc["thresholds"]["alpha_per_latent"] == pytest.approx(0.025) and doc["criterion"]["latent"] == "gaussian"
     assert not z["criterion"]["pass"] and doc["criterion"]["pass"]  # (e) passes when either latent passes
     assert "**passes**" in (rep / "headroom-push-wall-strict.md").read_text()
+    # across latents: the gaussian pick (0.95 at 0.158) against w = 0's cells, (3, 20) 0.97 at 0.15 and (5, 20) 0.98
+    across = doc["across_latents"]["gaussian"]
+    assert (across["lower"], across["upper"]) == ("fixed-zero:3,20", "fixed-zero:5,20") and across["value"] < 0
+    assert "## Against the uniform cells of both latents" in (rep / "headroom-push-wall-strict.md").read_text()
     # the testbed report takes (e) from it, for the matching task and sampler only
     tab = tmp_path / "base-schedule-push-wall-strict-full.json"
     cells = [{"K": k, "C": c, "success": 0.6 if (k, c) == (10, 40) else 0.9 if k >= 3 else 0.3, "episodes": 50}

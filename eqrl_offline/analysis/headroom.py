@@ -108,15 +108,19 @@ def headroom_pick(uniform: list[dict], phase: list[dict]) -> dict:
             "uniform_cells": sorted(uniform, key=lambda u: u["rel_nfe"])}
 
 
-def held_out_methods(pick: dict) -> list[str]:
-    """What the held-out run evaluates: the privileged pick, every uniform cell that costs no more (the claim is that
-    it beats each of them), the cheapest cell that costs more, and the calibration hull's upper cell (the hull's
-    partners above)."""
-    nfe = next(r["rel_nfe"] for r in pick["candidates"] if r["method"] == pick["phase"])
+def pick_nfe(pick: dict) -> float:
+    return next(r["rel_nfe"] for r in pick["candidates"] if r["method"] == pick["phase"])
+
+
+def held_out_methods(pick: dict, nfe: float | None = None) -> list[str]:
+    """What the held-out run evaluates: the privileged pick, every uniform cell that costs no more than ``nfe`` (by
+    default the pick's calibration NFE; the claim is that it beats each of them), the cheapest cell that costs more,
+    and the calibration hull's upper cell (the hull's partners above)."""
+    nfe = pick_nfe(pick) if nfe is None else nfe
     cells = pick["uniform_cells"]
     above = sorted((u for u in cells if u["rel_nfe"] > nfe + NFE_TOL), key=lambda u: u["rel_nfe"])
     out = [pick["phase"], *(u["method"] for u in cells if u["rel_nfe"] <= nfe + NFE_TOL)]
-    for m in ([above[0]["method"]] if above else []) + [pick["hull"]["upper"]]:
+    for m in ([above[0]["method"]] if above else []) + ([pick["hull"]["upper"]] if nfe == pick_nfe(pick) else []):
         if m not in out:
             out.append(m)
     return out
@@ -221,7 +225,7 @@ def headroom_doc(calibration: list[Path], held_out: list[Path] = (), sampler_lab
         pick = headroom_pick(uniform, phase)
         entry = {"pick": pick}
         if held is not None:
-            need = held_out_methods(pick)
+            need = held_out_methods(pick)  # the cells of the other latent's NFE are looked for, not required
             missing = [m for m in need if m not in held["methods"]]
             if missing:
                 raise EqrlError(held_out[0], f"has no method {', '.join(missing)} (the calibration's {latent} picks; "
@@ -234,6 +238,25 @@ def headroom_doc(calibration: list[Path], held_out: list[Path] = (), sampler_lab
         crits = {lat: e["held_out"]["criterion"] for lat, e in out["latents"].items()}
         lat = max(crits, key=lambda k: (crits[k]["pass"], crits[k]["value"]))
         out["criterion"] = {**crits[lat], "latent": lat}
+        if len(out["latents"]) > 1:
+            out["across_latents"] = across_latents(out["latents"], alpha)
+    return out
+
+
+def across_latents(latents: dict, alpha: float) -> dict:
+    """Each latent's privileged pick against the time-sharing hull of every uniform cell of *both* latents on the
+    held-out seeds (w ~ N(0, I) and w = 0 are both something a user can fix without training): headroom that only
+    exists against the weaker latent's cells is no headroom for a schedule that can also choose its latent. Reported
+    beside (e), which compares within one latent as specified."""
+    cells = [c for e in latents.values() for c in e["held_out"]["cells"]]
+    out = {}
+    for latent, e in latents.items():
+        p = e["held_out"]["phase"]
+        h = uniform_hull_at(cells, p["rel_nfe"])
+        if h is None:
+            continue
+        by = {c["method"]: c for c in cells}
+        out[latent] = {"phase": p["method"], **criterion_e_hull(p, by[h["lower"]], by[h["upper"]], alpha)}
     return out
 
 

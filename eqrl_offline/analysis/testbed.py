@@ -93,7 +93,10 @@ def criterion_e(headroom: dict | None, path: str | None = None) -> dict:
             **{k: {f: h[k][f] for f in ("method", "success", "successes", "episodes", "rel_nfe")} if h[k] else None
                for k in ("phase", "uniform")},
             "value": one["value"], "p": one["p"], "value_hull": hull["value"], "p_hull": hull["p"],
-            "hull_success": hull["hull_success"], "pass": bool(h["criterion"]["pass"])}
+            "hull_success": hull["hull_success"], "pass": bool(h["criterion"]["pass"]),
+            **({"value_across_latents": headroom["across_latents"][latent]["value"],
+                "p_across_latents": headroom["across_latents"][latent]["p"]}
+               if latent in headroom.get("across_latents", {}) else {})}
     return {"measured": True, "value": c["value"], "p": c["p"], "pass": bool(c["pass"]), "report": path,
             "latents": latents}
 

@@ -13,11 +13,20 @@ def _cell(r: dict) -> str:
     return f"{r['success']:.2f} ({r['successes']}/{r['episodes']})"
 
 
+def _hull_text(hull: dict) -> str:
+    if hull.get("lower") is None:
+        return "no cell costs no more"
+    if hull["lower"] == hull["upper"] or hull["weight"] >= 1.0:
+        return f"`{hull['lower']}` alone, success {hull['hull_success']:.2f}: no coin with a dearer cell does better"
+    return (f"a coin per episode between `{hull['lower']}` and `{hull['upper']}`, weight {hull['weight']:.2f} on the "
+            f"first, success {hull['hull_success']:.2f}")
+
+
 def headroom_lines(doc: dict, top: int = 8) -> list[str]:
     th = doc["thresholds"]
     lines = [f"# Headroom: {doc['task']} / {doc['label']}", "",
              "Criterion (e): a privileged schedule (K, C from the task's phase as the simulator's state tells it) "
-             f"against the best uniform cell at no more amortized NFE. The pick is made on the calibration episodes "
+             f"against the uniform (K, C) cells at no more amortized NFE. The pick is made on the calibration episodes "
              f"(eval seeds {doc['calibration']['eval_seeds']}); (e) passes when, on ≥ {th['min_held_out']} held-out "
              f"episodes each, the privileged pick is ≥ {th['min_headroom']:.2f} better than every uniform cell at no more "
              "NFE and than their time-sharing hull at its NFE, with p < α (the unit is the episode: the sampler is frozen "
@@ -39,9 +48,8 @@ def headroom_lines(doc: dict, top: int = 8) -> list[str]:
             rival = f"`{one['rival']}`, the hardest of {one['rivals']}" if one.get("rival") else "none"
             lines += ["", f"- Against every uniform cell at no more NFE (hardest: {rival}): {one['value']:+.2f}, Fisher "
                           f"p = {one['p']:.3g} (largest p over the cells {one.get('p_max', one['p']):.3g}).",
-                      f"- Against the uniform cells' time-sharing hull at the schedule's NFE (a coin per episode between "
-                      f"`{hull.get('lower')}` and `{hull.get('upper')}`, weight {hull['weight']:.2f} on the first, "
-                      f"success {hull['hull_success']:.2f}): {hull['value']:+.2f}, z-test p = {hull['p']:.3g}.",
+                      f"- Against the uniform cells' time-sharing hull at the schedule's NFE ({_hull_text(hull)}): "
+                      f"{hull['value']:+.2f}, z-test p = {hull['p']:.3g}.",
                       *([f"- The held-out run lacks {', '.join(h['lacking'])}, which cost no more than the schedule."]
                         if h["lacking"] else []),
                       f"- (e) needs both ≥ {th['min_headroom']:.2f} (point estimates) with p < "
@@ -63,10 +71,24 @@ def headroom_lines(doc: dict, top: int = 8) -> list[str]:
     return lines
 
 
+def across_lines(doc: dict) -> list[str]:
+    if not doc.get("across_latents"):
+        return []
+    lines = ["## Against the uniform cells of both latents", "",
+             "Each pick against the time-sharing hull of every uniform cell on the held-out seeds, w ~ N(0, I) and "
+             "w = 0 together (a fixed latent is as simple to choose as a fixed cell):", "",
+             "| pick | success @ NFE | hull cells | hull success | Δ (z-test p) |", "|---|---|---|---|---|"]
+    for latent, a in doc["across_latents"].items():
+        p = doc["latents"][latent]["held_out"]["phase"]
+        lines.append(f"| `{a['phase']}` | {p['success']:.2f} @ {p['rel_nfe']:.3f} | `{a['lower']}`, `{a['upper']}` | "
+                     f"{a['hull_success']:.2f} | {a['value']:+.2f} ({a['p']:.3g}) |")
+    return [*lines, ""]
+
+
 def write_headroom_report(out_dir: Path, name: str, doc: dict) -> Path:
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
     write_json_atomic(out_dir / f"headroom-{name}.json", doc)
     path = out_dir / f"headroom-{name}.md"
-    write_text_atomic(path, "\n".join(headroom_lines(doc)))
+    write_text_atomic(path, "\n".join(headroom_lines(doc) + across_lines(doc)))
     return path

@@ -44,17 +44,21 @@ def write_testbed_report(out_dir: Path, doc: dict, notes: list[str] | None = Non
               for latent, d in r["criteria"].get("e", {}).get("latents", {}).items()]
     if detail:
         lines += ["", "Criterion (e) on held-out episodes: the privileged phase schedule picked on calibration episodes "
-                  "against the best uniform cell at no more NFE, and against the uniform cells' time-sharing hull at "
-                  "its NFE (both must pass):", "",
+                  "against every uniform cell of its latent at no more NFE (the hardest shown) and against their "
+                  "time-sharing hull at its NFE (both must pass); beside it, not part of (e), the same schedule against "
+                  "the hull of the uniform cells of both latents:", "",
                   "| task | sampler | latent | privileged pick | success @ NFE | hardest uniform cell at ≤ NFE | success @ NFE | "
-                  "Δ (Fisher p) | hull | Δ to hull (p) | (e) |", "|---|---|---|---|---|---|---|---|---|---|---|"]
+                  "Δ (Fisher p) | hull | Δ to hull (p) | (e) | Δ to both latents' hull (p) |",
+                  "|---|---|---|---|---|---|---|---|---|---|---|---|"]
         for task, sampler, latent, d in detail:
             ph, un = d["phase"], d["uniform"] or {"method": "none", "success": float("nan"), "rel_nfe": float("nan")}
             lines.append(f"| {task} | {sampler} | {'w ~ N(0, I)' if latent == 'gaussian' else 'w = 0'} | "
                          f"`{ph['method']}` | {ph['success']:.2f} @ {ph['rel_nfe']:.3f} | `{un['method']}` | "
                          f"{un['success']:.2f} @ {un['rel_nfe']:.3f} | {d['value']:+.2f} ({d['p']:.2g}) | "
                          f"{d['hull_success']:.2f} | {d['value_hull']:+.2f} ({d['p_hull']:.2g}) | "
-                         f"{'pass' if d['pass'] else 'fail'} |")
+                         f"{'pass' if d['pass'] else 'fail'} | "
+                         + (f"{d['value_across_latents']:+.2f} ({d['p_across_latents']:.2g}) |"
+                            if "value_across_latents" in d else "— |"))
     if notes:
         lines += [""] + notes
     write_json_atomic(out_dir / "testbed.json", doc)
