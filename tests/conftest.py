@@ -5,9 +5,14 @@ from __future__ import annotations
 
 import os
 import shutil
+import signal as _signal
 from pathlib import Path
 
 import pytest
+
+# A test run started in the background by a non-interactive shell (nohup, a CI runner) inherits SIGINT ignored, and so
+# would every eqrl it starts; the tests of Ctrl-C need it delivered: Python's own handler here, the default in children.
+_signal.signal(_signal.SIGINT, _signal.default_int_handler)
 
 os.environ.setdefault("HF_HUB_OFFLINE", "1")
 os.environ.setdefault("MUJOCO_GL", "egl")
