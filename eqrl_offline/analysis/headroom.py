@@ -263,7 +263,7 @@ def across_latents(latents: dict, alpha: float) -> dict:
 def held_out_entry(pick: dict, held: dict, folders: list[Path], alpha: float) -> dict:
     """Criterion (e) of one latent on the held-out runs: the pick against every uniform cell at no more NFE (all run
     on the held-out seeds) and against their time-sharing hull there, both at ``alpha``."""
-    uni_prefix = next(u for u, _ in LATENTS.values() if pick["phase"].startswith(_))
+    uni_prefix = next(cell for cell, phase in LATENTS.values() if pick["phase"].startswith(phase))
     rows = {m: _row(m, v) for m, v in held["methods"].items()}
     for r in rows.values():
         r["ci"] = list(wilson_interval(r["successes"], r["episodes"]))

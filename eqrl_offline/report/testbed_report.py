@@ -19,8 +19,8 @@ RULES = {
 def _mark(c: dict) -> str:
     if "value" not in c:
         return "not measured"
-    p = f", p = {c['p']:.2g}" if "p" in c else ""
-    return f"{c['value']:+.2f}{p} {'✓' if c['pass'] else '✗'}" if "p" in c else f"{c['value']:.2f} {'✓' if c['pass'] else '✗'}"
+    mark = "✓" if c["pass"] else "✗"
+    return f"{c['value']:+.2f}, p = {c['p']:.2g} {mark}" if "p" in c else f"{c['value']:.2f} {mark}"
 
 
 def write_testbed_report(out_dir: Path, doc: dict, notes: list[str] | None = None) -> Path:
