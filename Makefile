@@ -9,7 +9,7 @@ export PYTHONUNBUFFERED := 1
 # fast (the CPU's own kernels) or reproducible (oneMKL's COMPATIBLE branch: the same bits on any x86-64 CPU)
 NUMERICS ?= $(or $(EQRL_NUMERICS),fast)
 
-.PHONY: setup test test-fast lint demo bench bench-quick testbed headroom variants lerobot-pipeline lerobot-images online docs clean
+.PHONY: setup test test-fast lint demo bench bench-quick testbed headroom variants finetune lerobot-pipeline lerobot-images online docs clean
 
 $(STAMP): pyproject.toml
 	@set -e; \
@@ -50,6 +50,9 @@ headroom: $(STAMP)
 
 variants: $(STAMP)
 	bash scripts/variants.sh
+
+finetune: $(STAMP)
+	bash scripts/finetune.sh
 
 docs: $(STAMP)
 	$(PY) -m eqrl_cli.docs

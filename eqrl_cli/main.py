@@ -6,6 +6,7 @@ import typer
 
 from .common import OneLineErrors
 from .eval import eval_cmd
+from .finetune import finetune_cmd
 from .ingest import ingest_cmd
 from .recommend import recommend_cmd
 from .record import record_cmd
@@ -27,6 +28,7 @@ app.command("eval")(eval_cmd)
 app.command("score")(score_cmd)
 app.command("train-offline")(train_offline_cmd)
 app.command("train-online")(train_online_cmd)
+app.command("finetune")(finetune_cmd)
 app.command("train-classifier")(train_classifier_cmd)
 app.command("recommend")(recommend_cmd)
 app.command("sensitivity")(sensitivity_cmd)

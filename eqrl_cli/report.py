@@ -80,6 +80,8 @@ def testbed_cmd(
     preset: str = typer.Option("metaworld", "--preset", help="the EQRL preset whose base schedule (K0, C0) is judged"),
     headroom: list[Path] = typer.Option([], "--headroom", help="headroom-<name>.json ('eqrl report headroom'): "
                                         "criterion (e) of its task and sampler (repeatable)"),
+    dsrl: list[Path] = typer.Option([], "--dsrl", help="an eval folder of DSRL adaptors at (K0, C0), methods dsrl*, one "
+                                    "per training seed: is the task below the ceiling? (repeatable)"),
 ) -> None:
     """The testbed criteria (a)-(e) of each table: is cutting compute costly on this task and sampler, and can a
     non-uniform schedule beat every uniform cell?"""
@@ -89,15 +91,18 @@ def testbed_cmd(
 
     for h in headroom:
         existing(h, "--headroom", "headroom report")
+    for d in dsrl:
+        existing(d, "--dsrl", "eval folder")
     cfg = build_config(preset)
-    doc = judge_tables(tables, cfg.k0, cfg.c0, headroom)
+    doc = judge_tables(tables, cfg.k0, cfg.c0, headroom, dsrl)
     path = write_testbed_report(out_dir, doc)
     for task, rows in doc["tasks"].items():
         for sampler, r in rows.items():
             marks = " ".join(f"({k}) {v['value']:.2f}{'' if v['pass'] else '✗'}" if "value" in v else f"({k}) -"
                              for k, v in r["criteria"].items())
             out.print(f"{task:>22} {sampler:>10}: {'pass' if r['pass'] else 'FAIL'}  {marks}")
-    out.print(f"{len(passing_tasks(doc))} task(s) pass (a)-(d), {len(passing_tasks(doc, 'e'))} (a)-(e); report -> {path}")
+    out.print(f"{len(passing_tasks(doc))} task(s) pass (a)-(d), {len(passing_tasks(doc, 'e'))} (a)-(e), "
+              f"{len(passing_tasks(doc, 'headline'))} also below the ceiling; report -> {path}")
 
 
 @report_app.command("headroom")
@@ -140,6 +145,25 @@ def headroom_cmd(
                   f"{c['value']:+.2f}, p = {c['p']:.3g}; vs the uniform hull {c['value_hull']:+.2f}, p = "
                   f"{c['p_hull']:.3g}: (e) {'pass' if c['pass'] else 'fail'}")
     out.print(f"report -> {path}")
+
+
+@report_app.command("finetune")
+@handles_errors
+def finetune_cmd(
+    runs: list[Path] = typer.Argument(..., help="finished 'eqrl finetune' folders (each with curve.json)"),
+    name: str = typer.Option("finetune", "--name", help="report name: NAME.md / NAME.json"),
+    out_dir: Path = typer.Option(Path("reports"), "--report-dir", help="where NAME.md/.json go"),
+) -> None:
+    """Does fine-tuning the flow weights learn? Start and final success per run, and per method over its seeds."""
+    from eqrl_offline.analysis.finetune import read_run, summarize_runs
+    from eqrl_offline.report.finetune_report import write_finetune_report
+
+    for r in runs:
+        existing(r, "RUNS", "fine-tuning folder")
+    file_label(name, "--name")
+    docs = [read_run(r) for r in runs]
+    path = write_finetune_report(out_dir, name, docs, summarize_runs(docs))
+    out.print(f"-> {path}")
 
 
 @report_app.command("steps")

@@ -116,4 +116,6 @@ done
 # criterion (e) from the headroom reports of scripts/headroom.sh, where they exist
 HEAD=()
 for f in "$R"/headroom-*.json; do [ -f "$f" ] && HEAD+=(--headroom "$f"); done
+# DSRL at (K0, C0) over training seeds, where scripts/variants.sh measured it: is the task below the ceiling?
+for d in runs/variants/dsrl-check-*/; do [ -f "$d/summary.json" ] && HEAD+=(--dsrl "${d%/}"); done
 $E report testbed "${OLD[@]}" "${TABLES[@]}" "${HEAD[@]}" --report-dir "$R"

@@ -234,6 +234,33 @@ def test_harder_wall_variants_are_named_tasks_with_their_own_route_and_start():
         make_metaworld("push-wall-tight-strict-v3")
 
 
+def test_the_noisy_variants_perturb_every_action_the_same_way_for_the_same_seed():
+    from eqrl_offline.sim.metaworld_env import ActuationNoise, make_metaworld, reset_seeded
+    from eqrl_offline.sim.tasks import task_variant
+
+    assert task_variant("reach-wall-far-tight-noisy-strict-v3") == (
+        "far-tight-noisy", {"branch_back": 0.045, "hand_init_y": 0.45, "act_noise": 0.1})
+    assert task_variant("reach-wall-noisy-strict-v3")[1] == {"act_noise": 0.1}
+
+    def roll(task: str, seed: int) -> np.ndarray:
+        env = make_metaworld(task)
+        try:
+            reset_seeded(env, seed)
+            return np.stack([env.step(np.array([0.5, 0.5, 0.0, 0.0]))[0][:3] for _ in range(8)])
+        finally:
+            env.close()
+
+    env = make_metaworld("reach-wall-noisy-strict-v3")
+    assert isinstance(env, ActuationNoise) and env.std == 0.1
+    env.close()
+    a, b, c = roll("reach-wall-noisy-strict-v3", 5), roll("reach-wall-noisy-strict-v3", 5), roll("reach-wall-noisy-strict-v3", 6)
+    clean = roll("reach-wall-strict-v3", 5)
+    assert np.array_equal(a, b)  # the episode's noise comes from its env seed: it repeats exactly
+    assert not np.allclose(a, clean, atol=1e-4) and not np.allclose(a - a[0], c - c[0], atol=1e-4)
+    # the hand drifts off the commanded path by millimetres, not centimetres, in 8 steps
+    assert 1e-4 < np.abs((a - a[0]) - (clean - clean[0])).max() < 0.02
+
+
 def test_picking_on_calibration_then_testing_held_out_keeps_the_false_positive_rate_below_alpha():
     """Under no headroom (every privileged candidate as good as the uniform hull at its NFE, one of them 0.05
     better), 20 candidates picked on 40 calibration episodes and judged on 100 held-out episodes pass (e) in at most

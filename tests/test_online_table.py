@@ -60,7 +60,8 @@ def test_finished_runs_and_existing_offline_adaptors_are_not_planned_again(tmp_p
     assert [c[c.index("--out") + 1] for c in offline] == [str(out / "offline-dsrl-s0"), str(out / "offline-budget-only-s0")]
     outs = [c[c.index("--out") + 1] for c in online]
     assert outs == [str(out / n) for n in ("eqrl-offline-online-s0", "dsrl-scratch-s0", "dsrl-offline-online-s0",
-                                           "budget-only-scratch-s0", "budget-only-offline-online-s0")]
+                                           "budget-only-scratch-s0", "budget-only-offline-online-s0",
+                                           "noise-scratch-s0", "sde-scratch-s0")]
     init = next(c for c in online if c[c.index("--out") + 1].endswith("eqrl-offline-online-s0"))
     assert init[init.index("--init") + 1] == str(out / "offline-eqrl-s0") and "--offline-store" in init
 
@@ -92,3 +93,51 @@ def test_with_ten_seeds_a_consistent_gap_is_a_verdict_after_holm(tmp_path):
     c = q["offline_pretraining"]["eqrl"]  # every seed 20/20 against 10/20
     assert c["verdict"] == "better" and c["p_holm"] < 0.05 and c["p_holm"] >= c["p_seed"]
     assert q["online_training"]["eqrl"]["verdict"] == "better"  # 20/20 against 18/20 on every seed: no spread at all
+
+
+def test_noise_and_sde_rows_are_planned_and_judged_against_eqrl_and_dsrl(tmp_path):
+    from eqrl_offline.experiments.online_table import FT_CELL, collect, plan, write
+
+    runs = tmp_path / "runs"
+    _fake_runs(runs)
+    _, todo = plan("reach-wall-strict-v3", "store", "sampler", runs, [0, 1], 4000, 1000, 3000)
+    ft = [c for c in todo if "finetune" in c]
+    assert len(todo) == len(ft) == 4  # every other run is there; NOISE and SDE for each seed are not
+    assert {c[c.index("--method") + 1] for c in ft} == {"flow-noise", "flow-sde"}
+    assert all(c[c.index("--base") + 1] == "8,20" and c[c.index("--env-steps") + 1] == "4000" for c in ft)
+    assert "sde" not in collect("reach-wall-strict-v3", runs, [0, 1], 4000)["runs"]  # not run yet: no row
+    for name, s in (("noise", [0.5, 0.5, 0.6, 0.6, 0.7]), ("sde", [0.5, 0.4, 0.4, 0.45, 0.5])):
+        for seed in (0, 1):
+            d = runs / f"{name}-scratch-s{seed}"
+            d.mkdir()
+            (d / "curve.json").write_text(json.dumps({"curve": _curve(s, 0.4)}))
+    doc = collect("reach-wall-strict-v3", runs, [0, 1], 4000)
+    assert doc["runs"]["noise"]["scratch"]["final_successes"] == [[14, 20], [14, 20]]
+    assert doc["runs"]["sde"]["scratch"]["cell"] == list(FT_CELL) and doc["runs"]["sde"]["scratch"]["final_rel_nfe"] == 0.4
+    q = doc["questions"]
+    assert set(q["eqrl_vs_finetune"]) == set(q["dsrl_vs_finetune"]) == {"noise", "sde"}
+    c = q["dsrl_vs_finetune"]["sde"]  # DSRL scratch (flat 0.5) against SDE (0.5): no difference
+    assert c["success"] == [0.5, 0.5] and c["diff"] == 0 and c["verdict"] == "within noise" and "p_holm" in c
+    text = write(doc, tmp_path / "rep", "online-x").read_text()
+    assert "| sde (flow-sde at (8, 20)) | base weights | 0.50 | 0.400 |" in text and "scratch: eqrl vs noise" in text
+
+
+def test_noise_and_sde_rows_join_an_existing_report_and_keep_its_rows(tmp_path):
+    from eqrl_offline.experiments.online_table import add_finetune, collect, write
+
+    runs, rep = tmp_path / "runs", tmp_path / "rep"
+    _fake_runs(runs)
+    before = collect("reach-wall-strict-v3", runs, [0, 1], 4000)
+    write(before, rep, "online-reach-wall-strict")
+    for name in ("noise", "sde"):
+        for seed in (0, 1):
+            (runs / f"{name}-scratch-s{seed}").mkdir()
+            (runs / f"{name}-scratch-s{seed}" / "curve.json").write_text(json.dumps({"curve": _curve([0.5] * 5, 0.4)}))
+    asked = []
+    add_finetune("reach-wall-strict-v3", "sampler", runs, [0, 1], 1000, rep, asked.append)
+    assert asked == [[]]  # every fine-tuning run is there: nothing to run
+    after = json.loads((rep / "online-reach-wall-strict.json").read_text())
+    assert after["runs"]["eqrl"] == json.loads(json.dumps(before["runs"]["eqrl"]))  # the other rows as they were
+    assert after["runs"]["sde"]["scratch"]["final_success"] == 0.5 and "eqrl_vs_finetune" in after["questions"]
+    with pytest.raises(Exception, match="has seeds"):
+        add_finetune("reach-wall-strict-v3", "sampler", runs, [0, 1, 2], 1000, rep, asked.append)

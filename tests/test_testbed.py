@@ -80,9 +80,9 @@ def test_report_testbed_cli_writes_the_schema(tmp_path):
     rows = doc["tasks"]["reach-wall-v3"]
     assert rows["full"]["pass"] and not rows["tiled"]["pass"]
     assert rows["full"]["table"] == str(paths[0]) and (rows["full"]["k0"], rows["full"]["c0"]) == (10, 20)
-    assert set(rows["tiled"]["criteria"]) == {"a", "b", "c", "d", "e"}
+    assert set(rows["tiled"]["criteria"]) == {"a", "b", "c", "d", "e", "dsrl"}
     assert rows["full"]["criteria"]["e"] == {"measured": False, "pass": False} and not rows["full"]["pass_e"]
-    assert "1 task(s) pass (a)-(d), 0 (a)-(e)" in r.output
+    assert "1 task(s) pass (a)-(d), 0 (a)-(e), 0 also below the ceiling" in r.output
     md = (tmp_path / "rep/testbed.md").read_text()
     assert "| reach-wall-v3 | full |" in md and "**pass**" in md
 
@@ -93,6 +93,36 @@ def test_report_testbed_refuses_a_non_table_in_one_line(tmp_path):
     r = CliRunner().invoke(app, ["report", "testbed", str(bad), "--report-dir", str(tmp_path)])
     assert r.exit_code == 2
     assert "not a fixed-schedule table" in r.output and len(r.output.strip().splitlines()) == 1
+
+
+def _dsrl_eval(folder, task, successes, cell=(10.0, 20.0)):
+    folder.mkdir(parents=True)
+    methods = {f"dsrl-s{i}": {"success": s, "mean_K": cell[0], "mean_C": cell[1]} for i, s in enumerate(successes)}
+    methods["fixed:10,20"] = {"success": 0.1, "mean_K": 10.0, "mean_C": 20.0}
+    (folder / "summary.json").write_text(json.dumps({"task": task, "sampler": f"runs/x/{task}-full", "episodes": 50,
+                                                     "methods": methods}))
+    return folder
+
+
+def test_dsrl_at_the_base_cell_tells_whether_a_task_is_below_the_ceiling(tmp_path):
+    from eqrl_offline.analysis.testbed import passing_tasks
+
+    t = tmp_path / "base-schedule-a.json"
+    t.write_text(json.dumps({"task": "a-v3", "label": "full", "cells": table(paper_regime())}))
+    low = _dsrl_eval(tmp_path / "low", "a-v3", [0.5, 0.7, 0.9])
+    doc = judge_tables([t], 10, 20, dsrl=[low])
+    c = doc["tasks"]["a-v3"]["full"]["criteria"]["dsrl"]
+    assert c["measured"] and c["value"] == pytest.approx(0.7) and c["pass"] and c["per_seed"]["dsrl-s2"] == 0.9
+    assert not doc["tasks"]["a-v3"]["full"]["headline"]  # below the ceiling, but (e) was not measured
+    assert passing_tasks(doc, "headline") == [] and doc["thresholds"]["dsrl"] == [0.3, 0.9]
+    high = _dsrl_eval(tmp_path / "high", "a-v3", [1.0, 0.96, 1.0])
+    assert not judge_tables([t], 10, 20, dsrl=[high])["tasks"]["a-v3"]["full"]["criteria"]["dsrl"]["pass"]
+    other = _dsrl_eval(tmp_path / "other", "a-v3", [0.5], cell=(3.0, 20.0))
+    r = CliRunner().invoke(app, ["report", "testbed", str(t), "--dsrl", str(other), "--report-dir", str(tmp_path / "r")])
+    assert r.exit_code == 2 and "dsrl-s0 ran at (K, C) = (3.0, 20.0)" in r.output
+    r = CliRunner().invoke(app, ["report", "testbed", str(t), "--dsrl", str(low), "--report-dir", str(tmp_path / "r")])
+    assert r.exit_code == 0, r.output
+    assert "0.70 (0.50 / 0.70 / 0.90) ✓" in (tmp_path / "r" / "testbed.md").read_text()
 
 
 def test_judge_tables_names_samplers_by_label_or_folder(tmp_path):

@@ -19,6 +19,7 @@ MIN_FEW_STEP_DROP = 0.2  # (b)
 MAX_GAP_TO_BEST_K = 0.05  # (c)
 MIN_C_SPREAD = 0.15  # (d)
 FEW_STEPS = (1, 2)
+BELOW_CEILING = (0.30, 0.90)  # DSRL at (K0, C0): a headline task leaves room above the strongest simple baseline
 
 
 def _cell(by: dict, k: int, c: int, where: str) -> float:
@@ -101,7 +102,32 @@ def criterion_e(headroom: dict | None, path: str | None = None) -> dict:
             "latents": latents}
 
 
-def judge_tables(tables: list[Path], k0: int, c0: int, headroom: list[Path] = ()) -> dict:
+def read_dsrl(path: Path, k0: int, c0: int) -> tuple[str, str, dict]:
+    """(task, sampler folder name, entry) of an eval folder of DSRL adaptors at (K0, C0): its methods named ``dsrl*``,
+    one per training seed; a DSRL method at another cell is refused by name."""
+    summary = read_json_object(Path(path) / "summary.json", "an eval summary ('eqrl eval --out')")
+    ms = {m: v for m, v in summary.get("methods", {}).items() if m.startswith("dsrl")}
+    if not ms:
+        raise EqrlError(path, "has no method named dsrl*; expected DSRL adaptors evaluated at (K0, C0), one per seed")
+    for m, v in ms.items():
+        if (v.get("mean_K"), v.get("mean_C")) != (float(k0), float(c0)):
+            raise EqrlError(path, f"{m} ran at (K, C) = ({v.get('mean_K')}, {v.get('mean_C')}); expected DSRL at "
+                                  f"(K0, C0) = ({k0}, {c0})")
+    per_seed = {m: float(v["success"]) for m, v in ms.items()}
+    return str(summary["task"]), Path(str(summary["sampler"])).name, {
+        "per_seed": per_seed, "episodes": int(summary["episodes"]), "report": str(path)}
+
+
+def criterion_ceiling(entry: dict | None) -> dict:
+    """DSRL at (K0, C0), the mean over its training seeds, lies in [0.30, 0.90]: the task is below the ceiling, so a
+    gain over it can show (``measured: False`` without a DSRL eval)."""
+    if entry is None:
+        return {"measured": False, "pass": False}
+    v = float(sum(entry["per_seed"].values()) / len(entry["per_seed"]))
+    return {"measured": True, "value": v, "pass": BELOW_CEILING[0] <= v <= BELOW_CEILING[1], **entry}
+
+
+def judge_tables(tables: list[Path], k0: int, c0: int, headroom: list[Path] = (), dsrl: list[Path] = ()) -> dict:
     """``{"tasks": {TASK: {SAMPLER: {"table": path, "k0", "c0", "criteria", "pass", "pass_e"}}}}`` over the given
     tables; ``pass`` is (a)-(d), ``pass_e`` (a)-(e) (criterion (e) from the ``headroom`` report of that task and
     sampler, unmeasured without one).
@@ -120,6 +146,11 @@ def judge_tables(tables: list[Path], k0: int, c0: int, headroom: list[Path] = ()
             if key in rooms:
                 raise EqrlError(h, f"is a second headroom report of {key[0]} / {key[1]} (the first: {rooms[key][1]})")
             rooms[key] = (d, str(h))
+    ceilings = {}
+    for d in dsrl:
+        task, folder, entry = read_dsrl(d, k0, c0)
+        ceilings[(task, folder.removeprefix(task).removeprefix("-"))] = entry
+        ceilings[(task, folder)] = entry
     tasks: dict[str, dict] = {}
     for path in tables:
         doc = read_table(path)
@@ -128,12 +159,16 @@ def judge_tables(tables: list[Path], k0: int, c0: int, headroom: list[Path] = ()
         room, where = rooms.get((doc["task"], sampler), (None, None))
         row["criteria"]["e"] = criterion_e(room, where)
         row["pass_e"] = row["pass"] and row["criteria"]["e"]["pass"]
+        row["criteria"]["dsrl"] = criterion_ceiling(ceilings.get((doc["task"], sampler)))
+        row["headline"] = row["pass_e"] and row["criteria"]["dsrl"]["pass"]
         tasks.setdefault(doc["task"], {})[sampler] = {"table": str(path), **row}
     return {"k0": k0, "c0": c0, "thresholds": {"a": MIN_BASE_SUCCESS, "b": MIN_FEW_STEP_DROP, "c": MAX_GAP_TO_BEST_K,
-                                                "d": MIN_C_SPREAD, "e": MIN_HEADROOM}, "tasks": tasks}
+                                                "d": MIN_C_SPREAD, "e": MIN_HEADROOM, "dsrl": list(BELOW_CEILING)},
+            "tasks": tasks}
 
 
 def passing_tasks(doc: dict, through: str = "d") -> list[str]:
-    """Tasks with at least one sampler that passes (a)-(d) (``through="e"``: (a)-(e))."""
-    key = "pass_e" if through == "e" else "pass"
+    """Tasks with at least one sampler that passes (a)-(d) (``through="e"``: (a)-(e); ``"headline"``: (a)-(e) with
+    DSRL at (K0, C0) below the ceiling)."""
+    key = {"e": "pass_e", "headline": "headline"}.get(through, "pass")
     return [t for t, rows in doc["tasks"].items() if any(r.get(key, False) for r in rows.values())]

@@ -1,6 +1,7 @@
 """Offline → online on the testbed (``reports/online-<task>.md/.json/.png``): EQRL, DSRL and budget-only (EQRL without
 the difficulty prior: is it the critic's signal or the budget alone?) trained in the closed loop from scratch and from
-their offline adaptors, against the offline adaptors alone.
+their offline adaptors, against the offline adaptors alone; and the paper's NOISE and SDE rows (``eqrl finetune``: the
+flow weights fine-tuned online at the fixed cell ``FT_CELL``, same seeds, env steps and eval).
 
     python -m eqrl_offline.experiments.online_table --task reach-wall-strict-v3 --store runs/store-reach \\
         --sampler models/reach-wall-strict-v3-full --out runs/online/reach [--seeds 0,1,2] [--env-steps 8000]
@@ -29,6 +30,10 @@ import numpy as np
 METHODS = {"eqrl": "metaworld", "dsrl": "dsrl", "budget-only": "budget-only"}  # name -> preset
 RIVALS = ("dsrl", "budget-only")  # EQRL against each, per start
 STARTS = ("scratch", "offline", "offline-online")
+# the paper's NOISE and SDE rows: the flow weights fine-tuned online (``eqrl finetune``) at a fixed cell, from the base
+# (their only start); (8, 20) is the paper's LIBERO Rel. NFE 0.400 at C0 = 20
+FINETUNE = {"noise": "flow-noise", "sde": "flow-sde"}
+FT_CELL = (8, 20)
 
 
 def _eqrl() -> list[str]:
@@ -56,6 +61,14 @@ def plan(task: str, store: str, sampler: str, out: Path, seeds: list[int], env_s
                 extra = ["--init", str(ad), "--offline-store", store] if start == "offline-online" else []
                 online.append([*_eqrl(), "train-online", *common, "--preset", preset, "--seed", str(seed), *extra,
                                "--out", str(run), "--force"])
+    for name, method in FINETUNE.items():
+        for seed in seeds:
+            run = out / f"{name}-scratch-s{seed}"
+            if not (run / "curve.json").is_file():
+                online.append([*_eqrl(), "finetune", "--sim", f"metaworld:{task}", "--sampler", sampler, "--method",
+                               method, "--base", ",".join(map(str, FT_CELL)), "--env-steps", str(env_steps),
+                               "--eval-every", str(eval_every), "--eval-episodes", "20", "--seed", str(seed),
+                               "--out", str(run), "--force"])
     return offline, online
 
 
@@ -67,9 +80,19 @@ def _curve_mean(curves: list[list[dict]]) -> list[dict]:
              "rel_nfe": float(np.mean([c[i]["rel_nfe"] for c in curves]))} for i in range(n)]
 
 
-def collect(task: str, out: Path, seeds: list[int], env_steps: int) -> dict:
+def _row(curves: list[list[dict]], seeds: list[int]) -> dict:
     from eqrl_offline.sim.online import auc
 
+    finals = [c[-1] for c in curves]
+    return {"seeds": seeds, "curve": _curve_mean(curves), "per_seed_curves": curves,
+            "final_success": float(np.mean([f["success"] for f in finals])),
+            "final_rel_nfe": float(np.mean([f["rel_nfe"] for f in finals])),
+            "final_successes": [[round(f["success"] * f["episodes"]), f["episodes"]] for f in finals],
+            "auc": float(np.mean([auc(c) for c in curves])), "auc_per_seed": [auc(c) for c in curves]}
+
+
+def collect(task: str, out: Path, seeds: list[int], env_steps: int) -> dict:
+    """Every run's curves; the NOISE and SDE rows where each seed's fine-tuning run is there."""
     runs: dict = {}
     for method in METHODS:
         runs[method] = {}
@@ -79,14 +102,12 @@ def collect(task: str, out: Path, seeds: list[int], env_steps: int) -> dict:
         docs["offline"] = [{"curve": [{**d["curve"][0], "env_steps": p["env_steps"]} for p in d["curve"]]}
                            for d in docs["offline-online"]]
         for start in STARTS:
-            curves = [d["curve"] for d in docs[start]]
-            finals = [c[-1] for c in curves]
-            runs[method][start] = {
-                "seeds": seeds, "curve": _curve_mean(curves), "per_seed_curves": curves,
-                "final_success": float(np.mean([f["success"] for f in finals])),
-                "final_rel_nfe": float(np.mean([f["rel_nfe"] for f in finals])),
-                "final_successes": [[round(f["success"] * f["episodes"]), f["episodes"]] for f in finals],
-                "auc": float(np.mean([auc(c) for c in curves])), "auc_per_seed": [auc(c) for c in curves]}
+            runs[method][start] = _row([d["curve"] for d in docs[start]], seeds)
+    for name in FINETUNE:
+        paths = [out / f"{name}-scratch-s{s}" / "curve.json" for s in seeds]
+        if all(p.is_file() for p in paths):
+            runs[name] = {"scratch": {**_row([json.loads(p.read_text())["curve"] for p in paths], seeds),
+                                      "cell": list(FT_CELL)}}
     return {"task": task, "env_steps": env_steps, "eval_episodes": 20, "runs": runs, "questions": questions(runs)}
 
 
@@ -118,10 +139,15 @@ def _holm_verdicts(rows: dict) -> dict:
 
 
 def questions(runs: dict) -> dict:
-    return {"offline_pretraining": _holm_verdicts({m: _compare(runs[m]["offline-online"], runs[m]["scratch"]) for m in METHODS}),
-            "online_training": _holm_verdicts({m: _compare(runs[m]["offline-online"], runs[m]["offline"]) for m in METHODS}),
-            **{f"eqrl_vs_{r.replace('-', '_')}": _holm_verdicts({s: _compare(runs["eqrl"][s], runs[r][s]) for s in STARTS})
-               for r in RIVALS}}
+    """The questions, each its own Holm family; NOISE and SDE (where run) against EQRL and DSRL, each from scratch."""
+    q = {"offline_pretraining": _holm_verdicts({m: _compare(runs[m]["offline-online"], runs[m]["scratch"]) for m in METHODS}),
+         "online_training": _holm_verdicts({m: _compare(runs[m]["offline-online"], runs[m]["offline"]) for m in METHODS}),
+         **{f"eqrl_vs_{r.replace('-', '_')}": _holm_verdicts({s: _compare(runs["eqrl"][s], runs[r][s]) for s in STARTS})
+            for r in RIVALS}}
+    ft = [n for n in FINETUNE if n in runs]
+    for rival in ("eqrl", "dsrl") if ft else ():
+        q[f"{rival}_vs_finetune"] = _holm_verdicts({n: _compare(runs[rival]["scratch"], runs[n]["scratch"]) for n in ft})
+    return q
 
 
 def _mde(c: dict) -> str:
@@ -162,6 +188,11 @@ def write(doc: dict, report_dir: Path, name: str) -> Path:
         for s in STARTS:
             r = doc["runs"][m][s]
             lines.append(f"| {m} | {s} | {r['final_success']:.2f} | {r['final_rel_nfe']:.3f} | {r['auc']:.3f} |")
+    for m in FINETUNE:
+        if m in doc["runs"]:
+            r = doc["runs"][m]["scratch"]
+            lines.append(f"| {m} ({FINETUNE[m]} at {tuple(r['cell'])}) | base weights | {r['final_success']:.2f} | "
+                         f"{r['final_rel_nfe']:.3f} | {r['auc']:.3f} |")
     lines += ["", "Verdicts at the seed level: a permutation test over the training seeds' final successes, Holm over each "
               "question's rows; the pooled-episode Fisher p (as if every episode were independent) beside it. MDE: the "
               "smallest difference these seeds detect with 80 % power (∞: no split of so few seeds reaches p < 0.05).", "",
@@ -177,6 +208,12 @@ def write(doc: dict, report_dir: Path, name: str) -> Path:
         qname = f"eqrl_vs_{rival.replace('-', '_')}"
         for s, c in q[qname].items():
             lines.append(f"| {qname} | {s}: eqrl vs {rival} | {c['success'][0]:.2f} vs {c['success'][1]:.2f} | "
+                         f"{c['p_seed']:.3f} ({c['p_holm']:.3f}) | {_mde(c)} | {c['fisher_p']:.3f} | "
+                         f"[{c['bootstrap_ci'][0]:+.2f}, {c['bootstrap_ci'][1]:+.2f}] | {c['verdict']} | "
+                         f"{c['rel_nfe'][0]:.3f} vs {c['rel_nfe'][1]:.3f} |")
+    for rival in ("eqrl", "dsrl"):
+        for n, c in q.get(f"{rival}_vs_finetune", {}).items():
+            lines.append(f"| {rival}_vs_finetune | scratch: {rival} vs {n} | {c['success'][0]:.2f} vs {c['success'][1]:.2f} | "
                          f"{c['p_seed']:.3f} ({c['p_holm']:.3f}) | {_mde(c)} | {c['fisher_p']:.3f} | "
                          f"[{c['bootstrap_ci'][0]:+.2f}, {c['bootstrap_ci'][1]:+.2f}] | {c['verdict']} | "
                          f"{c['rel_nfe'][0]:.3f} vs {c['rel_nfe'][1]:.3f} |")
@@ -203,6 +240,9 @@ def main() -> None:
     ap.add_argument("--address", default=None)
     ap.add_argument("--cells-report", default=None, help="TASK:K,C ... : only write reports/online-dsrl-cells from "
                                                          "the DSRL runs at those cells under --out/cells")
+    ap.add_argument("--finetune-only", action="store_true",
+                    help="run only the NOISE and SDE fine-tuning runs and add their rows to the task's existing report "
+                         "(its other rows kept as they are: same seeds, env steps and held-out episodes)")
     a = ap.parse_args()
     seeds = parse_int_set(a.seeds, "--seeds", min_value=0)
     out = Path(a.out)
@@ -211,6 +251,9 @@ def main() -> None:
         print(cells_report(out, cells, seeds, Path(a.report_dir)))
         return
     run = Dispatcher(a.engine, a.address)
+    if a.finetune_only:
+        print(add_finetune(a.task, a.sampler, out, seeds, a.eval_every, Path(a.report_dir), run))
+        return
     offline, online = plan(a.task, a.store, a.sampler, out, seeds, a.env_steps, a.eval_every, a.offline_steps)
     run(offline)
     run(online)
@@ -218,6 +261,27 @@ def main() -> None:
     doc["runs_per_h"] = run.runs_per_h()
     print(write(doc, Path(a.report_dir), f"online-{task_slug(a.task)}"))
 
+
+
+def add_finetune(task: str, sampler: str, out: Path, seeds: list[int], eval_every: int, report_dir: Path, run) -> Path:
+    """The NOISE and SDE rows added to ``online-<task>.json``: the fine-tuning runs at the report's own seeds and env
+    steps (run where missing), their rows and questions beside the report's rows, which stay as they are."""
+    from eqrl_offline.errors import EqrlError
+    from eqrl_offline.fsutil import read_json_object
+    from eqrl_offline.naming import task_slug
+
+    name = f"online-{task_slug(task)}"
+    doc = read_json_object(report_dir / f"{name}.json", "an online report (python -m eqrl_offline.experiments.online_table)")
+    have = doc["runs"]["eqrl"]["scratch"]["seeds"]
+    if sorted(have) != sorted(seeds):
+        raise EqrlError("--seeds", f"{seeds}; the report {name}.json has seeds {have}: the rows must share them")
+    _, todo = plan(task, "", sampler, out, seeds, int(doc["env_steps"]), eval_every, 0)
+    run([c for c in todo if "finetune" in c])
+    for n in FINETUNE:
+        curves = [json.loads((out / f"{n}-scratch-s{s}" / "curve.json").read_text())["curve"] for s in seeds]
+        doc["runs"][n] = {"scratch": {**_row(curves, seeds), "cell": list(FT_CELL)}}
+    doc["questions"] = questions(doc["runs"])
+    return write(doc, report_dir, name)
 
 
 def cells_report(out: Path, cells: list[tuple[str, int, int]], seeds: list[int], report_dir: Path) -> Path:

@@ -13,6 +13,8 @@ RULES = {
     "d": "max_C success(K0, C) − min_C success(K0, C) ≥ {d}",
     "e": "a privileged phase schedule beats every uniform cell at no more NFE, and their time-sharing hull at its NFE, "
          "by ≥ {e} (p < 0.05 split over the two latents, ≥ 100 held-out episodes each; `headroom-<task>.md`)",
+    "dsrl": "below the ceiling: DSRL at (K0, C0), the mean over its training seeds, in [{dsrl[0]:.2f}, {dsrl[1]:.2f}]; "
+            "a headline task passes (a)-(e) and this",
 }
 
 
@@ -23,6 +25,13 @@ def _mark(c: dict) -> str:
     return f"{c['value']:+.2f}, p = {c['p']:.2g} {mark}" if "p" in c else f"{c['value']:.2f} {mark}"
 
 
+def _ceiling(c: dict | None) -> str:
+    if not c or not c.get("measured"):
+        return "not measured"
+    seeds = " / ".join(f"{v:.2f}" for v in c["per_seed"].values())
+    return f"{c['value']:.2f} ({seeds}) {'✓' if c['pass'] else '✗'}"
+
+
 def write_testbed_report(out_dir: Path, doc: dict, notes: list[str] | None = None) -> Path:
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
@@ -30,16 +39,17 @@ def write_testbed_report(out_dir: Path, doc: dict, notes: list[str] | None = Non
     lines = ["# Testbed: is cutting compute costly here?", "",
              f"Each row is one frozen sampler on one task, judged on its fixed-schedule table (closed-loop success at "
              f"each fixed (K, C), held-out seeds) at the preset's base schedule (K0, C0) = ({doc['k0']}, {doc['c0']}).", ""]
-    lines += [f"- **({k})** {rule.format(**th)}" for k, rule in RULES.items()]
+    lines += [f"- **({k})** {rule.format(**{'dsrl': (0.3, 0.9), **th})}" for k, rule in RULES.items()]
     lines += ["", "| task | sampler | (a) base | (b) few-step drop | (c) gap to best K | (d) C spread | (a)-(d) | "
-              "(e) headroom | (a)-(e) | table |", "|---|---|---|---|---|---|---|---|---|---|"]
+              "(e) headroom | (a)-(e) | DSRL (K0, C0) | headline | table |", "|---|---|---|---|---|---|---|---|---|---|---|---|"]
     for task, rows in doc["tasks"].items():
         for sampler, r in rows.items():
             c = r["criteria"]
             e = c.get("e", {"measured": False, "pass": False})
             lines.append(f"| {task} | {sampler} | {_mark(c['a'])} | {_mark(c['b'])} | {_mark(c['c'])} | {_mark(c['d'])} | "
                          f"{'**pass**' if r['pass'] else 'fail'} | {_mark(e)} | "
-                         f"{'**pass**' if r.get('pass_e') else 'fail'} | `{r['table']}` |")
+                         f"{'**pass**' if r.get('pass_e') else 'fail'} | {_ceiling(c.get('dsrl'))} | "
+                         f"{'**yes**' if r.get('headline') else 'no'} | `{r['table']}` |")
     detail = [(task, sampler, latent, d) for task, rows in doc["tasks"].items() for sampler, r in rows.items()
               for latent, d in r["criteria"].get("e", {}).get("latents", {}).items()]
     if detail:

@@ -36,3 +36,21 @@ class KeptEnv:
 
     def close(self) -> None:
         pass
+
+
+class EnvPool:
+    """The envs of a training run, built once and handed out in turn as :class:`KeptEnv` (``pool.make`` is the
+    ``make_env`` of ``run_episodes``); every episode starts from a seeded reset, so which env it gets does not matter."""
+
+    def __init__(self, make_env, n: int):
+        self.envs = [make_env() for _ in range(n)]
+        self.handed = 0
+
+    def make(self) -> KeptEnv:
+        env = KeptEnv(self.envs[self.handed % len(self.envs)])
+        self.handed += 1
+        return env
+
+    def close(self) -> None:
+        for e in self.envs:
+            e.close()

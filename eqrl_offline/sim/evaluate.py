@@ -11,6 +11,7 @@ from __future__ import annotations
 import time
 from collections.abc import Callable
 from dataclasses import dataclass, field, replace
+from pathlib import Path
 
 import numpy as np
 
@@ -117,6 +118,22 @@ def sim_profile(sim: str, task: str, inputs: InputSpec | None = None, cameras: d
                       action_dim=4, obs_dim=39, cameras=mapping, task_text=text if inputs.task else None)
 
 
+def _check_finished(sampler_dir: Path, allow_partial: bool) -> None:
+    """A sampler folder that ``eqrl finetune`` is still writing (its finetune.json says ``final: false``) is refused
+    unless ``--allow-partial``; each of its checkpoints/ is a finished sampler."""
+    from eqrl_offline.fsutil import read_json_object
+
+    rec = sampler_dir / "finetune.json"
+    if allow_partial or not rec.is_file():
+        return
+    doc = read_json_object(rec)
+    if doc.get("final") is False:
+        target = (doc.get("settings") or {}).get("env_steps")
+        raise EqrlError(sampler_dir, f"an unfinished fine-tuning run (env step {doc.get('env_steps')} of {target}); "
+                                     "finish it with 'eqrl finetune --resume', evaluate one of its checkpoints/, or "
+                                     "pass --allow-partial")
+
+
 def eval_seeds(episodes: int, seed: int = 0) -> list[Episode]:
     """Held-out evaluation seeds: episode i of eval seed s uses env seed EVAL_SEED_BASE + 10_000·s + i."""
     return [(i, EVAL_SEED_BASE + 10_000 * seed + i) for i in range(episodes)]
@@ -158,6 +175,7 @@ def prepare(spec: EvalSpec) -> tuple[EvalSpec, dict]:
     if not spec.methods:
         raise EqrlError("--method", "no method given; pass --method base (repeatable) or --fixed-grid")
     sampler = load_sampler(spec.sampler_dir, device=spec.device, raw_units=spec.raw_units)
+    _check_finished(Path(spec.sampler_dir), spec.allow_partial)
     profile = sim_profile(spec.sim, spec.task, sampler.input_spec, spec.cameras, spec.task_text)
     if sampler.input_spec.empty and spec.cameras:
         raise EqrlError("--camera", f"sampler {sampler.sampler_id} takes no camera frames")

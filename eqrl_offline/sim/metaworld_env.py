@@ -47,7 +47,36 @@ def make_metaworld(task: str):
             hand[1] = params["hand_init_y"]
             env.unwrapped.hand_init_pos = hand
         env = _wall_contact_fails(env)
+        if params.get("act_noise"):
+            env = ActuationNoise(env, float(params["act_noise"]))
     return env
+
+
+class ActuationNoise:
+    """The robot's actuation is noisy: every executed action gets N(0, std²) added per dimension (clipped to the
+    action box), from a generator seeded by the episode's env seed (``reset_seeded``), so an episode repeats exactly.
+    An open-loop chunk cannot correct the drift; a fresh query can."""
+
+    def __init__(self, env, std: float):
+        self.env, self.std = env, std
+        self.rng = np.random.default_rng(0)
+        self.unwrapped = env.unwrapped
+
+    def seed_noise(self, seed: int) -> None:
+        self.rng = np.random.default_rng([int(seed), 7919])
+
+    def reset(self, **kw):
+        return self.env.reset(**kw)
+
+    def step(self, action):
+        a = np.asarray(action, dtype=np.float64)
+        return self.env.step(np.clip(a + self.std * self.rng.standard_normal(a.shape), -1.0, 1.0))
+
+    def __getattr__(self, name):
+        return getattr(self.env, name)
+
+    def close(self) -> None:
+        self.env.close()
 
 
 def _wall_contact_fails(env):
@@ -87,6 +116,11 @@ def _wall_contact_fails(env):
 
 def reset_seeded(env, seed: int) -> np.ndarray:
     env.unwrapped.seed(int(seed))
+    e = env
+    while e is not None:  # an actuation-noise variant draws its episode's noise from the same seed
+        if isinstance(e, ActuationNoise):
+            e.seed_noise(seed)
+        e = e.__dict__.get("env")
     obs, _ = env.reset()
     return np.asarray(obs, dtype=np.float64)
 

@@ -37,7 +37,7 @@ from eqrl_offline.eqrl.policy import AdaptorScheduler
 from eqrl_offline.eqrl.replay import Replay
 from eqrl_offline.eqrl.train import sac_update
 from eqrl_offline.errors import EqrlError
-from eqrl_offline.sim.collect import CollectSchedule, KeptEnv
+from eqrl_offline.sim.collect import CollectSchedule, EnvPool
 from eqrl_offline.sim.elastic_loop import EpisodeResult, plan_waves, run_episodes
 
 TRAIN_SEED_BASE = 500_000  # online training episodes: far above recording seeds, below the held-out eval seeds
@@ -218,14 +218,13 @@ def train_online(spec: OnlineSpec, on_point: Callable[[dict], None] | None = Non
                      "obs_dim": sampler.obs_dim, "action_dim": sampler.action_dim, "horizon": sampler.horizon})
     if restore is not None:
         restore(run)
-    pool = [profile.make_env() for _ in range(spec.envs)]
+    pool = EnvPool(profile.make_env, spec.envs)
     workers = None
     if spec.workers > 1:
         from eqrl_offline.sim.online_pool import CollectPool
 
         workers = CollectPool(spec, profile.cameras, spec.workers)
-    handed = iter(range(10**12))
-    make = lambda: KeptEnv(pool[next(handed) % spec.envs])  # noqa: E731 - one of the pool's envs per slot
+    make = pool.make
     held_out = eval_seeds(spec.eval_episodes, 0)
     sched = CollectSchedule(agent, sampler.latent_shape)
     # updates start once the online replay holds warmup_queries transitions (WSRL's warm-up); with offline data
@@ -271,8 +270,7 @@ def train_online(spec: OnlineSpec, on_point: Callable[[dict], None] | None = Non
                     run.next_eval += spec.eval_every
                 point()
     finally:
-        for e in pool:
-            e.close()
+        pool.close()
         if workers is not None:
             workers.close()
     return run

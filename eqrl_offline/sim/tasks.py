@@ -22,9 +22,12 @@ STRICT_SUFFIX = "-strict-v3"
 # Harder wall tasks, made by design: ``<wall task>-<variant>-strict-v3`` (e.g. ``reach-wall-tight-strict-v3``).
 # ``branch_back``: the expert's branch point B this far in front of the wall (sim/strategies.py; 7 cm on reach-wall),
 # so a blend of its two diagonals meets the wall within a few steps; ``hand_init_y``: the hand starts at this y
-# (Meta-World: 0.6), a longer approach in free space before the wall.
+# (Meta-World: 0.6), a longer approach in free space before the wall; ``act_noise``: the std of Gaussian noise on every
+# executed action (``sim/metaworld_env.ActuationNoise``), which an open-loop chunk cannot correct.
 WALL_VARIANTS = {"tight": {"branch_back": 0.045}, "far": {"hand_init_y": 0.45},
-                 "far-tight": {"branch_back": 0.045, "hand_init_y": 0.45}}
+                 "far-tight": {"branch_back": 0.045, "hand_init_y": 0.45},
+                 "noisy": {"act_noise": 0.1},
+                 "far-tight-noisy": {"branch_back": 0.045, "hand_init_y": 0.45, "act_noise": 0.1}}
 
 
 def task_variant(task: str) -> tuple[str, dict]:
