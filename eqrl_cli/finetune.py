@@ -49,6 +49,12 @@ def finetune_cmd(
         raise EqrlError("--sim", f"{sim!r}: fine-tuning runs on Meta-World")
     existing(sampler, "--sampler", "sampler folder")
     horizon = built_in_horizon(sampler)
+    from eqrl_offline.sampler.train import sampler_task
+
+    trained_on = sampler_task(sampler)
+    if trained_on is not None and parse_sim(f"metaworld:{trained_on}")[1] != task:
+        raise EqrlError("--sim", f"{sim!r}: the sampler {sampler} was trained on {trained_on} (its metrics.json); "
+                                 "fine-tuning needs the task its sampler was trained for")
     cfg = build_finetune_config(method, int_tuple(base, "--base", ("K", "C")), list(set_), seed, noise_level)
     check_config(cfg, horizon)
     torch.set_num_threads(1)

@@ -139,6 +139,8 @@ def test_finetune_refuses_bad_input_in_one_line_before_any_rollout(tmp_path, sha
              (["--sampler", str(lerobot)], "needs a GPU to fine-tune"),
              (["--sampler", str(tmp_path / "nope")], "no such sampler folder"),
              (["--sim", "aloha:insertion"], "fine-tuning runs on Meta-World"),
+             (["--sim", "metaworld:push-wall-strict"], "was trained on reach-wall-strict-v3"),
+             (["--seed", "30"], "--seed: 30; expected 0 to 29"), (["--set", "kl=nan"], "expected a finite number"),
              (["--resume"], "does not exist; nothing to --resume")]
     for extra, want in cases:
         r = CliRunner().invoke(app, [*base, *extra])
@@ -149,28 +151,34 @@ def test_finetune_refuses_bad_input_in_one_line_before_any_rollout(tmp_path, sha
 
 @pytest.mark.parametrize("method", ["flow-sde", "flow-noise"])
 def test_a_short_run_writes_a_sampler_that_eval_reads_and_resumes_exactly(tmp_path, method):
+    """The tiled reach-wall sampler at (10, 10) succeeds now and then, so its groups of 2 episodes sometimes differ and
+    PPO steps: the resumed run must restore the weights, the noise net, the optimizer moments and both RNGs."""
     from eqrl_offline.finetune.io import run_to_folder
     from eqrl_offline.finetune.loop import FinetuneSpec, build_finetune_config
 
+    tiled = REPO / "models" / "reach-wall-strict-v3-tiled"
+
     def spec():
-        cfg = build_finetune_config(method, (5, 20), ["group=2", "groups=1", "minibatch=8"], seed=3)
-        return FinetuneSpec("reach-wall-strict-v3", str(SAMPLER), cfg, env_steps=240, eval_every=80, eval_episodes=2,
-                            max_steps=40)
+        cfg = build_finetune_config(method, (10, 10), ["group=2", "groups=2", "minibatch=16"], seed=1)
+        return FinetuneSpec("reach-wall-strict-v3", str(tiled), cfg, env_steps=1500, eval_every=500, eval_episodes=2,
+                            max_steps=200)
 
     whole = run_to_folder(spec(), tmp_path / "whole")
     steps = [p["env_steps"] for p in whole["curve"]]
-    assert steps[0] == 0 and steps[-1] == whole["env_steps"] >= 240 and len(steps) >= 3 and whole["updates"] >= 0
+    assert steps[0] == 0 and steps[-1] == whole["env_steps"] >= 1500 and len(steps) >= 3
+    assert whole["updates"] > 0  # PPO stepped: some group had one success and one failure
     assert sorted(int(p.name) for p in (tmp_path / "whole" / "checkpoints").iterdir()) == steps
     rec = json.loads((tmp_path / "whole" / "finetune.json").read_text())
-    assert rec["final"] is True and rec["method"] == method and rec["base"] == [5, 20]
-    assert rec["finetuned_from"]["folder"] == str(SAMPLER)
-    # the published weights differ from the start when PPO stepped (a group with both outcomes), and the folder is a
-    # sampler: eval reads it, on the curve's own held-out episodes (eval seed 0, fixed:5,20 with Gaussian w)
+    assert rec["final"] is True and rec["method"] == method and rec["base"] == [10, 10]
+    assert rec["finetuned_from"]["folder"] == str(tiled)
+    assert json.loads((tmp_path / "whole" / "metrics.json").read_text())["sim_task"] == "reach-wall-strict-v3"
+    assert (tmp_path / "whole" / "model.safetensors").read_bytes() != (tiled / "model.safetensors").read_bytes()
+    # the folder is a sampler: eval reads it, on the curve's own held-out episodes (eval seed 0, Gaussian w)
     ev = tmp_path / "ev"
     r = CliRunner().invoke(app, ["eval", "--sim", "metaworld:reach-wall-strict", "--sampler", str(tmp_path / "whole"),
-                                 "--method", "fixed:5,20", "--episodes", "2", "--max-steps", "40", "--out", str(ev)])
+                                 "--method", "fixed:10,10", "--episodes", "2", "--max-steps", "200", "--out", str(ev)])
     assert r.exit_code == 0, r.output
-    assert json.loads((ev / "summary.json").read_text())["methods"]["fixed:5,20"]["success"] == whole["curve"][-1]["success"]
+    assert json.loads((ev / "summary.json").read_text())["methods"]["fixed:10,10"]["success"] == whole["curve"][-1]["success"]
     seen = []
 
     def stop_after_two(p):
@@ -189,9 +197,13 @@ def test_a_short_run_writes_a_sampler_that_eval_reads_and_resumes_exactly(tmp_pa
     assert resumed["curve"] == whole["curve"] and resumed["updates"] == whole["updates"]
     for f in ("model.safetensors", "finetune_state.safetensors"):
         assert (tmp_path / "cut" / f).read_bytes() == (tmp_path / "whole" / f).read_bytes()
-    r = CliRunner().invoke(app, ["finetune", *ARGS, "--method", method, "--seed", "3", "--out", str(tmp_path / "cut"),
-                                 "--resume"])
-    assert r.exit_code == 2 and "nothing to --resume" in r.output
+    with pytest.raises(Exception, match="nothing to --resume"):
+        run_to_folder(spec(), tmp_path / "cut", resume=True)
+    # --force over a finished run starts afresh: none of the old run's checkpoints are carried into the new folder
+    short = spec()
+    short.env_steps, short.eval_every = 400, 400
+    run_to_folder(short, tmp_path / "whole", force=True)
+    assert len(list((tmp_path / "whole" / "checkpoints").iterdir())) == 2
 
 
 def test_the_sign_flip_p_and_the_summary_over_seeds(tmp_path):

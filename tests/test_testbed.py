@@ -120,6 +120,14 @@ def test_dsrl_at_the_base_cell_tells_whether_a_task_is_below_the_ceiling(tmp_pat
     other = _dsrl_eval(tmp_path / "other", "a-v3", [0.5], cell=(3.0, 20.0))
     r = CliRunner().invoke(app, ["report", "testbed", str(t), "--dsrl", str(other), "--report-dir", str(tmp_path / "r")])
     assert r.exit_code == 2 and "dsrl-s0 ran at (K, C) = (3.0, 20.0)" in r.output
+    twice = _dsrl_eval(tmp_path / "twice", "a-v3", [0.5])
+    with pytest.raises(EqrlError, match="second DSRL eval"):
+        judge_tables([t], 10, 20, dsrl=[low, twice])
+    cut = _dsrl_eval(tmp_path / "cut", "b-v3", [0.5])
+    doc_cut = json.loads((cut / "summary.json").read_text())
+    (cut / "summary.json").write_text(json.dumps({**doc_cut, "episodes_finished": 20, "info": {"interrupted": True}}))
+    with pytest.raises(EqrlError, match="an interrupted eval"):
+        judge_tables([t], 10, 20, dsrl=[cut])
     r = CliRunner().invoke(app, ["report", "testbed", str(t), "--dsrl", str(low), "--report-dir", str(tmp_path / "r")])
     assert r.exit_code == 0, r.output
     assert "0.70 (0.50 / 0.70 / 0.90) ✓" in (tmp_path / "r" / "testbed.md").read_text()

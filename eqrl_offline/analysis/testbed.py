@@ -106,6 +106,10 @@ def read_dsrl(path: Path, k0: int, c0: int) -> tuple[str, str, dict]:
     """(task, sampler folder name, entry) of an eval folder of DSRL adaptors at (K0, C0): its methods named ``dsrl*``,
     one per training seed; a DSRL method at another cell is refused by name."""
     summary = read_json_object(Path(path) / "summary.json", "an eval summary ('eqrl eval --out')")
+    if (summary.get("info") or {}).get("interrupted") or summary.get("episodes_finished", summary.get("episodes")) != \
+            summary.get("episodes"):
+        raise EqrlError(path, f"an interrupted eval ({summary.get('episodes_finished')} of {summary.get('episodes')} "
+                              "episodes); run it to the end before judging the ceiling")
     ms = {m: v for m, v in summary.get("methods", {}).items() if m.startswith("dsrl")}
     if not ms:
         raise EqrlError(path, "has no method named dsrl*; expected DSRL adaptors evaluated at (K0, C0), one per seed")
@@ -149,6 +153,8 @@ def judge_tables(tables: list[Path], k0: int, c0: int, headroom: list[Path] = ()
     ceilings = {}
     for d in dsrl:
         task, folder, entry = read_dsrl(d, k0, c0)
+        if (task, folder) in ceilings:
+            raise EqrlError(d, f"is a second DSRL eval of {task} / {folder} (the first: {ceilings[(task, folder)]['report']})")
         ceilings[(task, folder.removeprefix(task).removeprefix("-"))] = entry
         ceilings[(task, folder)] = entry
     tasks: dict[str, dict] = {}

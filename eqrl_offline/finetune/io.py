@@ -51,16 +51,15 @@ def curve_doc(spec: FinetuneSpec, run: FinetuneRun) -> dict:
 def _write_sampler(folder: Path, run: FinetuneRun, spec: FinetuneSpec) -> None:
     p = run.policy
     save_checkpoint(folder, p.cfg, p.net, p.norm)
-    src = Path(spec.sampler_dir) / "metrics.json"
-    task = read_json_object(src).get("sim_task") if src.is_file() else None
-    (folder / "metrics.json").write_text(json.dumps({"sim_task": task or spec.task, "finetuned_from": run.meta["source_id"],
+    (folder / "metrics.json").write_text(json.dumps({"sim_task": spec.task, "finetuned_from": run.meta["source_id"],
                                                      "method": spec.cfg.method}, indent=2) + "\n")
 
 
-def save(run: FinetuneRun, spec: FinetuneSpec, out: Path, replace: bool, final: bool) -> None:
-    """Publish ``out`` whole: the sampler, its record, the resume state and every checkpoint so far."""
+def save(run: FinetuneRun, spec: FinetuneSpec, out: Path, replace: bool, final: bool, carry: bool) -> None:
+    """Publish ``out`` whole: the sampler, its record, the resume state and every checkpoint so far (``carry``: the
+    checkpoints already in ``out`` are this run's, resumed or published before; a folder --force replaces keeps none)."""
     with signals_deferred(), atomic_dir(out, force=replace) as tmp:
-        if (out / "checkpoints").is_dir():
+        if carry and (out / "checkpoints").is_dir():
             link_tree(out / "checkpoints", tmp / "checkpoints")
         _write_sampler(tmp, run, spec)
         record = {"kind": "eqrl-finetune", "method": spec.cfg.method, "base": [spec.cfg.k, spec.cfg.c],
@@ -112,11 +111,11 @@ def restorer(spec: FinetuneSpec, out: Path) -> Callable[[FinetuneRun], None]:
             if run.policy.noise is not None:
                 run.policy.noise.load_state_dict({k[6:]: v for k, v in tensors.items() if k.startswith("noise.")})
             restore_optimizer("policy", run.opt, tensors, state["optimizer"])
+            torch.set_rng_state(tensors["torch_rng"])
         except PermissionError:
             raise  # a state file this user may not read is the environment's fault (exit 3)
         except Exception as e:  # noqa: BLE001 - a damaged state file is bad input, named
             raise EqrlError(out, f"fine-tuning state cannot be read ({type(e).__name__}: {str(e)[:120]})") from None
-        torch.set_rng_state(tensors["torch_rng"])
         run.rng.bit_generator.state = state["numpy_rng"]
         run.curve, run.env_steps, run.episodes = state["curve"], state["env_steps"], state["episodes"]
         run.collections, run.updates, run.next_eval = state["collections"], state["updates"], state["next_eval"]
@@ -134,7 +133,8 @@ def run_to_folder(spec: FinetuneSpec, out: Path, force: bool = False, on_point: 
     state = {"replace": resume}  # a first publish replaces only the folder --force allowed, or the one resumed
 
     def checkpoint(run: FinetuneRun) -> None:
-        save(run, spec, out, replace=state["replace"] or force, final=run.env_steps >= spec.env_steps)
+        save(run, spec, out, replace=state["replace"] or force, final=run.env_steps >= spec.env_steps,
+             carry=state["replace"])
         state["replace"] = True
 
     run = finetune(spec, on_point=on_point, on_checkpoint=checkpoint, restore=restore)

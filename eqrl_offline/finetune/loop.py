@@ -11,6 +11,7 @@ w ~ N(0, I), on held-out seeds; the curve gives success and Rel. NFE against env
 from __future__ import annotations
 
 import copy
+import math
 from collections.abc import Callable
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
@@ -68,10 +69,12 @@ def built_in_horizon(folder: Path) -> int:
 
 
 def build_finetune_config(method: str, base: tuple[int, int], overrides: list[str], seed: int,
-                          noise_level: float = 0.5) -> FinetuneConfig:
-    """The config from --method, --base, --seed and ``--set key=value`` pairs; an unknown key or a bad value is named."""
+                          noise_level: float | None = None) -> FinetuneConfig:
+    """The config from --method, --base, --seed, --noise-level (default: the config's) and ``--set key=value`` pairs;
+    an unknown key or a bad value is named."""
     fields = {f: type(v) for f, v in asdict(FinetuneConfig()).items()}
-    kw: dict = {"method": method, "k": base[0], "c": base[1], "seed": seed, "noise_level": noise_level}
+    kw: dict = {"method": method, "k": base[0], "c": base[1], "seed": seed,
+                **({"noise_level": noise_level} if noise_level is not None else {})}
     for pair in overrides:
         key, sep, raw = pair.partition("=")
         if not sep or key not in fields or key in OWN_FLAGS:
@@ -84,8 +87,18 @@ def build_finetune_config(method: str, base: tuple[int, int], overrides: list[st
     return FinetuneConfig(**kw)
 
 
+MAX_SEED = 29  # training env seeds TRAIN_SEED_BASE + 10,000·seed stay below the held-out eval seeds (1,000,000 up)
+
+
 def check_config(cfg: FinetuneConfig, horizon: int) -> None:
     """Every knob checked before any rollout: one line naming the option."""
+    if not 0 <= cfg.seed <= MAX_SEED:
+        raise EqrlError("--seed", f"{cfg.seed}; expected 0 to {MAX_SEED} (the training episodes' env seeds "
+                                  f"{TRAIN_SEED_BASE:,} + 10,000·seed stay below the held-out ones)")
+    for name in ("noise_level", "sigma_min", "sigma_max", "clip", "kl", "lr", "noise_lr", "max_grad_norm"):
+        if not math.isfinite(getattr(cfg, name)):
+            raise EqrlError("--noise-level" if name == "noise_level" else "--set",
+                            f"{name} = {getattr(cfg, name)}; expected a finite number")
     if cfg.method not in METHODS:
         raise EqrlError("--method", f"{cfg.method!r}; expected one of {', '.join(METHODS)}")
     if cfg.k < (2 if cfg.method == "flow-sde" else 1):
@@ -163,11 +176,12 @@ def make_optimizer(policy: FlowPolicy, cfg: FinetuneConfig) -> torch.optim.Optim
     groups = [{"params": list(policy.net.parameters()), "lr": cfg.lr}]
     if policy.noise is not None:
         groups.append({"params": list(policy.noise.parameters()), "lr": cfg.noise_lr})
-    return torch.optim.Adam(groups)
+    return torch.optim.Adam(groups, fused=True)  # fused, as every optimizer here (numerics.py: the same bits on any CPU)
 
 
-def batch_of(results: list, policy: FlowPolicy, group: int) -> Batch:
-    """The executed chunks of a collection (queries with L > 0), each with its episode's group-relative advantage."""
+def batch_of(results: list, policy: FlowPolicy, group: int) -> Batch | None:
+    """The executed chunks of a collection (queries with L > 0), each with its episode's group-relative advantage;
+    None when no chunk was executed. Every chunk counts once, so a long episode weighs more than a short one."""
     adv = group_advantages(np.array([r.success for r in results]), group)
     obs, ws, a = [], [], []
     for r, ar in zip(results, adv, strict=True):
@@ -176,6 +190,8 @@ def batch_of(results: list, policy: FlowPolicy, group: int) -> Batch:
                 obs.append(r.steps[q["t"]]["obs"])
                 ws.append(q["u"])
                 a.append(ar)
+    if not obs:
+        return None
     shape = (-1, policy.k + 1, policy.cfg.horizon, policy.cfg.action_dim)
     obs_t = torch.as_tensor(np.stack(obs), dtype=torch.float32)
     return Batch(policy.obs_n(obs_t), torch.as_tensor(np.stack(ws), dtype=torch.float32).reshape(shape),
@@ -252,8 +268,9 @@ def finetune(spec: FinetuneSpec, on_point: Callable[[dict], None] | None = None,
             run.episodes += len(results)
             run.env_steps += sum(r.length for r in results)
             policy.train()
-            stats = update(policy, run.opt, batch_of(results, policy, cfg.group), cfg.epochs, cfg.minibatch, cfg.clip,
-                           cfg.kl, cfg.max_grad_norm, run.rng)
+            batch = batch_of(results, policy, cfg.group)
+            stats = update(policy, run.opt, batch, cfg.epochs, cfg.minibatch, cfg.clip, cfg.kl, cfg.max_grad_norm,
+                           run.rng) if batch is not None else {}
             run.updates += stats.get("minibatches", 0)
             run.last_update = {**stats, "train_success": float(np.mean([r.success for r in results]))}
             if run.env_steps >= run.next_eval or run.env_steps >= spec.env_steps:

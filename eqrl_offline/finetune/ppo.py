@@ -71,10 +71,13 @@ def update(policy: FlowPolicy, opt: torch.optim.Optimizer, batch: Batch, epochs:
             idx = torch.as_tensor(order[s:s + minibatch])
             lp, kl = policy.step_logprobs(batch.obs_n[idx], xs[idx])
             loss, stats = ppo_loss(lp, old_lp[idx], batch.adv[idx], kl, clip, beta)
+            if not torch.isfinite(loss):  # a diverged chain: the step is skipped, the weights stay finite
+                log.append({**stats, "grad_norm": float("nan"), "skipped": 1.0})
+                continue
             opt.zero_grad(set_to_none=True)
             loss.backward()
             stats["grad_norm"] = float(torch.nn.utils.clip_grad_norm_(params, max_grad_norm))
             opt.step()
-            log.append(stats)
-    out = {k: float(np.mean([d[k] for d in log])) for k in log[0]} if log else {}
+            log.append({**stats, "skipped": 0.0})
+    out = {k: float(np.nanmean([d[k] for d in log])) for k in log[0]} if log else {}
     return {**out, "minibatches": len(log), "chains": int(len(idx_all))}

@@ -15,6 +15,9 @@ so the chain's log-likelihood is the sum over its K steps:
       μ_i = x_i − Δ·[v + σ_τ²/(2τ)·(x_i + (1 − τ)·v)],     σ_i = σ_τ·√Δ;
   τ in σ_τ is clamped to 1 − Δ (σ_1 is infinite; Flow-GRPO takes the next step's), and a = 0 is the ODE exactly.
 
+On a tiled-latent sampler (trained with ε = tile(N(0, I_A))) the step noise is still full-rank over (H, A): the SDE's
+marginals are then those of a full-noise flow, an approximation off the subspace the sampler was trained on.
+
 A chunk is a deterministic function of (o, w) with w ~ N(0, I) of shape (K + 1, H, A): w_0 gives the starting noise
 (tiled as the sampler's latent is) and w_i the step noise ξ_i, x_{i+1} = μ_i + σ_i ξ_i (the reparameterization). So
 the elastic loop runs it as it runs any sampler, and the update recomputes the chain from the (o, w) it recorded.
@@ -88,7 +91,7 @@ class FlowPolicy(nn.Module):
     """The policy being fine-tuned: velocity net v_θ (trained), its frozen start v_ref, and for flow-noise σ_φ."""
 
     def __init__(self, cfg: FlowConfig, net: VelocityNet, ref: VelocityNet, norm: Normalizer, method: str, k: int,
-                 noise_level: float = 0.5, sigma_min: float = 0.08, sigma_max: float = 0.16):
+                 noise_level: float = 0.1, sigma_min: float = 0.08, sigma_max: float = 0.16):
         super().__init__()
         if method not in METHODS:
             raise ValueError(f"method {method!r}; expected one of {METHODS}")

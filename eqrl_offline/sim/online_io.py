@@ -49,10 +49,13 @@ def curve_doc(spec: OnlineSpec, run: OnlineRun, method: str) -> dict:
             "auc": auc(run.curve)}
 
 
-def save(run: OnlineRun, spec: OnlineSpec, out: Path, replace: bool, final: bool, method: str) -> None:
-    """Publish ``out`` whole: the adaptor, the resume state, every checkpoint so far (and at the end curve.json)."""
+def save(run: OnlineRun, spec: OnlineSpec, out: Path, replace: bool, final: bool, method: str,
+         carry: bool = True) -> None:
+    """Publish ``out`` whole: the adaptor, the resume state, every checkpoint so far (and at the end curve.json;
+    ``carry``: the checkpoints already in ``out`` are this run's, resumed or published before; a folder --force
+    replaces keeps none)."""
     with signals_deferred(), atomic_dir(out, force=replace) as tmp:
-        if (out / "checkpoints").is_dir():
+        if carry and (out / "checkpoints").is_dir():
             link_tree(out / "checkpoints", tmp / "checkpoints")
         meta = {**run.meta, "env_steps": run.env_steps, "grad_steps": run.grad_steps, "step": run.env_steps,
                 "final": final, "online": True, "online_settings": _settings(spec), "method": method}
@@ -119,7 +122,7 @@ def run_to_folder(spec: OnlineSpec, out: Path, force: bool = False, on_point: Ca
 
     def checkpoint(run: OnlineRun) -> None:
         done = run.env_steps >= spec.env_steps
-        save(run, spec, out, replace=state["replace"] or force, final=done, method=method)
+        save(run, spec, out, replace=state["replace"] or force, final=done, method=method, carry=state["replace"])
         state["replace"] = True
 
     run = train_online(spec, on_point=on_point, on_checkpoint=checkpoint, restore=restore)
