@@ -230,7 +230,7 @@ def test_fine_tuning_the_flow_weights_raises_success_where_the_start_fails_often
     held-out episodes. A short run of each method (12,000 env steps: two collections of 4 groups of 8 episodes) must
     raise the ODE's success on the same 20 episodes by >= 0.10 on average over 3 training seeds, and on at least 2 of
     the 3. Measured with the longer runs of reports/finetune-learns.md (40 episodes): after two collections every one of
-    the 6 runs had gained +0.20 to +0.50 (flow-sde +0.20 / +0.40 / +0.33, flow-noise +0.25 / +0.50 / +0.40)."""
+    the 6 runs had gained +0.25 to +0.38 (flow-sde +0.25 / +0.25 / +0.33, flow-noise +0.38 / +0.35 / +0.28)."""
     from eqrl_offline.analysis.finetune import read_run, summarize_runs
     from eqrl_offline.finetune.io import run_to_folder
     from eqrl_offline.finetune.loop import FinetuneSpec, build_finetune_config
