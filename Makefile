@@ -9,7 +9,7 @@ export PYTHONUNBUFFERED := 1
 # fast (the CPU's own kernels) or reproducible (oneMKL's COMPATIBLE branch: the same bits on any x86-64 CPU)
 NUMERICS ?= $(or $(EQRL_NUMERICS),fast)
 
-.PHONY: setup test test-fast lint demo bench bench-quick testbed headroom variants finetune lerobot-pipeline lerobot-images online docs clean
+.PHONY: setup test test-fast test-learning lint demo bench bench-quick testbed headroom variants finetune lerobot-pipeline lerobot-images online docs clean
 
 $(STAMP): pyproject.toml
 	@set -e; \
@@ -28,10 +28,13 @@ lint: $(STAMP)
 	$(VENV)/bin/ruff check eqrl_cli eqrl_offline tests scripts
 
 test: $(STAMP) lint
-	$(VENV)/bin/pytest
+	$(VENV)/bin/pytest -m "not learning"
 
 test-fast: $(STAMP) lint
-	$(VENV)/bin/pytest -m "not slow"
+	$(VENV)/bin/pytest -m "not slow and not learning"
+
+test-learning: $(STAMP)
+	$(VENV)/bin/pytest -m learning
 
 demo: $(STAMP)
 	EQRL_NUMERICS=$(NUMERICS) bash scripts/demo.sh

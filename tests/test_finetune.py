@@ -225,6 +225,7 @@ def test_the_sign_flip_p_and_the_summary_over_seeds(tmp_path):
 
 
 @pytest.mark.slow
+@pytest.mark.learning  # about 8 min here: `make test-learning`
 def test_fine_tuning_the_flow_weights_raises_success_where_the_start_fails_often(tmp_path):
     """The tiled-latent reach-wall sampler at (K, C) = (10, 10): its deterministic ODE succeeds on about a third of the
     held-out episodes. A short run of each method (12,000 env steps: two collections of 4 groups of 8 episodes) must
