@@ -9,7 +9,7 @@ export PYTHONUNBUFFERED := 1
 # fast (the CPU's own kernels) or reproducible (oneMKL's COMPATIBLE branch: the same bits on any x86-64 CPU)
 NUMERICS ?= $(or $(EQRL_NUMERICS),fast)
 
-.PHONY: setup test test-fast test-learning lint demo bench bench-quick testbed headroom variants finetune lerobot-pipeline lerobot-images online docs clean
+.PHONY: setup test test-fast test-learning lint demo bench bench-quick testbed headroom variants finetune paper-table lerobot-pipeline lerobot-images online docs findings clean
 
 $(STAMP): pyproject.toml
 	@set -e; \
@@ -59,6 +59,12 @@ finetune: $(STAMP)
 
 docs: $(STAMP)
 	$(PY) -m eqrl_cli.docs
+
+findings: $(STAMP)
+	$(PY) -m eqrl_offline.report.findings reports
+
+paper-table: $(STAMP)
+	bash scripts/paper_table.sh
 
 lerobot-pipeline: $(STAMP)
 	bash scripts/lerobot_pipeline.sh

@@ -266,3 +266,80 @@ def test_a_missed_target_is_explained_with_the_tasks_compute_sensitivity(tmp_pat
     assert ("[compute-sensitivity-b.md](compute-sensitivity-b.md), 123 states branched): q_std tracks the ground-truth "
             "compute sensitivity at Spearman +0.19 (EQRL's K +0.17, C +0.13), and the oracle allocator reaches 0.850 at "
             "Rel. NFE 0.239") in md
+
+
+def _eval_log(folder, methods: dict[str, tuple[float, int]], seed: int = 7):
+    folder.mkdir(parents=True, exist_ok=True)
+    doc = {"eval_seeds": [seed], "methods": {m: {"success": s, "episodes": n} for m, (s, n) in methods.items()}}
+    (folder / "summary.json").write_text(json.dumps(doc))
+    return folder
+
+
+def test_best_uniform_cell_is_the_calibrations_best_at_no_more_nfe_ties_to_the_cheaper(tmp_path):
+    from eqrl_offline.experiments.cells import best_uniform_cell, headroom_fraction
+
+    cal = _eval_log(tmp_path / "cal", {"fixed:1,5": (0.9, 40), "fixed:3,40": (0.65, 40), "fixed:1,10": (0.6, 40),
+                                       "fixed:2,20": (0.65, 40), "phase:3,10,2,40:shadow": (0.95, 40),
+                                       "fixed-zero:2,20": (0.99, 30)})
+    best = best_uniform_cell(cal, 0.12)  # (1, 5) costs 0.2; the phase and w = 0 rows are not uniform Gaussian cells
+    assert (best["K"], best["C"], best["success"], best["episodes"]) == (3, 40, 0.65, 40)  # 0.075 beats (2, 20) at 0.1
+    assert best["eval_seeds"] == [7] and best["calibration"] == str(cal)
+    assert (best_uniform_cell(cal, 0.2)["K"], best_uniform_cell(cal, 0.2)["C"]) == (1, 5)  # K/C = 0.2 itself counts
+    assert best_uniform_cell(cal, 0.05) is None
+    assert headroom_fraction(0.75, 0.85, 0.65) == pytest.approx(0.5)
+    assert headroom_fraction(0.6, 0.85, 0.65) == pytest.approx(-0.25) and headroom_fraction(0.9, 0.6, 0.65) is None
+
+
+def test_an_adaptor_is_reused_only_when_it_took_the_same_overrides(tmp_path):
+    from eqrl_offline.experiments.paper_table import trained
+
+    cfg = {"preset": "metaworld", "checkpoint_every": 400, "nfe_upper": 0.15, "nfe_lower": 0.09, "elastic_k": True}
+    (tmp_path / "config.json").write_text(json.dumps({"step": 2000, "eqrl": cfg}))
+    assert trained(tmp_path, 2000, "eqrl", overrides=("nfe_upper=0.15", "nfe_lower=0.09", "elastic_k=true"))
+    assert not trained(tmp_path, 2000, "eqrl", overrides=("nfe_upper=0.2",))
+    assert not trained(tmp_path, 2000, "eqrl", overrides=("nfe_mid=0.2",))  # a key the run never had
+    assert not trained(tmp_path, 1000, "eqrl") and not trained(tmp_path, 2000, "dsrl")
+
+
+@pytest.mark.parametrize("args, message", [
+    (["--rows", "eqrl,budget-only"], "--rows 'eqrl,budget-only': expected some of"),
+    (["--rows", "eqrl,dsrl,nope"], "--rows 'eqrl,dsrl,nope': expected some of"),
+    (["--set", "nfe_upper"], "--set 'nfe_upper': expected KEY=VALUE"),
+    (["--set", "nfe_mid=0.2"], "--set: "),
+    (["--uniform", "MISSING"], "--uniform MISSING: expected an eval folder with a summary.json"),
+    (["--privileged", "fixed:3,20"], "--privileged 'fixed:3,20': expected a phase:KA,CA,KB,CB[:RULE] method"),
+    (["--privileged", "phase:3"], "--privileged 'phase:3': "),
+])
+def test_bad_table_options_are_refused_in_one_line_before_any_run(args, message, tmp_path, monkeypatch, capsys):
+    from eqrl_offline.experiments import paper_table
+
+    monkeypatch.chdir(tmp_path)
+    monkeypatch.setattr("sys.argv", ["paper_table", "--task", "a-v3=store=sampler", "--work", "w", *args])
+    with pytest.raises(SystemExit) as e:
+        paper_table.main()
+    err = capsys.readouterr().err.strip().splitlines()
+    assert e.value.code == 2 and message in err[-1] and not (tmp_path / "w").exists()
+    if args[0] == "--uniform":  # a folder whose log has no uniform cell
+        _eval_log(tmp_path / "cal", {"phase:3,10,2,40:shadow": (0.9, 40)})
+        monkeypatch.setattr("sys.argv", ["paper_table", "--task", "a-v3=store=sampler", "--uniform", "cal"])
+        with pytest.raises(SystemExit) as e:
+            paper_table.main()
+        assert e.value.code == 2 and "--uniform cal: expected an eval log with fixed:K,C methods" in capsys.readouterr().err
+
+
+def test_report_names_the_best_uniform_cell_the_privileged_schedule_and_the_headroom_share(tmp_path):
+    t = _task((0.75, 0.11), (0.88, 0.5), (0.7, 0.12))
+    t["methods"] |= {"privileged": _method(0.85, 0.09), "best-uniform": _method(0.65, 0.075),
+                     "dsrl-best-cell": _method(0.7, 0.075)}
+    t |= {"eqrl_closed_loop_nfe": 0.11, "overrides": ["nfe_upper=0.15"], "privileged": "phase:3,10,2,40:shadow",
+          "best_uniform_cell": {"K": 3, "C": 40, "success": 0.65, "episodes": 40, "eval_seeds": [7], "calibration": "cal"},
+          "headroom": {"privileged": 0.85, "uniform": 0.65, "fraction": {"eqrl": 0.5, "dsrl-best-cell": 0.25}}}
+    write_report({"a-v3": t}, {"a-v3": verdict(t["methods"])}, mean_over_tasks({"a-v3": t}), {}, tmp_path, "n")
+    md = (tmp_path / "paper-table.md").read_text()
+    assert "Every training run took `--set nfe_upper=0.15`" in md
+    assert "best-uniform is the uniform cell (K, C) = (3, 40)" in md and "eval seeds [7], 40 episodes per cell" in md
+    assert "privileged is the schedule `phase:3,10,2,40:shadow`" in md
+    assert "privileged 0.85 against best-uniform 0.65 (+0.20)" in md and "eqrl +0.50, dsrl-best-cell +0.25" in md
+    doc = json.loads((tmp_path / "paper-table.json").read_text())["tasks"]["a-v3"]
+    assert doc["headroom"]["fraction"]["eqrl"] == 0.5 and doc["best_uniform_cell"]["K"] == 3
+    assert doc["privileged"] == "phase:3,10,2,40:shadow" and doc["overrides"] == ["nfe_upper=0.15"]

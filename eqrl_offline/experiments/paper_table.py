@@ -8,38 +8,62 @@ training. Given the task's scores table, the rows that need EQRL's closed-loop N
 
 - ``proxy-fixed``: the fixed (K, C) the offline proxy ranks best at K/C ≤ EQRL's closed-loop NFE, Gaussian w;
 - ``dsrl-proxy-cell``: DSRL steering w at that cell (what a user does instead of learning a schedule);
-- ``matched-nfe-dsrl``: DSRL at the cell the proxy ranks best among those whose K/C is nearest EQRL's closed-loop NFE.
+- ``matched-nfe-dsrl``: DSRL at the cell the proxy ranks best among those whose K/C is nearest EQRL's closed-loop NFE;
+- given a calibration eval log of uniform cells (``--uniform``), ``best-uniform``: its best cell at K/C ≤ EQRL's
+  closed-loop NFE, and ``dsrl-best-cell``: DSRL at that cell (the simplest thing a user would do instead);
+- given a privileged phase schedule (``--privileged``), ``privileged``: the headroom a difficulty-aware schedule has,
+  and the share of it each row closes.
 
-Every row but EQRL's gets its Fisher exact p against EQRL, a seed-bootstrap CI of the success difference and a verdict
-(``stats.verdict``); over tasks, a Cochran–Mantel–Haenszel test per row.
+``--rows`` trains a subset of the rows at the preset's cell and ``--set`` overrides every training run's config (an
+NFE band, say). Every row but EQRL's gets its seed-level verdict against EQRL (``experiments/significance.py``).
 """
 
 from __future__ import annotations
 
 import argparse
 import json
+from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 
+from eqrl_offline.experiments.cells import (  # noqa: F401  (best_fixed_cell, proxy_fixed_cell: re-exported)
+    best_fixed_cell,
+    best_uniform_cell,
+    headroom_fraction,
+    matched_cell,
+    proxy_fixed_cell,
+)
 from eqrl_offline.experiments.eval_runs import eqrl_cmd, evaluate_all, seed_row
 from eqrl_offline.experiments.runner import Dispatcher, RunFailed
-from eqrl_offline.report.eval_report import base_schedule_name
-from eqrl_offline.report.paper_table import ABLATIONS, write_report
-from eqrl_offline.stats import (
-    cmh_test,
-    fisher_p,
-    holm,
-    seed_bootstrap_diff_ci,
-    seed_level_verdict,
-    wilson_interval,
+from eqrl_offline.experiments.significance import (  # noqa: F401  (recompute_significance: re-exported)
+    add_significance,
+    recompute_significance,
+    significance_over_tasks,
 )
-from eqrl_offline.stats import verdict as sig_verdict
+from eqrl_offline.report.paper_table import ABLATIONS, write_report
+from eqrl_offline.stats import wilson_interval
 
 METHODS = ("dsrl", "eqrl", "steps-only", "chunks-only", "budget-only")  # trained first, at the preset's (K0, C0)
-CELL_METHODS = ("dsrl-proxy-cell", "matched-nfe-dsrl")  # DSRL at a cell picked from EQRL's closed-loop NFE
-PRESET = {"eqrl": "metaworld", "dsrl-proxy-cell": "dsrl", "matched-nfe-dsrl": "dsrl"}
+CELL_METHODS = ("dsrl-proxy-cell", "matched-nfe-dsrl", "dsrl-best-cell")  # DSRL at a cell picked from EQRL's closed-loop NFE
+PRESET = {"eqrl": "metaworld", "dsrl-proxy-cell": "dsrl", "matched-nfe-dsrl": "dsrl", "dsrl-best-cell": "dsrl"}
 CHECKPOINTS = 5
+
+
+@dataclass(frozen=True)
+class TableOptions:
+    """What a table runs beyond its defaults: the trained rows (``METHODS`` or a subset holding eqrl and dsrl),
+    ``--set`` pairs given to every training run (e.g. an NFE band), the calibration eval log whose uniform cells give
+    the best uniform cell at EQRL's NFE (rows ``best-uniform`` and ``dsrl-best-cell``), and a privileged schedule
+    (an eval ``phase:`` method, row ``privileged``)."""
+
+    rows: tuple[str, ...] = METHODS
+    overrides: tuple[str, ...] = ()
+    uniform: Path | None = None
+    privileged: str | None = None
+
+    def set_args(self) -> list[str]:
+        return [a for kv in self.overrides for a in ("--set", kv)]
 
 
 def train_cmd(store: str, sampler: str, method: str, seed: int, steps: int, out: Path, extra: list[str]) -> list[str]:
@@ -71,9 +95,10 @@ def training_nfe_curve(adaptor: Path) -> list[list[float]]:
     return m.rows()
 
 
-def trained(adaptor: Path, steps: int, method: str = "eqrl", cell: tuple[int, int] | None = None) -> bool:
+def trained(adaptor: Path, steps: int, method: str = "eqrl", cell: tuple[int, int] | None = None,
+            overrides: tuple[str, ...] = ()) -> bool:
     """An adaptor folder whose run reached ``steps`` with the settings ``train_cmd`` passes now (preset, checkpoint
-    interval, and the cell of a DSRL-at-a-cell row), so --reuse can skip training it again."""
+    interval, the cell of a DSRL-at-a-cell row and every ``--set`` override), so --reuse can skip training it again."""
     path = adaptor / "config.json"
     if not path.is_file():
         return False
@@ -82,7 +107,18 @@ def trained(adaptor: Path, steps: int, method: str = "eqrl", cell: tuple[int, in
     want = {"preset": PRESET.get(method, method), "checkpoint_every": max(steps // CHECKPOINTS, 1)}
     if cell is not None:
         want |= {"k0": cell[0], "c0": cell[1]}
-    return doc.get("step") == steps and all(cfg.get(k) == v for k, v in want.items())
+    want |= dict(kv.split("=", 1) for kv in overrides)
+    return doc.get("step") == steps and all(_same(cfg.get(k), v) for k, v in want.items())
+
+
+def _same(have, want) -> bool:
+    """A recorded config value against a wanted one (typed, or the text of a ``--set`` pair)."""
+    if isinstance(want, str) and not isinstance(have, str):
+        try:
+            return float(have) == float(want)
+        except (TypeError, ValueError):
+            return str(have).lower() == want.lower()
+    return have == want
 
 
 def profile_means(rows: list[dict]) -> dict[str, float]:
@@ -92,33 +128,8 @@ def profile_means(rows: list[dict]) -> dict[str, float]:
     return {p: float(np.mean([r["time_s_by_profile"][p] for r in rows])) for p in sorted(common)}
 
 
-def matched_cell(scores: str, nfe: float) -> tuple[int, int] | None:
-    """The cell the offline proxy ranks best among the scored cells whose K/C is nearest ``nfe``."""
-    import polars as pl
-
-    from eqrl_offline.analysis.recommend import ranked
-    from eqrl_offline.proxy.score import read_scores
-
-    cells = ranked(read_scores(scores))
-    if cells.height == 0:
-        return None
-    gap = (pl.col("K") / pl.col("C") - nfe).abs()
-    near = cells.with_columns(gap.alias("gap")).filter(pl.col("gap") <= pl.col("gap").min() + 1e-9)
-    best = near.row(0, named=True)  # ranked keeps the proxy's order
-    return int(best["K"]), int(best["C"])
 
 
-def proxy_fixed_cell(scores: str, max_nfe: float) -> tuple[int, int] | None:
-    """The fixed (K, C) with K/C ≤ ``max_nfe`` that the offline proxy ranks best (``eqrl recommend``'s pick, the
-    training reward's variant): a schedule chosen from the expert data alone, without simulation."""
-    from eqrl_offline.analysis.recommend import ranked
-    from eqrl_offline.proxy.score import read_scores
-
-    cells = ranked(read_scores(scores), max_nfe=max_nfe)
-    if cells.height == 0:
-        return None
-    best = cells.row(0, named=True)
-    return int(best["K"]), int(best["C"])
 
 
 def method_row(rows: list[dict], checkpoints: list[int]) -> dict:
@@ -163,41 +174,66 @@ def adaptor_rows(task: str, sampler: str, methods: dict[str, Path], seeds: list[
 
 
 def task_table(task: str, store: str, sampler: str, seeds: list[int], steps: int, episodes: int, ck_episodes: int,
-               work: Path, dispatch: Dispatcher, reuse: bool = True, scores: str | None = None) -> dict:
+               work: Path, dispatch: Dispatcher, reuse: bool = True, scores: str | None = None,
+               opts: TableOptions = TableOptions()) -> dict:
     """One task's rows. The runs go out in waves of independent runs (``dispatch``): every seed's adaptors at the
-    preset's cell; their evals (checkpoints and final, with base and eqrl-sampled); then, given ``scores``, the cells
-    picked from EQRL's closed-loop NFE, the two DSRL runs at them, and their evals with proxy-fixed. Runs already done
-    (adaptors trained to ``steps``, evals of the same adaptors) are skipped."""
+    preset's cell (``opts.rows``); their evals (checkpoints and final, with base, eqrl-sampled and the privileged
+    schedule); then the cells picked from EQRL's closed-loop NFE (by the proxy given ``scores``, the best uniform cell
+    of ``opts.uniform``), the DSRL runs at them, and their evals with the cells themselves (proxy-fixed,
+    best-uniform). Runs already done (adaptors trained to ``steps``, evals of the same adaptors) are skipped."""
     sdirs = {seed: work / task / f"seed{seed}" for seed in seeds}
-    dispatch([train_cmd(store, sampler, m, seed, steps, sdirs[seed] / m, []) for seed in seeds for m in METHODS
-              if not (reuse and trained(sdirs[seed] / m, steps, m))])
-    first = adaptor_rows(task, sampler, {m: m for m in METHODS}, seeds, sdirs, episodes, ck_episodes, "", dispatch, reuse,
-                         extra=lambda seed: {"base": None, "eqrl-sampled": adaptor_method(sdirs[seed] / "eqrl", "sample")})
+    over = opts.set_args()
+    dispatch([train_cmd(store, sampler, m, seed, steps, sdirs[seed] / m, over) for seed in seeds for m in opts.rows
+              if not (reuse and trained(sdirs[seed] / m, steps, m, overrides=opts.overrides))])
+    priv = {opts.privileged: None} if opts.privileged else {}
+    first = adaptor_rows(task, sampler, {m: m for m in opts.rows}, seeds, sdirs, episodes, ck_episodes, "", dispatch, reuse,
+                         extra=lambda seed: {"base": None, "eqrl-sampled": adaptor_method(sdirs[seed] / "eqrl", "sample"),
+                                             **priv})
     per_seed, ck_steps = first["per_seed"], first["checkpoints"]
-    ck_steps["eqrl-sampled"], ck_steps["base"] = [], []
+    if opts.privileged:
+        per_seed["privileged"] = per_seed.pop(opts.privileged)
+    for m in ("eqrl-sampled", "base", "privileged"):
+        ck_steps[m] = []
     eqrl_nfe = float(np.mean([r["rel_nfe"] for r in per_seed["eqrl"]]))
-    cells = {}
+    cells: dict[str, tuple[int, int]] = {}
     if scores:
         cells = {"dsrl-proxy-cell": proxy_fixed_cell(scores, eqrl_nfe), "matched-nfe-dsrl": matched_cell(scores, eqrl_nfe)}
-        cells = {m: c for m, c in cells.items() if c is not None}
+    uniform = best_uniform_cell(opts.uniform, eqrl_nfe) if opts.uniform else None
+    if uniform:
+        cells["dsrl-best-cell"] = (uniform["K"], uniform["C"])
+    cells = {m: c for m, c in cells.items() if c is not None}
     if cells:
-        dispatch([train_cmd(store, sampler, m, seed, steps, sdirs[seed] / m, cell_overrides(*c)) for m, c in cells.items()
-                  for seed in seeds if not (reuse and trained(sdirs[seed] / m, steps, m, c))])
-        fixed = {f"fixed:{k},{c}": None for k, c in [cells["dsrl-proxy-cell"]]} if "dsrl-proxy-cell" in cells else {}
+        dispatch([train_cmd(store, sampler, m, seed, steps, sdirs[seed] / m, [*cell_overrides(*c), *over])
+                  for m, c in cells.items() for seed in seeds
+                  if not (reuse and trained(sdirs[seed] / m, steps, m, c, opts.overrides))])
+        fixed = {row: cells[m] for row, m in (("proxy-fixed", "dsrl-proxy-cell"), ("best-uniform", "dsrl-best-cell"))
+                 if m in cells}
+        names = {f"fixed:{k},{c}": None for k, c in fixed.values()}
         second = adaptor_rows(task, sampler, {m: m for m in cells}, seeds, sdirs, episodes, ck_episodes, "-cells",
-                              dispatch, reuse, extra=lambda seed: fixed)
-        for name, rows in second["per_seed"].items():
-            per_seed["proxy-fixed" if name.startswith("fixed:") else name] = rows
-        ck_steps |= second["checkpoints"]
-        ck_steps["proxy-fixed"] = []
-    trained_rows = {*METHODS, *cells}  # their curves end at the final adaptor, after `steps` gradient steps
+                              dispatch, reuse, extra=lambda seed: names)
+        for row, (k, c) in fixed.items():  # one eval of a cell serves both rows when they pick the same one
+            per_seed[row] = second["per_seed"][f"fixed:{k},{c}"]
+            ck_steps[row] = []
+        per_seed |= {m: rows for m, rows in second["per_seed"].items() if not m.startswith("fixed:")}
+        ck_steps |= {m: v for m, v in second["checkpoints"].items() if not m.startswith("fixed:")}
+    trained_rows = {*opts.rows, *cells}  # their curves end at the final adaptor, after `steps` gradient steps
     out = {m: method_row(rows, ck_steps.get(m, []) + ([steps] if m in trained_rows else [])) for m, rows in per_seed.items()}
     for m in trained_rows:
         out[m]["band"] = band_of(sdirs[seeds[0]] / m)
     add_significance(out)
     pf = cells.get("dsrl-proxy-cell")
-    return {"methods": out, "train_steps": steps, "proxy_fixed_cell": list(pf) if pf else None,
-            "cells": {m: list(c) for m, c in cells.items()}, "eqrl_closed_loop_nfe": eqrl_nfe}
+    t = {"methods": out, "train_steps": steps, "proxy_fixed_cell": list(pf) if pf else None,
+         "cells": {m: list(c) for m, c in cells.items()}, "eqrl_closed_loop_nfe": eqrl_nfe, "overrides": list(opts.overrides)}
+    if uniform:
+        t["best_uniform_cell"] = uniform
+    if opts.privileged:
+        t["privileged"] = opts.privileged
+    if "privileged" in out and "best-uniform" in out:
+        p, u = out["privileged"]["success"], out["best-uniform"]["success"]
+        t["headroom"] = {"privileged": p, "uniform": u,
+                         "fraction": {m: headroom_fraction(out[m]["success"], p, u) for m in out
+                                      if m not in ("privileged", "best-uniform", "base")}}
+    return t
 
 
 def add_peers(t: dict, task: str, store: str, sampler: str, scores: str | None, seeds: list[int], episodes: int,
@@ -225,66 +261,6 @@ def band_of(adaptor: Path) -> dict:
     return {"band": band, "reachable_nfe": list(cfg.reachable_nfe())}
 
 
-def counts(row: dict) -> list[tuple[int, int]]:
-    """Per seed (successes, episodes) of a method's row."""
-    return [(int(round(r["success"] * r["n"])), int(r["n"])) for r in row["per_seed"]]
-
-
-def add_significance(ms: dict) -> None:
-    """Every row but EQRL's, against EQRL on the same held-out episodes, at the seed level (the unit of replication is
-    the training seed, ``stats.seed_level_verdict``): the two-sided permutation p over the seeds' success rates,
-    Holm-adjusted over the rows compared (``p_holm``, the verdict's), the smallest p the seed counts allow and the
-    minimum detectable effect at 80 % power. Beside them, marked as such: the pooled-episode Fisher p (as if every
-    episode were independent) and the seed-bootstrap 95 % CI of success(row) − success(EQRL). Every row keeps its
-    per-seed (successes, episodes), from which the verdicts recompute (:func:`recompute_significance`)."""
-    e = counts(ms["eqrl"])
-    ms["eqrl"]["per_seed_counts"] = [list(x) for x in e]
-    e_s, e_n = sum(s for s, _ in e), sum(n for _, n in e)
-    raw = {}
-    for m, row in ms.items():
-        if m == "eqrl":
-            continue
-        c = counts(row)
-        sl = seed_level_verdict(c, e)
-        r_s, r_n = sum(s for s, _ in c), sum(n for _, n in c)
-        row.update(per_seed_counts=[list(x) for x in c], p_seed=sl["p_value"], smallest_p=sl["smallest_p"],
-                   mde_80=sl["mde_80"], diff_vs_eqrl=sl["diff"], p_pooled_fisher=fisher_p(r_s, r_n, e_s, e_n),
-                   diff_ci_vs_eqrl=list(seed_bootstrap_diff_ci(c, e)) if len(c) == len(e) else None,
-                   test="seed permutation, Holm over the rows compared")
-        raw[m] = sl["p_value"]
-    for m, p in holm(raw).items():
-        ms[m]["p_holm"] = p
-        ms[m]["vs_eqrl"] = sig_verdict(p, ms[m]["diff_vs_eqrl"])
-
-
-def recompute_significance(methods: dict) -> dict[str, dict]:
-    """The seed-level verdicts of a paper-table JSON's rows from their ``per_seed_counts`` alone (what anyone can check
-    without the runs): {row: {"p_seed", "p_holm", "vs_eqrl"}}."""
-    e = [tuple(x) for x in methods["eqrl"]["per_seed_counts"]]
-    raw, diffs = {}, {}
-    for m, row in methods.items():
-        if m != "eqrl" and "per_seed_counts" in row:
-            sl = seed_level_verdict([tuple(x) for x in row["per_seed_counts"]], e)
-            raw[m], diffs[m] = sl["p_value"], sl["diff"]
-    return {m: {"p_seed": raw[m], "p_holm": p, "vs_eqrl": sig_verdict(p, diffs[m])} for m, p in holm(raw).items()}
-
-
-def significance_over_tasks(tasks: dict) -> dict:
-    """Per row, a Cochran–Mantel–Haenszel test against EQRL with the tasks as strata (pooled seed counts: a
-    pooled-episode test, which treats every episode as independent; the per-task verdicts are the seed-level ones)."""
-    names = [m for m in next(iter(tasks.values()))["methods"] if m != "eqrl" and all(m in t["methods"] for t in tasks.values())]
-    out = {}
-    for m in names:
-        strata = []
-        for t in tasks.values():
-            a, b = counts(t["methods"][m]), counts(t["methods"]["eqrl"])
-            strata.append((sum(s for s, _ in a), sum(n for _, n in a), sum(s for s, _ in b), sum(n for _, n in b)))
-        r = cmh_test(strata)
-        diff = float(np.mean([a / an - b / bn for a, an, b, bn in strata]))
-        out[m] = {**r, "mean_diff_vs_eqrl": diff, "vs_eqrl": sig_verdict(r["p_value"], diff), "tasks": len(strata)}
-    return out
-
-
 def verdict(ms: dict) -> dict:
     """The issue's target on one task: EQRL success >= DSRL's at >= 30 % lower Rel. NFE; every ablation below EQRL."""
     e, d = ms["eqrl"], ms["dsrl"]
@@ -292,13 +268,6 @@ def verdict(ms: dict) -> dict:
             "ablations_below": bool(all(ms[a]["success"] < e["success"] for a in ABLATIONS if a in ms))}
 
 
-def best_fixed_cell(out_dir: Path, task: str, max_nfe: float, label: str | None = None) -> dict | None:
-    """The fixed (K, C) with K/C ≤ ``max_nfe`` of best closed-loop success in the task's fixed-schedule table
-    (``base-schedule-<task>[-<label>].json``): a cell chosen in hindsight, from simulation (contrast:
-    ``proxy_fixed_cell``, chosen offline)."""
-    path = out_dir / f"{base_schedule_name(task, label)}.json"
-    cells = [c for c in json.loads(path.read_text())["cells"] if c["rel_nfe"] <= max_nfe] if path.is_file() else []
-    return {**max(cells, key=lambda c: (c["success"], -c["rel_nfe"])), "table": path.stem} if cells else None
 
 
 def mean_over_tasks(tasks: dict) -> dict:
@@ -306,6 +275,42 @@ def mean_over_tasks(tasks: dict) -> dict:
     names = [m for m in next(iter(tasks.values()))["methods"] if all(m in t["methods"] for t in tasks.values())]
     return {m: {k: float(np.mean([t["methods"][m][k] for t in tasks.values()])) for k in ("success", "auc", "rel_nfe", "time_s")}
             for m in names}
+
+
+def check_options(ap: argparse.ArgumentParser, a: argparse.Namespace) -> TableOptions:
+    """The table's options checked before any run (one line and exit 2 for a bad one)."""
+    from eqrl_offline.errors import EqrlError
+    from eqrl_offline.sim.methods import parse_method
+
+    rows = tuple(r for r in a.rows.split(",") if r)
+    if not set(rows) <= set(METHODS) or not {"eqrl", "dsrl"} <= set(rows):
+        ap.error(f"--rows {a.rows!r}: expected some of {', '.join(METHODS)}, eqrl and dsrl among them")
+    for kv in a.overrides:
+        key, eq, _ = kv.partition("=")
+        if not (key and eq):
+            ap.error(f"--set {kv!r}: expected KEY=VALUE")
+    try:
+        from eqrl_offline.eqrl.config import build_config
+
+        build_config("metaworld", overrides=list(a.overrides))
+    except EqrlError as e:
+        ap.error(f"--set: {e}")
+    if a.uniform is not None:
+        from eqrl_offline.experiments.cells import uniform_cells
+
+        try:
+            if not uniform_cells(a.uniform):
+                ap.error(f"--uniform {a.uniform}: expected an eval log with fixed:K,C methods")
+        except (OSError, ValueError, KeyError):
+            ap.error(f"--uniform {a.uniform}: expected an eval folder with a summary.json")
+    if a.privileged is not None:
+        try:
+            spec = parse_method(a.privileged)
+        except EqrlError as e:
+            ap.error(f"--privileged {a.privileged!r}: {e}")
+        if spec.phase is None:
+            ap.error(f"--privileged {a.privileged!r}: expected a phase:KA,CA,KB,CB[:RULE] method")
+    return TableOptions(rows, tuple(a.overrides), a.uniform, a.privileged)
 
 
 def main() -> None:
@@ -332,7 +337,16 @@ def main() -> None:
     ap.add_argument("--engine", choices=("local", "ray"), default="local", help="runs as local processes or as Ray tasks")
     ap.add_argument("--address", default=None, help="ray: an existing cluster (the work folder on shared storage)")
     ap.add_argument("--width", type=int, default=2, help="local: runs at a time; ray without --address: CPUs of the local Ray")
+    ap.add_argument("--rows", default=",".join(METHODS), help="the rows trained at the preset's cell (comma-separated, "
+                                                              "eqrl and dsrl among them)")
+    ap.add_argument("--set", action="append", default=[], metavar="KEY=VALUE", dest="overrides",
+                    help="a config override for every training run (repeatable), e.g. nfe_upper=0.15")
+    ap.add_argument("--uniform", type=Path, default=None, metavar="EVAL_DIR",
+                    help="a calibration eval log of fixed:K,C cells: its best cell at EQRL's NFE gives the rows "
+                         "best-uniform and dsrl-best-cell")
+    ap.add_argument("--privileged", default=None, metavar="METHOD", help="a privileged schedule (phase:...), row privileged")
     a = ap.parse_args()
+    opts = check_options(ap, a)
     if a.width < 1:
         ap.error(f"--width {a.width}: expected >= 1")
     if a.calib_episodes < 1:
@@ -357,7 +371,7 @@ def main() -> None:
     for task, store, sampler, *scores in specs:
         try:
             tasks[task] = task_table(task, store, sampler, seeds, a.steps, a.episodes, a.ckpt_episodes, Path(a.work), dispatch,
-                                     not a.fresh, scores[0] if scores else None)
+                                     not a.fresh, scores[0] if scores else None, opts)
             if a.peers and (peer_tasks is None or task in peer_tasks):
                 add_peers(tasks[task], task, store, sampler, scores[0] if scores else None, seeds, a.episodes,
                           a.calib_episodes, Path(a.work), dispatch, not a.fresh)

@@ -10,7 +10,7 @@ A user who does not want to train anything tunes a peer's knob instead. Each pee
    EQRL's closed-loop NFE (ties: the cheaper one), i.e. the knob a user would tune to EQRL's compute; when no setting
    fits, the cheapest one, and the row says it is over;
 3. the row: the picked setting on the held-out episodes of every seed, like the other rows, with the same
-   significance tests against EQRL (``paper_table.add_significance``).
+   significance tests against EQRL (``significance.add_significance``).
 
 NFE counts every sample a method draws: BID's and AAC's N chunks cost N × K (``sim/elastic_loop.py``).
 """

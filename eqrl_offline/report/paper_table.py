@@ -12,7 +12,7 @@ from eqrl_offline.report.eval_report import base_schedule_name
 from eqrl_offline.report.format import deltas
 
 PEERS = ("aac", "bid", "dvac", "classifier-steps", "proxy-fixed-zero")  # training-free rows (experiments/peer_rows.py)
-UNTRAINED = ("base", "proxy-fixed", "eqrl-sampled", *PEERS)  # no learning curve of their own
+UNTRAINED = ("base", "proxy-fixed", "best-uniform", "privileged", "eqrl-sampled", *PEERS)  # no learning curve of their own
 ABLATIONS = ("steps-only", "chunks-only", "budget-only", "matched-nfe-dsrl")
 PAPER = {"LIBERO-4Tasks": {"DSRL": (0.95, 0.86, 0.500), "EQRL": (0.96, 0.90, 0.303)},
          "ALOHA-Cube": {"DSRL": (0.94, 0.81, 0.200), "EQRL": (1.00, 0.82, 0.160)},
@@ -139,6 +139,31 @@ def sensitivity_lines(out_dir: Path, task: str, target: bool) -> list[str]:
             "a bound that a uniform cheap cell with steering already comes close to."]
 
 
+def headroom_lines(d: dict) -> list[str]:
+    """What the best-uniform, dsrl-best-cell and privileged rows ran, the config overrides every training run took,
+    and the share of the privileged schedule's headroom over the best uniform cell that each row closes."""
+    out = []
+    if d.get("overrides"):
+        out.append(f"Every training run took `--set {' '.join(d['overrides'])}` over its preset.")
+    u = d.get("best_uniform_cell")
+    if u:
+        out.append(f"best-uniform is the uniform cell (K, C) = ({u['K']}, {u['C']}) (w ~ N(0, I)), the best at Rel. NFE ≤ "
+                   f"EQRL's closed-loop {d['eqrl_closed_loop_nfe']:.3f} on the calibration log `{u['calibration']}` (eval "
+                   f"seeds {u['eval_seeds']}, {u['episodes']} episodes per cell, {u['success']:.2f} there: episodes no "
+                   "row is scored on); dsrl-best-cell is DSRL steering w at that cell.")
+    if d.get("privileged"):
+        out.append(f"privileged is the schedule `{d['privileged']}` (K and C from the simulator's own task phase, "
+                   "criterion (e) of the testbed), w ~ N(0, I), on the same held-out episodes.")
+    h = d.get("headroom")
+    if h:
+        fr = ", ".join(f"{m} {f:+.2f}" for m, f in h["fraction"].items() if f is not None)
+        gap = h["privileged"] - h["uniform"]
+        out.append(f"Headroom: privileged {h['privileged']:.2f} against best-uniform {h['uniform']:.2f} ({gap:+.2f}). "
+                   + (f"Share of it each row closes, (S − S_uniform) / (S_privileged − S_uniform): {fr}." if fr else
+                      "No headroom on these episodes, so no share is defined."))
+    return out
+
+
 def write_report(tasks: dict, verdicts: dict, means: dict, best_cells: dict, out_dir: Path, note: str,
                  over_tasks: dict | None = None, name: str = "paper-table") -> None:
     """``paper-table.md/.json`` and ``paper-learning-curves.png``: per task, the rows with their verdicts and the
@@ -154,7 +179,8 @@ def write_report(tasks: dict, verdicts: dict, means: dict, best_cells: dict, out
                                      for m, v in d["methods"].items()},
                          "train_steps": d["train_steps"], "proxy_fixed_cell": d.get("proxy_fixed_cell"),
                          "cells": d.get("cells", {}), "eqrl_closed_loop_nfe": d.get("eqrl_closed_loop_nfe"),
-                         **({"peers": d["peers"]} if "peers" in d else {}), **verdicts[t]}
+                         **{k: d[k] for k in ("peers", "overrides", "best_uniform_cell", "privileged", "headroom")
+                            if k in d}, **verdicts[t]}
                      for t, d in tasks.items()},
            "mean_over_tasks": means, "significance_over_tasks": over_tasks or {}, "paper": PAPER}
     lines = ["# The paper's comparison on Meta-World", "", note, ""]
@@ -189,6 +215,7 @@ def write_report(tasks: dict, verdicts: dict, means: dict, best_cells: dict, out
             k, c = d["proxy_fixed_cell"]
             lines.append(f"proxy-fixed is the fixed (K, C) = ({k}, {c}) that the offline proxy ranks best at Rel. NFE ≤ EQRL's, "
                          "chosen from the expert data alone, evaluated on the same held-out episodes.")
+        lines += headroom_lines(d)
         for m, what in (("dsrl-proxy-cell", "DSRL steering w at the proxy-fixed cell"),
                         ("matched-nfe-dsrl", "DSRL at the cell the proxy ranks best among those whose K/C is nearest "
                                              "EQRL's closed-loop NFE")):

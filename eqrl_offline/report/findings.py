@@ -1,0 +1,234 @@
+"""``reports/FINDINGS.md``: what the reports found, every figure read from the report's own JSON twin.
+
+``python -m eqrl_offline.report.findings [REPORT_DIR]`` (``make findings``) writes it; ``tests/test_findings.py`` fails
+when the committed page is not what the JSONs render, so no figure on it can go stale. A section whose reports are
+absent is left out.
+"""
+
+from __future__ import annotations
+
+import json
+import sys
+from pathlib import Path
+
+from eqrl_offline.fsutil import write_text_atomic
+
+NAME = "FINDINGS.md"
+WALL = ("reach-wall", "push-wall", "pick-place-wall")
+
+
+def _load(d: Path, name: str) -> dict | None:
+    path = d / name
+    return json.loads(path.read_text()) if path.is_file() else None
+
+
+def _p(p: float) -> str:
+    return f"{p:.0e}" if p < 0.001 else f"{p:.3f}"
+
+
+def _cell(method: str) -> str:
+    """``fixed:3,40`` -> ``(3, 40)``; a phase schedule stays as it is."""
+    kind, _, rest = method.partition(":")
+    return f"({rest.replace(',', ', ')})" if kind in ("fixed", "fixed-zero") else f"`{method}`"
+
+
+def testbed(d: Path) -> list[str]:
+    """Criteria (a)-(e) and the ceiling check per task and sampler (``testbed.json``)."""
+    doc = _load(d, "testbed.json")
+    if doc is None:
+        return []
+    th = doc["thresholds"]
+    out = ["## Is cutting compute costly, and is there room below the ceiling? ([testbed.md](testbed.md))", "",
+           f"A task is a testbed for compute allocation when (a) its base succeeds ≥ {th['a']:.2f} at (K0, C0) = "
+           f"({doc['k0']}, {doc['c0']}), (b) few steps cost ≥ {th['b']:.2f}, (c) K0 is within {th['c']:.2f} of the best K, "
+           f"(d) C moves success by ≥ {th['d']:.2f}, and (e) a privileged schedule beats every uniform cell at no more "
+           f"NFE by ≥ {th['e']:.2f}; a headline task also has DSRL at (K0, C0) in [{th['dsrl'][0]:.2f}, {th['dsrl'][1]:.2f}].",
+           "", "| task | sampler | (a) | (b) | (c) | (d) | (e) | DSRL at (K0, C0) | headline |", "|---|---|---|---|---|---|---|---|---|"]
+    for task, samplers in doc["tasks"].items():
+        for s, row in samplers.items():
+            c = row["criteria"]
+
+            def v(k, c=c):
+                return f"{c[k]['value']:.2f}" + ("" if c[k]["pass"] else " ✗")
+
+            e = f"{c['e']['value']:+.2f}" + ("" if c["e"]["pass"] else " ✗") if c["e"].get("measured") else "—"
+            ds = f"{c['dsrl']['value']:.2f}" + ("" if c["dsrl"]["pass"] else " ✗") if c["dsrl"].get("measured") else "—"
+            out.append(f"| {task} | {s} | {v('a')} | {v('b')} | {v('c')} | {v('d')} | {e} | {ds} | "
+                       f"{'**yes**' if row.get('headline') else 'no'} |")
+    heads = [t for t, ss in doc["tasks"].items() for r in ss.values() if r.get("headline")]
+    out += ["", "✗ marks a criterion that fails. " + (f"Headline tasks: {', '.join(heads)}." if heads else
+                                                       "No task is a headline task yet."), ""]
+    return out
+
+
+def headroom(d: Path) -> list[str]:
+    """Criterion (e) per task and latent (``headroom-<task>.json``)."""
+    files = sorted(d.glob("headroom-*.json"))
+    if not files:
+        return []
+    passed, tried = 0, 0
+    out = ["## Can any schedule beat a uniform one at equal compute? (criterion (e), `headroom-<task>.md`)", "",
+           "A privileged schedule reads the task's phase from the simulator (near the wall or not) and queries one cell "
+           "there and another elsewhere; it is picked on calibration episodes and then run on 100 held-out ones beside "
+           "every uniform cell at no more amortized NFE and their time-sharing hull.", "",
+           "| task | latent | privileged: success @ NFE | best uniform cell at ≤ NFE | vs that cell | vs the hull (p) | (e) |",
+           "|---|---|---|---|---|---|---|"]
+    for f in files:
+        doc = json.loads(f.read_text())
+        for lat, ld in doc["latents"].items():
+            h = ld.get("held_out")
+            if not h or "criterion" not in h:
+                continue
+            ph, un, cr = h["phase"], h["uniform"], h["criterion"]
+            hull = f"{cr['value_hull']:+.2f} ({_p(cr['p_hull'])})" if "value_hull" in cr else "—"
+            passed, tried = passed + bool(cr["pass"]), tried + 1
+            out.append(f"| [{doc['task']}]({f.stem}.md) | {lat} | {ph['success']:.2f} @ {ph['rel_nfe']:.3f} | "
+                       f"{_cell(un['method'])} {un['success']:.2f} @ {un['rel_nfe']:.3f} | {cr['value']:+.2f} | {hull} | "
+                       f"{'**pass**' if cr['pass'] else 'fail'} |")
+    out += ["", f"(e) passes on {passed} of {tried} task–latent pairs: a learned allocator can only win where this "
+            "table shows room.", ""]
+    return out
+
+
+def headline_table(d: Path) -> list[str]:
+    """The seed-level answer on the headline task (``paper-table-headline.json``)."""
+    doc = _load(d, "paper-table-headline.json")
+    if doc is None:
+        return []
+    out = []
+    for task, t in doc["tasks"].items():
+        ms = t["methods"]
+        e = ms["eqrl"]
+        seeds = e["seeds"]
+        out += [f"## Does difficulty-aware allocation beat a uniform schedule? ({task}, "
+                "[paper-table-headline.md](paper-table-headline.md))", "",
+                f"{seeds} training seeds per trained row, {e['episodes'] // seeds} held-out episodes each, "
+                f"{t['train_steps']} offline gradient steps, NFE band `{' '.join(t.get('overrides', []))}`. Verdicts are "
+                "seed-level permutation tests against EQRL, Holm-corrected over the rows; MDE is the smallest "
+                "difference the row could detect at 80 % power.", "",
+                "| row | success | Rel. NFE | Δ vs EQRL | p (Holm) | verdict | MDE |", "|---|---|---|---|---|---|---|",
+                f"| eqrl | {e['success']:.2f} | {e['rel_nfe']:.3f} | | | | |"]
+        for m, r in ms.items():
+            if m == "eqrl" or "p_holm" not in r:
+                continue
+            mde = "∞" if r["mde_80"] == float("inf") else f"{r['mde_80']:.2f}"
+            out.append(f"| {m} | {r['success']:.2f} | {r['rel_nfe']:.3f} | {r['diff_vs_eqrl']:+.2f} | "
+                       f"{_p(r['p_holm'])} | {r['vs_eqrl']} | {mde} |")
+        h = t.get("headroom")
+        if h:
+            fr = h["fraction"].get("eqrl")
+            out += ["", f"Headroom on these episodes: privileged {h['privileged']:.2f} against best-uniform "
+                    f"{h['uniform']:.2f}; EQRL closes " + (f"{fr:+.2f} of it." if fr is not None else "nothing definable.")]
+        out.append("")
+    return out
+
+
+def wall_table(d: Path) -> list[str]:
+    """The 3-task wall table at 3 seeds (``paper-table.json``): pooled-episode verdicts, kept as such."""
+    doc = _load(d, "paper-table.json")
+    if doc is None:
+        return []
+    m, tasks = doc["mean_over_tasks"], doc["tasks"]
+    rows = [r for r in ("dsrl", "eqrl", "steps-only", "chunks-only", "budget-only", "proxy-fixed-zero", "bid", "aac", "dvac",
+                        "classifier-steps") if r in m]
+    high = [t for t, v in tasks.items() if v["methods"]["dsrl"]["success"] > 0.9]
+    seeds = {v["methods"]["eqrl"]["seeds"] for v in tasks.values()}
+    out = [f"## The paper's comparison on the {len(tasks)} wall tasks ([paper-table.md](paper-table.md))", "",
+           f"Mean over {', '.join(tasks)}; {'/'.join(map(str, sorted(seeds)))} training seeds per row. DSRL at (10, 20) "
+           f"succeeds above 0.90 on {len(high)} of the {len(tasks)} tasks (at the ceiling), and with so few seeds the "
+           "seed-level test cannot reach p < 0.05, so this table cannot tell the rows apart; its pooled-episode tests "
+           "are kept in it, marked as such.", "",
+           "| row | success | Rel. NFE |", "|---|---|---|"]
+    out += [f"| {r} | {m[r]['success']:.2f} | {m[r]['rel_nfe']:.3f} |" for r in rows]
+    return [*out, ""]
+
+
+def sensitivity(d: Path) -> list[str]:
+    """Does q_std track the ground truth, and what can an oracle allocator reach (``compute-sensitivity-*.json``)?"""
+    files = sorted(d.glob("compute-sensitivity-*.json"))
+    if not files:
+        return []
+    out = ["## Does the critic's difficulty signal track the true compute sensitivity? (`compute-sensitivity-<task>.md`)",
+           "", "Every query of held-out base episodes branched at five cells, from the restored state; the Spearman of "
+           "q_std with the gain of 15 over 2 denoising steps, and the cross-fitted oracle allocator at the adaptor's NFE.",
+           "", "| task | states | Spearman q_std | oracle success @ NFE | base episodes' success |", "|---|---|---|---|---|"]
+    for f in files:
+        doc = json.loads(f.read_text())
+        o = doc["oracle"]
+        out.append(f"| [{doc['task']}]({f.stem}.md) | {doc['states']} | {doc['spearman']['q_std']:+.2f} | "
+                   f"{o['success']:.3f} @ {o['rel_nfe']:.3f} | {doc['base_episode_success']:.2f} |")
+    rho = [json.loads(f.read_text())["spearman"]["q_std"] for f in files]
+    return [*out, "", f"q_std's Spearman with the ground truth spans {min(rho):+.2f} to {max(rho):+.2f}.", ""]
+
+
+def online(d: Path) -> list[str]:
+    """Final success and NFE of the online runs (``online-<task>.json``)."""
+    files = sorted(f for f in d.glob("online-*.json") if not f.stem.startswith(("online-bench", "online-dsrl",
+                                                                                 "online-learns")))
+    if not files:
+        return []
+    out = ["## Offline → online (`online-<task>.md`)", "", "| task | row | start | final success | Rel. NFE |",
+           "|---|---|---|---|---|"]
+    for f in files:
+        doc = json.loads(f.read_text())
+        for m, starts in doc["runs"].items():
+            for start, r in starts.items():
+                if "final_rel_nfe" in r:
+                    out.append(f"| [{doc['task']}]({f.stem}.md) | {m} | {start} | {r['final_success']:.2f} | "
+                               f"{r['final_rel_nfe']:.3f} |")
+    return [*out, "", f"{json.loads(files[0].read_text())['env_steps']} env steps per run, far short of the paper's 5·10⁵.",
+            ""]
+
+
+def finetune(d: Path) -> list[str]:
+    """The paper's NOISE and SDE rows learn (``finetune-learns.json``)."""
+    doc = _load(d, "finetune-learns.json")
+    if doc is None:
+        return []
+    out = ["## Fine-tuning the flow weights: NOISE and SDE ([finetune-learns.md](finetune-learns.md))", "",
+           "| method | task | cell | start | final, per seed | env steps |", "|---|---|---|---|---|---|"]
+    by: dict[str, list[dict]] = {}
+    for r in doc["runs"]:
+        by.setdefault(r["method"], []).append(r)
+    for m, rs in by.items():
+        fin = " / ".join(f"{r['final']:.2f}" for r in rs)
+        out.append(f"| {m} | {rs[0]['task']} | ({rs[0]['base'][0]}, {rs[0]['base'][1]}) | {rs[0]['start']:.2f} | {fin} | "
+                   f"{min(r['env_steps'] for r in rs)}–{max(r['env_steps'] for r in rs)} |")
+    return [*out, ""]
+
+
+def numerics(d: Path) -> list[str]:
+    """The price of the reproducible numerics (``numerics-bench.json``)."""
+    doc = _load(d, "numerics-bench.json")
+    if doc is None:
+        return []
+    one = doc["median"]["1"]
+    r = {k: one["COMPATIBLE"][k] / one["AUTO"][k] for k in one["AUTO"]}
+    return ["## Numbers across machines ([numerics-bench.md](numerics-bench.md), [cross-cpu.md](cross-cpu.md))", "",
+            f"`--numerics reproducible` (oneMKL's COMPATIBLE branch) gives the same bits on any x86-64 CPU for the "
+            f"package's own models; at 1 thread it runs SAC updates at {r['updates_per_s']:.2f}× and the sampler at "
+            f"{r['nfe_per_s_batch25']:.2f}× (batch 25) of the CPU's own kernels, which stay the default.", ""]
+
+
+SECTIONS = (headline_table, testbed, headroom, wall_table, sensitivity, online, finetune, numerics)
+
+
+def render(d: Path) -> str:
+    lines = ["<!-- generated by `python -m eqrl_offline.report.findings` (make findings) from the reports' JSON; "
+             "tests/test_findings.py fails when it is out of date -->", "", "# Findings", "",
+             "What the reports in this folder found, each figure read from the report's JSON twin. The unit of "
+             "replication is the training seed; a difference is 'better' or 'worse' only at p < 0.05 after correction, "
+             "'within noise' otherwise.", ""]
+    for section in SECTIONS:
+        lines += section(d)
+    return "\n".join(lines).rstrip() + "\n"
+
+
+def write(d: Path) -> Path:
+    path = Path(d) / NAME
+    write_text_atomic(path, render(Path(d)))
+    return path
+
+
+if __name__ == "__main__":
+    print(write(Path(sys.argv[1] if len(sys.argv) > 1 else "reports")))
