@@ -28,7 +28,7 @@ lint: $(STAMP)
 	$(VENV)/bin/ruff check eqrl_cli eqrl_offline tests scripts
 
 test: $(STAMP) lint
-	$(VENV)/bin/pytest -m "not learning"
+	$(VENV)/bin/pytest -m "not learning" --durations=25
 
 test-fast: $(STAMP) lint
 	$(VENV)/bin/pytest -m "not slow and not learning"
@@ -67,7 +67,7 @@ paper-table: $(STAMP)
 	bash scripts/paper_table.sh
 
 lerobot-pipeline: $(STAMP)
-	bash scripts/lerobot_pipeline.sh
+	bash scripts/run_doc.sh docs/tutorial-own-policy.md
 
 lerobot-images: $(STAMP)
 	bash scripts/lerobot_images.sh

@@ -1,5 +1,6 @@
-"""`make lerobot-pipeline` in small: the shipped DDIM DiffusionPolicy that lerobot-train wrote
-(models/reach-wall-strict-v3-ddim) is the frozen sampler of score -> train-offline -> eval --sim -> viz trajectory."""
+"""`make lerobot-pipeline` in small: the tutorial's commands (docs/tutorial-own-policy.md) as written, with the shipped
+DDIM DiffusionPolicy that lerobot-train wrote (models/reach-wall-strict-v3-ddim) as the frozen sampler of score ->
+recommend -> train-offline -> eval --sim -> viz trajectory."""
 
 from __future__ import annotations
 
@@ -51,9 +52,11 @@ def test_the_ddim_policys_denoising_trace_is_its_scheduler_estimates_ending_at_i
 @pytest.mark.slow
 def test_lerobot_policy_runs_the_whole_pipeline(tmp_path):
     out = tmp_path / "lr"
-    env = {**os.environ, "LEROBOT_OUT": str(out), "LEROBOT_STEPS": "40", "LEROBOT_EPISODES": "2", "HF_HUB_OFFLINE": "1"}
-    r = subprocess.run(["bash", "scripts/lerobot_pipeline.sh"], cwd=REPO, env=env, capture_output=True, text=True)
+    env = {**os.environ, "OUT": str(out), "STEPS": "40", "EPISODES": "2", "HF_HUB_OFFLINE": "1"}
+    r = subprocess.run(["bash", "scripts/run_doc.sh", "docs/tutorial-own-policy.md"], cwd=REPO, env=env,
+                       capture_output=True, text=True)
     assert r.returncode == 0, r.stdout[-3000:] + r.stderr[-3000:]
+    assert "recommended: K = " in r.stdout, r.stdout[-2000:]  # step 3, the budget honoured: K / C <= 0.5
     meta = json.loads((out / "scores.meta.json").read_text())
     assert meta["sampler_id"].startswith("lerobot-diffusion:") and "+raw" not in meta["sampler_id"]
     assert meta["sampler_id"].endswith("+full")  # steered in its whole initial noise

@@ -333,13 +333,26 @@ def test_report_names_the_best_uniform_cell_the_privileged_schedule_and_the_head
                      "dsrl-best-cell": _method(0.7, 0.075)}
     t |= {"eqrl_closed_loop_nfe": 0.11, "overrides": ["nfe_upper=0.15"], "privileged": "phase:3,10,2,40:shadow",
           "best_uniform_cell": {"K": 3, "C": 40, "success": 0.65, "episodes": 40, "eval_seeds": [7], "calibration": "cal"},
-          "headroom": {"privileged": 0.85, "uniform": 0.65, "fraction": {"eqrl": 0.5, "dsrl-best-cell": 0.25}}}
+          "headroom": {"privileged": 0.85, "uniform": 0.65, "fraction": {"eqrl": 0.5, "dsrl-best-cell": 0.25}},
+          "eqrl_config": {"k0": 10, "c0": 20, "k_min": 2, "nfe_upper": 0.15, "target_entropy": "auto", "train_steps": 2000}}
+    from eqrl_offline.experiments.paper_table import add_significance
+
+    for r in t["methods"].values():
+        r["per_seed"] = [{**r["per_seed"][0], "success": r["success"], "n": 50}] * 3
+    add_significance(t["methods"])
     write_report({"a-v3": t}, {"a-v3": verdict(t["methods"])}, mean_over_tasks({"a-v3": t}), {}, tmp_path, "n")
     md = (tmp_path / "paper-table.md").read_text()
     assert "Every training run took `--set nfe_upper=0.15`" in md
     assert "best-uniform is the uniform cell (K, C) = (3, 40)" in md and "eval seeds [7], 40 episodes per cell" in md
     assert "privileged is the schedule `phase:3,10,2,40:shadow`" in md
-    assert "privileged 0.85 against best-uniform 0.65 (+0.20)" in md and "eqrl +0.50, dsrl-best-cell +0.25" in md
+    assert "privileged 0.85 against best-uniform 0.65 (+0.20)" in md
+    assert "**Does difficulty-aware allocation beat a uniform schedule here, at the seed level?**" in md
+    # per-seed counts of 50 episodes: 38 / 50 against 32 / 50
+    assert "best-uniform 0.65 at 0.075 (+0.12 for EQRL, Holm p = 0.900: EQRL within noise)" in md and "eqrl +0.50, dsrl-best-cell +0.25" in md
+    # every knob that differs from the appendix's real-robot offline column, from the run's own config
+    assert "| knob | paper | here |" in md and "| k_min | 5 | 2 |" in md and "| nfe_upper | 0.5 | 0.15 |" in md
+    assert "| target_entropy | 0.0 | auto |" in md and "| train_steps | 500000 | 2000 |" in md and "| k0 |" not in md
+    assert "NFE band [0.25, 0.35" not in md  # the preset's band is not claimed when the run overrode it
     doc = json.loads((tmp_path / "paper-table.json").read_text())["tasks"]["a-v3"]
     assert doc["headroom"]["fraction"]["eqrl"] == 0.5 and doc["best_uniform_cell"]["K"] == 3
     assert doc["privileged"] == "phase:3,10,2,40:shadow" and doc["overrides"] == ["nfe_upper=0.15"]

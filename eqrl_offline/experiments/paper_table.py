@@ -224,6 +224,7 @@ def task_table(task: str, store: str, sampler: str, seeds: list[int], steps: int
     pf = cells.get("dsrl-proxy-cell")
     t = {"methods": out, "train_steps": steps, "proxy_fixed_cell": list(pf) if pf else None,
          "cells": {m: list(c) for m, c in cells.items()}, "eqrl_closed_loop_nfe": eqrl_nfe, "overrides": list(opts.overrides)}
+    t["eqrl_config"] = json.loads((sdirs[seeds[0]] / "eqrl" / "config.json").read_text()).get("eqrl", {})
     if uniform:
         t["best_uniform_cell"] = uniform
     if opts.privileged:

@@ -139,6 +139,11 @@ def sensitivity_lines(out_dir: Path, task: str, target: bool) -> list[str]:
             "a bound that a uniform cheap cell with steering already comes close to."]
 
 
+def _flip(verdict: str) -> str:
+    """A row's verdict against EQRL, said of EQRL against the row."""
+    return {"better": "worse", "worse": "better"}.get(verdict, verdict)
+
+
 def headroom_lines(d: dict) -> list[str]:
     """What the best-uniform, dsrl-best-cell and privileged rows ran, the config overrides every training run took,
     and the share of the privileged schedule's headroom over the best uniform cell that each row closes."""
@@ -154,6 +159,13 @@ def headroom_lines(d: dict) -> list[str]:
     if d.get("privileged"):
         out.append(f"privileged is the schedule `{d['privileged']}` (K and C from the simulator's own task phase, "
                    "criterion (e) of the testbed), w ~ N(0, I), on the same held-out episodes.")
+    ms = d["methods"]
+    rivals = [m for m in ("dsrl-best-cell", "best-uniform", "dsrl") if m in ms and "p_holm" in ms[m]]
+    if "best-uniform" in ms and rivals:
+        said = "; ".join(f"{m} {ms[m]['success']:.2f} at {ms[m]['rel_nfe']:.3f} ({-ms[m]['diff_vs_eqrl']:+.2f} for EQRL, "
+                         f"Holm p = {ms[m]['p_holm']:.3f}: EQRL {_flip(ms[m]['vs_eqrl'])})" for m in rivals)
+        out.append(f"**Does difficulty-aware allocation beat a uniform schedule here, at the seed level?** EQRL "
+                   f"{ms['eqrl']['success']:.2f} at Rel. NFE {ms['eqrl']['rel_nfe']:.3f} against {said}.")
     h = d.get("headroom")
     if h:
         fr = ", ".join(f"{m} {f:+.2f}" for m, f in h["fraction"].items() if f is not None)
@@ -161,6 +173,23 @@ def headroom_lines(d: dict) -> list[str]:
         out.append(f"Headroom: privileged {h['privileged']:.2f} against best-uniform {h['uniform']:.2f} ({gap:+.2f}). "
                    + (f"Share of it each row closes, (S − S_uniform) / (S_privileged − S_uniform): {fr}." if fr else
                       "No headroom on these episodes, so no share is defined."))
+    return out
+
+
+def differs_lines(tasks: dict) -> list[str]:
+    """EQRL's knobs as this table ran them (its first seed's recorded config) against the appendix's real-robot offline
+    column (``PRESETS["paper-offline-real"]``), every knob that differs; empty for a table that recorded no config."""
+    from eqrl_offline.eqrl.config import PRESETS
+
+    paper = PRESETS["paper-offline-real"]
+    out = []
+    for task, d in tasks.items():
+        cfg = d.get("eqrl_config")
+        if not cfg:
+            continue
+        rows = [f"| {k} | {paper[k]} | {cfg[k]} |" for k in paper if k in cfg and cfg[k] != paper[k]]
+        out += [f"EQRL's knobs on {task} that differ from the appendix's real-robot offline column (the rest are the "
+                "same):", "", "| knob | paper | here |", "|---|---|---|", *rows, ""]
     return out
 
 
@@ -179,7 +208,7 @@ def write_report(tasks: dict, verdicts: dict, means: dict, best_cells: dict, out
                                      for m, v in d["methods"].items()},
                          "train_steps": d["train_steps"], "proxy_fixed_cell": d.get("proxy_fixed_cell"),
                          "cells": d.get("cells", {}), "eqrl_closed_loop_nfe": d.get("eqrl_closed_loop_nfe"),
-                         **{k: d[k] for k in ("peers", "overrides", "best_uniform_cell", "privileged", "headroom")
+                         **{k: d[k] for k in ("peers", "overrides", "best_uniform_cell", "privileged", "headroom", "eqrl_config")
                             if k in d}, **verdicts[t]}
                      for t, d in tasks.items()},
            "mean_over_tasks": means, "significance_over_tasks": over_tasks or {}, "paper": PAPER}
@@ -254,11 +283,12 @@ def write_report(tasks: dict, verdicts: dict, means: dict, best_cells: dict, out
               "- training is offline on a dataset-replay MDP with the chunk-error proxy as reward (no environment feedback),",
               "  a few thousand gradient steps instead of 500k; evaluation is in simulation only;",
               "- modeled time = steps / 80 Hz + Σ batch-1 query latency of our CPU sampler (ms per NFE), not robot wall-clock;",
-              "- one preset (`metaworld`: (k0, c0) = (10, 20), K in [2, 15], C in [5, 40], NFE band [0.25, 0.35 → 0.30],",
-              "  λ_cost = 25) tuned on peg-insert-side, used unchanged on the other two tasks;",
+              *([] if any(d.get("eqrl_config") for d in tasks.values()) else [
+                  "- one preset (`metaworld`: (k0, c0) = (10, 20), K in [2, 15], C in [5, 40], NFE band [0.25, 0.35 → 0.30],",
+                  "  λ_cost = 25) tuned on peg-insert-side, used unchanged on the other two tasks;"]),
               "- fixed-cell successes quoted beside each table come from the fixed-schedule table (eval seed 0, 50 episodes),",
-              "  not from the three seeds of the table.",
-              "", f"![learning curves]({curves_name(name)})", ""]
+              "  not from the seeds of the table.",
+              "", *differs_lines(tasks), f"![learning curves]({curves_name(name)})", ""]
     learning_curves(out_dir / curves_name(name), tasks)
     write_text_atomic(out_dir / f"{name}.md", "\n".join(lines))
     write_json_atomic(out_dir / f"{name}.json", doc)
