@@ -328,13 +328,16 @@ def test_bad_table_options_are_refused_in_one_line_before_any_run(args, message,
 
 
 def test_report_names_the_best_uniform_cell_the_privileged_schedule_and_the_headroom_share(tmp_path):
+    from eqrl_offline.experiments.paper_table import differs_from_paper
+
     t = _task((0.75, 0.11), (0.88, 0.5), (0.7, 0.12))
     t["methods"] |= {"privileged": _method(0.85, 0.09), "best-uniform": _method(0.65, 0.075),
                      "dsrl-best-cell": _method(0.7, 0.075)}
     t |= {"eqrl_closed_loop_nfe": 0.11, "overrides": ["nfe_upper=0.15"], "privileged": "phase:3,10,2,40:shadow",
           "best_uniform_cell": {"K": 3, "C": 40, "success": 0.65, "episodes": 40, "eval_seeds": [7], "calibration": "cal"},
           "headroom": {"privileged": 0.85, "uniform": 0.65, "fraction": {"eqrl": 0.5, "dsrl-best-cell": 0.25}},
-          "eqrl_config": {"k0": 10, "c0": 20, "k_min": 2, "nfe_upper": 0.15, "target_entropy": "auto", "train_steps": 2000}}
+          "differs_from_paper": differs_from_paper({"eqrl": {"k0": 10, "c0": 20, "k_min": 2, "nfe_upper": 0.15,
+                                                              "target_entropy": "auto", "train_steps": 2000}})}
     from eqrl_offline.experiments.paper_table import add_significance
 
     for r in t["methods"].values():

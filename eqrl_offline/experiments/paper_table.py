@@ -224,7 +224,7 @@ def task_table(task: str, store: str, sampler: str, seeds: list[int], steps: int
     pf = cells.get("dsrl-proxy-cell")
     t = {"methods": out, "train_steps": steps, "proxy_fixed_cell": list(pf) if pf else None,
          "cells": {m: list(c) for m, c in cells.items()}, "eqrl_closed_loop_nfe": eqrl_nfe, "overrides": list(opts.overrides)}
-    t["eqrl_config"] = json.loads((sdirs[seeds[0]] / "eqrl" / "config.json").read_text()).get("eqrl", {})
+    t["differs_from_paper"] = differs_from_paper(json.loads((sdirs[seeds[0]] / "eqrl" / "config.json").read_text()))
     if uniform:
         t["best_uniform_cell"] = uniform
     if opts.privileged:
@@ -250,6 +250,15 @@ def add_peers(t: dict, task: str, store: str, sampler: str, scores: str | None, 
         t["methods"][family] = method_row(rows, [])
     t["peers"] = picks
     add_significance(t["methods"])
+
+
+def differs_from_paper(config: dict) -> list[list]:
+    """[knob, the appendix's real-robot offline column, this run] for every EQRL knob of an adaptor's recorded
+    ``config.json`` that differs from the paper's (``PRESETS["paper-offline-real"]``)."""
+    from eqrl_offline.eqrl.config import PRESETS
+
+    paper, cfg = PRESETS["paper-offline-real"], config.get("eqrl", {})
+    return [[k, paper[k], cfg[k]] for k in paper if k in cfg and cfg[k] != paper[k]]
 
 
 def band_of(adaptor: Path) -> dict:

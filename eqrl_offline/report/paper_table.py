@@ -177,19 +177,14 @@ def headroom_lines(d: dict) -> list[str]:
 
 
 def differs_lines(tasks: dict) -> list[str]:
-    """EQRL's knobs as this table ran them (its first seed's recorded config) against the appendix's real-robot offline
-    column (``PRESETS["paper-offline-real"]``), every knob that differs; empty for a table that recorded no config."""
-    from eqrl_offline.eqrl.config import PRESETS
-
-    paper = PRESETS["paper-offline-real"]
+    """EQRL's knobs as the table ran them against the appendix's real-robot offline column, every one that differs
+    (``differs_from_paper`` of the driver, from the run's recorded config); empty for a table without it."""
     out = []
     for task, d in tasks.items():
-        cfg = d.get("eqrl_config")
-        if not cfg:
-            continue
-        rows = [f"| {k} | {paper[k]} | {cfg[k]} |" for k in paper if k in cfg and cfg[k] != paper[k]]
-        out += [f"EQRL's knobs on {task} that differ from the appendix's real-robot offline column (the rest are the "
-                "same):", "", "| knob | paper | here |", "|---|---|---|", *rows, ""]
+        if d.get("differs_from_paper"):
+            out += [f"EQRL's knobs on {task} that differ from the appendix's real-robot offline column (the rest are the "
+                    "same):", "", "| knob | paper | here |", "|---|---|---|",
+                    *(f"| {k} | {p} | {h} |" for k, p, h in d["differs_from_paper"]), ""]
     return out
 
 
@@ -208,7 +203,7 @@ def write_report(tasks: dict, verdicts: dict, means: dict, best_cells: dict, out
                                      for m, v in d["methods"].items()},
                          "train_steps": d["train_steps"], "proxy_fixed_cell": d.get("proxy_fixed_cell"),
                          "cells": d.get("cells", {}), "eqrl_closed_loop_nfe": d.get("eqrl_closed_loop_nfe"),
-                         **{k: d[k] for k in ("peers", "overrides", "best_uniform_cell", "privileged", "headroom", "eqrl_config")
+                         **{k: d[k] for k in ("peers", "overrides", "best_uniform_cell", "privileged", "headroom", "differs_from_paper")
                             if k in d}, **verdicts[t]}
                      for t, d in tasks.items()},
            "mean_over_tasks": means, "significance_over_tasks": over_tasks or {}, "paper": PAPER}
@@ -283,7 +278,7 @@ def write_report(tasks: dict, verdicts: dict, means: dict, best_cells: dict, out
               "- training is offline on a dataset-replay MDP with the chunk-error proxy as reward (no environment feedback),",
               "  a few thousand gradient steps instead of 500k; evaluation is in simulation only;",
               "- modeled time = steps / 80 Hz + Σ batch-1 query latency of our CPU sampler (ms per NFE), not robot wall-clock;",
-              *([] if any(d.get("eqrl_config") for d in tasks.values()) else [
+              *([] if any(d.get("differs_from_paper") for d in tasks.values()) else [
                   "- one preset (`metaworld`: (k0, c0) = (10, 20), K in [2, 15], C in [5, 40], NFE band [0.25, 0.35 → 0.30],",
                   "  λ_cost = 25) tuned on peg-insert-side, used unchanged on the other two tasks;"]),
               "- fixed-cell successes quoted beside each table come from the fixed-schedule table (eval seed 0, 50 episodes),",
