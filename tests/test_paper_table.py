@@ -343,8 +343,11 @@ def test_report_names_the_best_uniform_cell_the_privileged_schedule_and_the_head
     for r in t["methods"].values():
         r["per_seed"] = [{**r["per_seed"][0], "success": r["success"], "n": 50}] * 3
     add_significance(t["methods"])
-    write_report({"a-v3": t}, {"a-v3": verdict(t["methods"])}, mean_over_tasks({"a-v3": t}), {}, tmp_path, "n")
+    compute = {"runs": 40, "wall_h": 1.5, "runs_per_h": 26.7, "run_h": 2.8, "waves": 4}
+    write_report({"a-v3": t}, {"a-v3": verdict(t["methods"])}, mean_over_tasks({"a-v3": t}), {}, tmp_path, "n",
+                 compute=compute)
     md = (tmp_path / "paper-table.md").read_text()
+    assert "Compute: 40 runs in 1.50 h of wall time (27 runs/h, 2.80 run-hours)" in md
     assert "Every training run took `--set nfe_upper=0.15`" in md
     assert "best-uniform is the uniform cell (K, C) = (3, 40)" in md and "eval seeds [7], 40 episodes per cell" in md
     assert "privileged is the schedule `phase:3,10,2,40:shadow`" in md
@@ -359,3 +362,4 @@ def test_report_names_the_best_uniform_cell_the_privileged_schedule_and_the_head
     doc = json.loads((tmp_path / "paper-table.json").read_text())["tasks"]["a-v3"]
     assert doc["headroom"]["fraction"]["eqrl"] == 0.5 and doc["best_uniform_cell"]["K"] == 3
     assert doc["privileged"] == "phase:3,10,2,40:shadow" and doc["overrides"] == ["nfe_upper=0.15"]
+    assert json.loads((tmp_path / "paper-table.json").read_text())["compute"] == compute

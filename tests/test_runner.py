@@ -34,3 +34,18 @@ def test_projection_adds_the_measured_overhead_to_the_run_cost():
     # 4 runs of 10 s on 2 CPUs in 25 s of wall: overhead (25 * 2 - 40) / 4 = 2.5 s per run
     assert project_runs_per_h(recs, 25.0, 2, nodes=4, cpus_per_node=2) == pytest.approx(3600 * 8 / 12.5)
     assert project_runs_per_h([], 1.0, 2, 4, 2) == 0.0
+
+
+def test_the_compute_log_sums_every_invocation_of_a_driver(tmp_path):
+    from eqrl_offline.experiments.runner import compute_record
+
+    log = tmp_path / "work" / "runs.jsonl"
+    assert compute_record(log) is None
+    Dispatcher("local", None, 2, log=log)([["true"], ["true"], ["true"]])
+    again = Dispatcher("local", None, 2, log=log)  # a re-run of the driver: what it runs adds to the same log
+    again([["sleep", "0.2"]])
+    again([])  # nothing left to run: no wave is logged
+    rec = compute_record(log)
+    assert rec["runs"] == 4 and rec["waves"] == 2 and len(log.read_text().splitlines()) == 2
+    assert rec["run_h"] * 3600 >= 0.2 and rec["wall_h"] * 3600 >= 0.2
+    assert rec["runs_per_h"] == pytest.approx(4 / rec["wall_h"])

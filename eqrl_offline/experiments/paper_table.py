@@ -35,7 +35,7 @@ from eqrl_offline.experiments.cells import (  # noqa: F401  (best_fixed_cell, pr
     proxy_fixed_cell,
 )
 from eqrl_offline.experiments.eval_runs import eqrl_cmd, evaluate_all, seed_row
-from eqrl_offline.experiments.runner import Dispatcher, RunFailed
+from eqrl_offline.experiments.runner import Dispatcher, RunFailed, compute_record
 from eqrl_offline.experiments.significance import (  # noqa: F401  (recompute_significance: re-exported)
     add_significance,
     recompute_significance,
@@ -377,7 +377,7 @@ def main() -> None:
     if peer_tasks and not peer_tasks <= {p[0] for p in specs}:
         ap.error(f"--peers {a.peers!r}: expected tasks among the --task ones ({', '.join(p[0] for p in specs)})")
     tasks = {}
-    dispatch = Dispatcher(a.engine, a.address, a.width)
+    dispatch = Dispatcher(a.engine, a.address, a.width, log=Path(a.work) / "runs.jsonl")
     for task, store, sampler, *scores in specs:
         try:
             tasks[task] = task_table(task, store, sampler, seeds, a.steps, a.episodes, a.ckpt_episodes, Path(a.work), dispatch,
@@ -396,7 +396,8 @@ def main() -> None:
         out_dir = Path(a.report_dir)
         verdicts = {t: verdict(d["methods"]) for t, d in tasks.items()}
         best = {t: best_fixed_cell(out_dir, t, d["methods"]["eqrl"]["rel_nfe"], a.table_label) for t, d in tasks.items()}
-        write_report(tasks, verdicts, mean_over_tasks(tasks), best, out_dir, note, significance_over_tasks(tasks), a.name)
+        write_report(tasks, verdicts, mean_over_tasks(tasks), best, out_dir, note, significance_over_tasks(tasks), a.name,
+                     compute_record(Path(a.work) / "runs.jsonl"))
 
 
 if __name__ == "__main__":

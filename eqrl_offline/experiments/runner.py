@@ -9,9 +9,11 @@ and its attempts, so a driver can report runs per hour and project them to more 
 
 from __future__ import annotations
 
+import json
 import subprocess
 import time
 from dataclasses import dataclass, field
+from pathlib import Path
 
 
 @dataclass
@@ -87,6 +89,7 @@ class Dispatcher:
     width: int = 2
     records: list[RunRecord] = field(default_factory=list)
     wall: float = 0.0
+    log: Path | None = None  # one JSON line per wave (runs, wall and run seconds), appended across re-runs
 
     def __call__(self, cmds: list[list[str]], num_cpus: float = 1.0) -> list[RunRecord]:
         if not cmds:
@@ -96,8 +99,14 @@ class Dispatcher:
             recs = _ray(cmds, self.address, num_cpus, None if self.address else self.width)
         else:
             recs = _local(cmds, max(1, int(self.width // num_cpus)))
-        self.wall += time.perf_counter() - t0
+        wave = time.perf_counter() - t0
+        self.wall += wave
         self.records += recs
+        if self.log is not None:
+            self.log.parent.mkdir(parents=True, exist_ok=True)
+            with self.log.open("a") as f:
+                f.write(json.dumps({"runs": len(recs), "wall_s": wave, "run_s": sum(r.seconds for r in recs),
+                                    "engine": self.engine, "width": self.width}) + "\n")
         failed = [r for r in recs if r.returncode != 0]
         if failed:
             raise RunFailed(failed)
@@ -105,6 +114,16 @@ class Dispatcher:
 
     def runs_per_h(self) -> float:
         return 3600.0 * len(self.records) / self.wall if self.wall else 0.0
+
+
+def compute_record(log: Path) -> dict | None:
+    """What a driver's runs cost over every invocation that appended to ``log``: runs, wall hours, runs per hour."""
+    if not log.is_file():
+        return None
+    waves = [json.loads(line) for line in log.read_text().splitlines() if line.strip()]
+    runs, wall = sum(w["runs"] for w in waves), sum(w["wall_s"] for w in waves)
+    return {"runs": runs, "wall_h": wall / 3600, "runs_per_h": 3600 * runs / wall if wall else 0.0,
+            "run_h": sum(w["run_s"] for w in waves) / 3600, "waves": len(waves)}
 
 
 def project_runs_per_h(records: list[RunRecord], wall: float, cpus: int, nodes: int, cpus_per_node: int) -> float:

@@ -189,7 +189,7 @@ def differs_lines(tasks: dict) -> list[str]:
 
 
 def write_report(tasks: dict, verdicts: dict, means: dict, best_cells: dict, out_dir: Path, note: str,
-                 over_tasks: dict | None = None, name: str = "paper-table") -> None:
+                 over_tasks: dict | None = None, name: str = "paper-table", compute: dict | None = None) -> None:
     """``paper-table.md/.json`` and ``paper-learning-curves.png``: per task, the rows with their verdicts and the
     hindsight best fixed cell at EQRL's NFE; the mean over tasks; the paper's own numbers."""
     out_dir = Path(out_dir)
@@ -208,6 +208,10 @@ def write_report(tasks: dict, verdicts: dict, means: dict, best_cells: dict, out
                      for t, d in tasks.items()},
            "mean_over_tasks": means, "significance_over_tasks": over_tasks or {}, "paper": PAPER}
     lines = ["# The paper's comparison on Meta-World", "", note, ""]
+    if compute and compute["runs"]:
+        doc["compute"] = compute
+        lines += [f"Compute: {compute['runs']} runs in {compute['wall_h']:.2f} h of wall time ({compute['runs_per_h']:.0f} "
+                  f"runs/h, {compute['run_h']:.2f} run-hours), over every invocation of the driver on this work folder.", ""]
     if len(tasks) > 1:
         ref = means["dsrl"]
         lines += [f"## Mean over the {len(tasks)} tasks", "", "| method | final success | success AUC | Rel. NFE | modeled time (s) |",
