@@ -56,7 +56,10 @@ def test_lerobot_policy_runs_the_whole_pipeline(tmp_path):
     r = subprocess.run(["bash", "scripts/run_doc.sh", "docs/tutorial-own-policy.md"], cwd=REPO, env=env,
                        capture_output=True, text=True)
     assert r.returncode == 0, r.stdout[-3000:] + r.stderr[-3000:]
-    assert "recommended: K = " in r.stdout, r.stdout[-2000:]  # step 3, the budget honoured: K / C <= 0.5
+    import re
+
+    pick = re.search(r"recommended: K = (\d+) denoising steps, C = (\d+)", r.stdout)  # step 3, under --max-nfe 0.5
+    assert pick and int(pick[1]) / int(pick[2]) <= 0.5, r.stdout[-2000:]
     meta = json.loads((out / "scores.meta.json").read_text())
     assert meta["sampler_id"].startswith("lerobot-diffusion:") and "+raw" not in meta["sampler_id"]
     assert meta["sampler_id"].endswith("+full")  # steered in its whole initial noise

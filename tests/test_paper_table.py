@@ -290,20 +290,42 @@ def test_best_uniform_cell_is_the_calibrations_best_at_no_more_nfe_ties_to_the_c
     assert headroom_fraction(0.6, 0.85, 0.65) == pytest.approx(-0.25) and headroom_fraction(0.9, 0.6, 0.65) is None
 
 
-def test_an_adaptor_is_reused_only_when_it_took_the_same_overrides(tmp_path):
+def test_an_adaptor_is_reused_only_when_its_whole_config_is_the_one_asked_for_now(tmp_path):
+    import dataclasses
+
+    from eqrl_offline.eqrl.config import build_config
     from eqrl_offline.experiments.paper_table import trained
 
-    cfg = {"preset": "metaworld", "checkpoint_every": 400, "nfe_upper": 0.15, "nfe_lower": 0.09, "elastic_k": True}
-    (tmp_path / "config.json").write_text(json.dumps({"step": 2000, "eqrl": cfg}))
-    assert trained(tmp_path, 2000, "eqrl", overrides=("nfe_upper=0.15", "nfe_lower=0.09", "elastic_k=true"))
-    assert not trained(tmp_path, 2000, "eqrl", overrides=("nfe_upper=0.2",))
-    assert not trained(tmp_path, 2000, "eqrl", overrides=("nfe_mid=0.2",))  # a key the run never had
-    assert not trained(tmp_path, 1000, "eqrl") and not trained(tmp_path, 2000, "dsrl")
+    band = ("nfe_lower=0.09", "nfe_upper=0.15", "nfe_upper_anneal=0.13")
+    cfg = build_config("metaworld", overrides=["checkpoint_every=400", "train_steps=2000", *band, "seed=11"])
+    (tmp_path / "config.json").write_text(json.dumps({"step": 2000, "eqrl": dataclasses.asdict(cfg)}))
+    assert trained(tmp_path, 2000, "eqrl", overrides=band, seed=11)
+    assert not trained(tmp_path, 2000, "eqrl", seed=11)  # a run without the band is not this one
+    assert not trained(tmp_path, 2000, "eqrl", overrides=band[:2], seed=11)
+    assert not trained(tmp_path, 2000, "eqrl", overrides=(*band, "lambda_cost=50"), seed=11)
+    assert not trained(tmp_path, 2000, "eqrl", overrides=band, seed=12) and not trained(tmp_path, 1000, "eqrl")
+    assert not trained(tmp_path, 2000, "dsrl", overrides=band, seed=11)
+    assert not trained(tmp_path, 2000, "eqrl", overrides=("nfe_mid=0.2",), seed=11)  # an unknown key: train again
+    # a DSRL-at-a-cell row: its cell wins over the band's pairs, and another cell is another run
+    from eqrl_offline.experiments.paper_table import cell_overrides
+
+    cell = build_config("dsrl", overrides=["checkpoint_every=400", "train_steps=2000", *band,
+                                           *cell_overrides(1, 10)[1::2], "seed=11"])
+    (tmp_path / "config.json").write_text(json.dumps({"step": 2000, "eqrl": dataclasses.asdict(cell)}))
+    assert trained(tmp_path, 2000, "dsrl-best-cell", (1, 10), band, 11)
+    assert not trained(tmp_path, 2000, "dsrl-best-cell", (3, 40), band, 11)
 
 
 @pytest.mark.parametrize("args, message", [
     (["--rows", "eqrl,budget-only"], "--rows 'eqrl,budget-only': expected some of"),
     (["--rows", "eqrl,dsrl,nope"], "--rows 'eqrl,dsrl,nope': expected some of"),
+    (["--rows", "eqrl,dsrl,eqrl"], "--rows 'eqrl,dsrl,eqrl': expected some of"),
+    (["--seeds", "10,10"], "--seeds '10,10': expected each seed once"),
+    (["--set", "seed=3"], "--set 'seed=3': seed is set by the table itself"),
+    (["--set", "k0=5"], "--set 'k0=5': k0 is set by the table itself"),
+    (["--set", "nfe_lower=0.09", "--set", "nfe_upper=0.15", "--set", "nfe_upper_anneal=0.13"],
+     "(under the chunks-only preset)"),  # C alone cannot reach the band
+    (["--privileged", "phase-zero:3,10,2,40:shadow"], "expected a phase:KA,CA,KB,CB[:RULE] method (w ~ N(0, I)"),
     (["--set", "nfe_upper"], "--set 'nfe_upper': expected KEY=VALUE"),
     (["--set", "nfe_mid=0.2"], "--set: "),
     (["--uniform", "MISSING"], "--uniform MISSING: expected an eval folder with a summary.json"),
@@ -325,6 +347,23 @@ def test_bad_table_options_are_refused_in_one_line_before_any_run(args, message,
         with pytest.raises(SystemExit) as e:
             paper_table.main()
         assert e.value.code == 2 and "--uniform cal: expected an eval log with fixed:K,C methods" in capsys.readouterr().err
+
+
+def test_the_calibration_must_be_apart_from_the_table_and_the_privileged_schedule_fit_every_task(tmp_path, monkeypatch,
+                                                                                                  capsys):
+    from eqrl_offline.experiments import paper_table
+
+    monkeypatch.chdir(tmp_path)
+    _eval_log(tmp_path / "cal", {"fixed:1,10": (0.6, 100)}, seed=8)
+    spec = ["--task", "reach-wall-strict-v3=store=sampler", "--work", "w"]
+    for args, message in [(["--seeds", "7,8", "--uniform", "cal"], "--uniform cal: its eval seeds [8] are among --seeds"),
+                          (["--task", "peg-insert-side-v3=store=sampler", "--privileged", "phase:3,10,2,40:shadow"],
+                           "--privileged 'phase:3,10,2,40:shadow': ")]:
+        monkeypatch.setattr("sys.argv", ["paper_table", *spec, *args])
+        with pytest.raises(SystemExit) as e:
+            paper_table.main()
+        assert e.value.code == 2 and message in capsys.readouterr().err.strip().splitlines()[-1]
+    assert not (tmp_path / "w").exists()
 
 
 def test_report_names_the_best_uniform_cell_the_privileged_schedule_and_the_headroom_share(tmp_path):
@@ -351,13 +390,16 @@ def test_report_names_the_best_uniform_cell_the_privileged_schedule_and_the_head
     assert "Every training run took `--set nfe_upper=0.15`" in md
     assert "best-uniform is the uniform cell (K, C) = (3, 40)" in md and "eval seeds [7], 40 episodes per cell" in md
     assert "privileged is the schedule `phase:3,10,2,40:shadow`" in md
-    assert "privileged 0.85 against best-uniform 0.65 (+0.20)" in md
+    assert "privileged 0.85 at Rel. NFE 0.090 against best-uniform 0.65 at 0.075 (+0.20)" in md
+    assert "spends more NFE" not in md  # 0.09 against EQRL's 0.11
     assert "**Does difficulty-aware allocation beat a uniform schedule here, at the seed level?**" in md
     # per-seed counts of 50 episodes: 38 / 50 against 32 / 50
-    assert "best-uniform 0.65 at 0.075 (+0.12 for EQRL, Holm p = 0.900: EQRL within noise)" in md and "eqrl +0.50, dsrl-best-cell +0.25" in md
+    assert "best-uniform 0.65 at 0.075 (+0.12 for EQRL, Holm p = 0.900: EQRL within noise)" in md and "eqrl +0.50 (at 0.110), dsrl-best-cell +0.25 (at 0.075)" in md
     # every knob that differs from the appendix's real-robot offline column, from the run's own config
     assert "| knob | paper | here |" in md and "| k_min | 5 | 2 |" in md and "| nfe_upper | 0.5 | 0.15 |" in md
     assert "| target_entropy | 0.0 | auto |" in md and "| train_steps | 500000 | 2000 |" in md and "| k0 |" not in md
+    # knobs outside the appendix column's own keys are compared too (the paper config's defaults)
+    assert differs_from_paper({"eqrl": {"lambda_cost": 25.0, "hidden": 256, "seed": 3}}) == [["lambda_cost", 1.0, 25.0]]
     assert "NFE band [0.25, 0.35" not in md  # the preset's band is not claimed when the run overrode it
     doc = json.loads((tmp_path / "paper-table.json").read_text())["tasks"]["a-v3"]
     assert doc["headroom"]["fraction"]["eqrl"] == 0.5 and doc["best_uniform_cell"]["K"] == 3

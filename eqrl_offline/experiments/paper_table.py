@@ -22,7 +22,6 @@ from __future__ import annotations
 
 import argparse
 import json
-from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
@@ -41,45 +40,24 @@ from eqrl_offline.experiments.significance import (  # noqa: F401  (recompute_si
     recompute_significance,
     significance_over_tasks,
 )
+from eqrl_offline.experiments.table_options import (  # noqa: F401  (METHODS, TableOptions: re-exported)
+    CELL_METHODS,
+    METHODS,
+    PRESET,
+    TableOptions,
+    cell_overrides,
+    check_options,
+)
 from eqrl_offline.report.paper_table import ABLATIONS, write_report
 from eqrl_offline.stats import wilson_interval
 
-METHODS = ("dsrl", "eqrl", "steps-only", "chunks-only", "budget-only")  # trained first, at the preset's (K0, C0)
-CELL_METHODS = ("dsrl-proxy-cell", "matched-nfe-dsrl", "dsrl-best-cell")  # DSRL at a cell picked from EQRL's closed-loop NFE
-PRESET = {"eqrl": "metaworld", "dsrl-proxy-cell": "dsrl", "matched-nfe-dsrl": "dsrl", "dsrl-best-cell": "dsrl"}
 CHECKPOINTS = 5
-
-
-@dataclass(frozen=True)
-class TableOptions:
-    """What a table runs beyond its defaults: the trained rows (``METHODS`` or a subset holding eqrl and dsrl),
-    ``--set`` pairs given to every training run (e.g. an NFE band), the calibration eval log whose uniform cells give
-    the best uniform cell at EQRL's NFE (rows ``best-uniform`` and ``dsrl-best-cell``), and a privileged schedule
-    (an eval ``phase:`` method, row ``privileged``)."""
-
-    rows: tuple[str, ...] = METHODS
-    overrides: tuple[str, ...] = ()
-    uniform: Path | None = None
-    privileged: str | None = None
-
-    def set_args(self) -> list[str]:
-        return [a for kv in self.overrides for a in ("--set", kv)]
 
 
 def train_cmd(store: str, sampler: str, method: str, seed: int, steps: int, out: Path, extra: list[str]) -> list[str]:
     return eqrl_cmd("train-offline", store, "--sampler", sampler, "--preset", PRESET.get(method, method), "--steps", str(steps),
                     "--seed", str(seed), "--out", str(out), "--force", "--set",
                     f"checkpoint_every={max(steps // CHECKPOINTS, 1)}", *extra)
-
-
-def cell_overrides(k: int, c: int) -> list[str]:
-    """``--set`` pairs that make DSRL run at (K, C): the cell as (K0, C0), the bounds widened to hold it."""
-    from eqrl_offline.eqrl.config import build_config
-
-    cfg = build_config("dsrl")
-    pairs = {"k0": k, "c0": c, "k_min": min(cfg.k_min, k), "k_max": max(cfg.k_max, k), "c_min": min(cfg.c_min, c),
-             "c_max": max(cfg.c_max, c)}
-    return [a for key, v in pairs.items() for a in ("--set", f"{key}={v}")]
 
 
 def adaptor_method(path: Path, schedule: str = "mode") -> str:
@@ -96,29 +74,29 @@ def training_nfe_curve(adaptor: Path) -> list[list[float]]:
 
 
 def trained(adaptor: Path, steps: int, method: str = "eqrl", cell: tuple[int, int] | None = None,
-            overrides: tuple[str, ...] = ()) -> bool:
-    """An adaptor folder whose run reached ``steps`` with the settings ``train_cmd`` passes now (preset, checkpoint
-    interval, the cell of a DSRL-at-a-cell row and every ``--set`` override), so --reuse can skip training it again."""
+            overrides: tuple[str, ...] = (), seed: int | None = None) -> bool:
+    """An adaptor folder whose run reached ``steps`` with exactly the config ``train_cmd`` asks for now (the preset,
+    the checkpoint interval, the cell of a DSRL-at-a-cell row and every ``--set`` override, every field compared), so
+    a re-run can skip training it again."""
+    import dataclasses
+
+    from eqrl_offline.eqrl.config import build_config
+    from eqrl_offline.errors import EqrlError
+
     path = adaptor / "config.json"
     if not path.is_file():
         return False
     doc = json.loads(path.read_text())
-    cfg = doc.get("eqrl", {})
-    want = {"preset": PRESET.get(method, method), "checkpoint_every": max(steps // CHECKPOINTS, 1)}
-    if cell is not None:
-        want |= {"k0": cell[0], "c0": cell[1]}
-    want |= dict(kv.split("=", 1) for kv in overrides)
-    return doc.get("step") == steps and all(_same(cfg.get(k), v) for k, v in want.items())
-
-
-def _same(have, want) -> bool:
-    """A recorded config value against a wanted one (typed, or the text of a ``--set`` pair)."""
-    if isinstance(want, str) and not isinstance(have, str):
-        try:
-            return float(have) == float(want)
-        except (TypeError, ValueError):
-            return str(have).lower() == want.lower()
-    return have == want
+    pairs = [f"checkpoint_every={max(steps // CHECKPOINTS, 1)}", f"train_steps={steps}",
+             *overrides, *(cell_overrides(*cell)[1::2] if cell else []), *([f"seed={seed}"] if seed is not None else [])]
+    try:
+        want = dataclasses.asdict(build_config(PRESET.get(method, method), overrides=pairs))
+    except EqrlError:
+        return False
+    if seed is None:
+        want.pop("seed")
+    have = doc.get("eqrl", {})
+    return doc.get("step") == steps and all(json.loads(json.dumps(v)) == have.get(k, object()) for k, v in want.items())
 
 
 def profile_means(rows: list[dict]) -> dict[str, float]:
@@ -184,7 +162,7 @@ def task_table(task: str, store: str, sampler: str, seeds: list[int], steps: int
     sdirs = {seed: work / task / f"seed{seed}" for seed in seeds}
     over = opts.set_args()
     dispatch([train_cmd(store, sampler, m, seed, steps, sdirs[seed] / m, over) for seed in seeds for m in opts.rows
-              if not (reuse and trained(sdirs[seed] / m, steps, m, overrides=opts.overrides))])
+              if not (reuse and trained(sdirs[seed] / m, steps, m, overrides=opts.overrides, seed=seed))])
     priv = {opts.privileged: None} if opts.privileged else {}
     first = adaptor_rows(task, sampler, {m: m for m in opts.rows}, seeds, sdirs, episodes, ck_episodes, "", dispatch, reuse,
                          extra=lambda seed: {"base": None, "eqrl-sampled": adaptor_method(sdirs[seed] / "eqrl", "sample"),
@@ -203,9 +181,9 @@ def task_table(task: str, store: str, sampler: str, seeds: list[int], steps: int
         cells["dsrl-best-cell"] = (uniform["K"], uniform["C"])
     cells = {m: c for m, c in cells.items() if c is not None}
     if cells:
-        dispatch([train_cmd(store, sampler, m, seed, steps, sdirs[seed] / m, [*cell_overrides(*c), *over])
+        dispatch([train_cmd(store, sampler, m, seed, steps, sdirs[seed] / m, [*over, *cell_overrides(*c)])
                   for m, c in cells.items() for seed in seeds
-                  if not (reuse and trained(sdirs[seed] / m, steps, m, c, opts.overrides))])
+                  if not (reuse and trained(sdirs[seed] / m, steps, m, c, opts.overrides, seed))])
         fixed = {row: cells[m] for row, m in (("proxy-fixed", "dsrl-proxy-cell"), ("best-uniform", "dsrl-best-cell"))
                  if m in cells}
         names = {f"fixed:{k},{c}": None for k, c in fixed.values()}
@@ -253,12 +231,16 @@ def add_peers(t: dict, task: str, store: str, sampler: str, scores: str | None, 
 
 
 def differs_from_paper(config: dict) -> list[list]:
-    """[knob, the appendix's real-robot offline column, this run] for every EQRL knob of an adaptor's recorded
-    ``config.json`` that differs from the paper's (``PRESETS["paper-offline-real"]``)."""
-    from eqrl_offline.eqrl.config import PRESETS
+    """[knob, the paper's, this run's] for every EQRL knob of an adaptor's recorded ``config.json`` that differs from
+    the appendix's real-robot offline column (``PRESETS["paper-offline-real"]`` over the config's defaults), the preset
+    name, the seed and the checkpoint interval aside."""
+    import dataclasses
 
-    paper, cfg = PRESETS["paper-offline-real"], config.get("eqrl", {})
-    return [[k, paper[k], cfg[k]] for k in paper if k in cfg and cfg[k] != paper[k]]
+    from eqrl_offline.eqrl.config import build_config
+
+    paper, cfg = dataclasses.asdict(build_config("paper-offline-real")), config.get("eqrl", {})
+    skip = ("preset", "seed", "checkpoint_every")
+    return [[k, v, cfg[k]] for k, v in paper.items() if k not in skip and k in cfg and json.loads(json.dumps(v)) != cfg[k]]
 
 
 def band_of(adaptor: Path) -> dict:
@@ -285,42 +267,6 @@ def mean_over_tasks(tasks: dict) -> dict:
     names = [m for m in next(iter(tasks.values()))["methods"] if all(m in t["methods"] for t in tasks.values())]
     return {m: {k: float(np.mean([t["methods"][m][k] for t in tasks.values()])) for k in ("success", "auc", "rel_nfe", "time_s")}
             for m in names}
-
-
-def check_options(ap: argparse.ArgumentParser, a: argparse.Namespace) -> TableOptions:
-    """The table's options checked before any run (one line and exit 2 for a bad one)."""
-    from eqrl_offline.errors import EqrlError
-    from eqrl_offline.sim.methods import parse_method
-
-    rows = tuple(r for r in a.rows.split(",") if r)
-    if not set(rows) <= set(METHODS) or not {"eqrl", "dsrl"} <= set(rows):
-        ap.error(f"--rows {a.rows!r}: expected some of {', '.join(METHODS)}, eqrl and dsrl among them")
-    for kv in a.overrides:
-        key, eq, _ = kv.partition("=")
-        if not (key and eq):
-            ap.error(f"--set {kv!r}: expected KEY=VALUE")
-    try:
-        from eqrl_offline.eqrl.config import build_config
-
-        build_config("metaworld", overrides=list(a.overrides))
-    except EqrlError as e:
-        ap.error(f"--set: {e}")
-    if a.uniform is not None:
-        from eqrl_offline.experiments.cells import uniform_cells
-
-        try:
-            if not uniform_cells(a.uniform):
-                ap.error(f"--uniform {a.uniform}: expected an eval log with fixed:K,C methods")
-        except (OSError, ValueError, KeyError):
-            ap.error(f"--uniform {a.uniform}: expected an eval folder with a summary.json")
-    if a.privileged is not None:
-        try:
-            spec = parse_method(a.privileged)
-        except EqrlError as e:
-            ap.error(f"--privileged {a.privileged!r}: {e}")
-        if spec.phase is None:
-            ap.error(f"--privileged {a.privileged!r}: expected a phase:KA,CA,KB,CB[:RULE] method")
-    return TableOptions(rows, tuple(a.overrides), a.uniform, a.privileged)
 
 
 def main() -> None:
@@ -356,7 +302,6 @@ def main() -> None:
                          "best-uniform and dsrl-best-cell")
     ap.add_argument("--privileged", default=None, metavar="METHOD", help="a privileged schedule (phase:...), row privileged")
     a = ap.parse_args()
-    opts = check_options(ap, a)
     if a.width < 1:
         ap.error(f"--width {a.width}: expected >= 1")
     if a.calib_episodes < 1:
@@ -376,6 +321,7 @@ def main() -> None:
         specs.append(parts)
     if peer_tasks and not peer_tasks <= {p[0] for p in specs}:
         ap.error(f"--peers {a.peers!r}: expected tasks among the --task ones ({', '.join(p[0] for p in specs)})")
+    opts = check_options(ap, a, seeds, [p[0] for p in specs])
     tasks = {}
     dispatch = Dispatcher(a.engine, a.address, a.width, log=Path(a.work) / "runs.jsonl")
     for task, store, sampler, *scores in specs:

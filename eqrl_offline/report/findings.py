@@ -14,7 +14,6 @@ from pathlib import Path
 from eqrl_offline.fsutil import write_text_atomic
 
 NAME = "FINDINGS.md"
-WALL = ("reach-wall", "push-wall", "pick-place-wall")
 
 
 def _load(d: Path, name: str) -> dict | None:
@@ -69,9 +68,9 @@ def headroom(d: Path) -> list[str]:
     passed, tried = 0, 0
     out = ["## Can any schedule beat a uniform one at equal compute? (criterion (e), `headroom-<task>.md`)", "",
            "A privileged schedule reads the task's phase from the simulator (near the wall or not) and queries one cell "
-           "there and another elsewhere; it is picked on calibration episodes and then run on 100 held-out ones beside "
+           "there and another elsewhere; it is picked on calibration episodes and then run on held-out ones (n) beside "
            "every uniform cell at no more amortized NFE and their time-sharing hull.", "",
-           "| task | latent | privileged: success @ NFE | best uniform cell at ≤ NFE | vs that cell | vs the hull (p) | (e) |",
+           "| task | latent | privileged: success @ NFE (n) | best uniform cell at ≤ NFE | vs that cell | vs the hull (p) | (e) |",
            "|---|---|---|---|---|---|---|"]
     for f in files:
         doc = json.loads(f.read_text())
@@ -82,7 +81,7 @@ def headroom(d: Path) -> list[str]:
             ph, un, cr = h["phase"], h["uniform"], h["criterion"]
             hull = f"{cr['value_hull']:+.2f} ({_p(cr['p_hull'])})" if "value_hull" in cr else "—"
             passed, tried = passed + bool(cr["pass"]), tried + 1
-            out.append(f"| [{doc['task']}]({f.stem}.md) | {lat} | {ph['success']:.2f} @ {ph['rel_nfe']:.3f} | "
+            out.append(f"| [{doc['task']}]({f.stem}.md) | {lat} | {ph['success']:.2f} @ {ph['rel_nfe']:.3f} ({ph['episodes']}) | "
                        f"{_cell(un['method'])} {un['success']:.2f} @ {un['rel_nfe']:.3f} | {cr['value']:+.2f} | {hull} | "
                        f"{'**pass**' if cr['pass'] else 'fail'} |")
     out += ["", f"(e) passes on {passed} of {tried} task–latent pairs: a learned allocator can only win where this "
@@ -100,11 +99,12 @@ def headline_table(d: Path) -> list[str]:
         ms = t["methods"]
         e = ms["eqrl"]
         seeds = e["seeds"]
+        tests = sorted({r["test"] for r in ms.values() if "test" in r})
+        over = f", config overrides `{' '.join(t['overrides'])}`" if t.get("overrides") else ""
         out += [f"## Does difficulty-aware allocation beat a uniform schedule? ({task}, "
                 "[paper-table-headline.md](paper-table-headline.md))", "",
                 f"{seeds} training seeds per trained row, {e['episodes'] // seeds} held-out episodes each, "
-                f"{t['train_steps']} offline gradient steps, NFE band `{' '.join(t.get('overrides', []))}`. Verdicts are "
-                "seed-level permutation tests against EQRL, Holm-corrected over the rows; MDE is the smallest "
+                f"{t['train_steps']} offline gradient steps{over}. Against EQRL: {'; '.join(tests)}; MDE is the smallest "
                 "difference the row could detect at 80 % power.", "",
                 "| row | success | Rel. NFE | Δ vs EQRL | p (Holm) | verdict | MDE |", "|---|---|---|---|---|---|---|",
                 f"| eqrl | {e['success']:.2f} | {e['rel_nfe']:.3f} | | | | |"]
@@ -131,13 +131,16 @@ def wall_table(d: Path) -> list[str]:
     m, tasks = doc["mean_over_tasks"], doc["tasks"]
     rows = [r for r in ("dsrl", "eqrl", "steps-only", "chunks-only", "budget-only", "proxy-fixed-zero", "bid", "aac", "dvac",
                         "classifier-steps") if r in m]
+    from eqrl_offline.stats import smallest_seed_p
+
     high = [t for t, v in tasks.items() if v["methods"]["dsrl"]["success"] > 0.9]
-    seeds = {v["methods"]["eqrl"]["seeds"] for v in tasks.values()}
+    n = min(v["methods"]["eqrl"]["seeds"] for v in tasks.values())
+    d0 = next(iter(tasks.values()))["methods"]["dsrl"]
     out = [f"## The paper's comparison on the {len(tasks)} wall tasks ([paper-table.md](paper-table.md))", "",
-           f"Mean over {', '.join(tasks)}; {'/'.join(map(str, sorted(seeds)))} training seeds per row. DSRL at (10, 20) "
-           f"succeeds above 0.90 on {len(high)} of the {len(tasks)} tasks (at the ceiling), and with so few seeds the "
-           "seed-level test cannot reach p < 0.05, so this table cannot tell the rows apart; its pooled-episode tests "
-           "are kept in it, marked as such.", "",
+           f"Mean over {', '.join(tasks)}; {n} training seeds per row. DSRL at ({d0['mean_K']:.0f}, {d0['mean_C']:.0f}) "
+           f"succeeds above 0.90 on {len(high)} of the {len(tasks)} tasks (at the ceiling), and the smallest p a "
+           f"seed-level test of {n} seeds against {n} can give is {smallest_seed_p(n, n):.2f}, so this table cannot "
+           "tell the rows apart; its pooled-episode tests are kept in it, marked as such.", "",
            "| row | success | Rel. NFE |", "|---|---|---|"]
     out += [f"| {r} | {m[r]['success']:.2f} | {m[r]['rel_nfe']:.3f} |" for r in rows]
     return [*out, ""]
@@ -148,9 +151,11 @@ def sensitivity(d: Path) -> list[str]:
     files = sorted(d.glob("compute-sensitivity-*.json"))
     if not files:
         return []
+    cells = json.loads(files[0].read_text())["cells"]
     out = ["## Does the critic's difficulty signal track the true compute sensitivity? (`compute-sensitivity-<task>.md`)",
-           "", "Every query of held-out base episodes branched at five cells, from the restored state; the Spearman of "
-           "q_std with the gain of 15 over 2 denoising steps, and the cross-fitted oracle allocator at the adaptor's NFE.",
+           "", f"Every query of held-out base episodes branched at {len(cells)} cells "
+           f"({', '.join(f'({k}, {c})' for k, c in cells.values())}), from the restored state; the Spearman of q_std "
+           "with the ground-truth sensitivity to K, and the cross-fitted oracle allocator at the adaptor's NFE.",
            "", "| task | states | Spearman q_std | oracle success @ NFE | base episodes' success |", "|---|---|---|---|---|"]
     for f in files:
         doc = json.loads(f.read_text())
@@ -167,17 +172,16 @@ def online(d: Path) -> list[str]:
                                                                                  "online-learns")))
     if not files:
         return []
-    out = ["## Offline → online (`online-<task>.md`)", "", "| task | row | start | final success | Rel. NFE |",
-           "|---|---|---|---|---|"]
+    out = ["## Offline → online (`online-<task>.md`)", "", "| task | env steps per run | row | start | final success | Rel. NFE |",
+           "|---|---|---|---|---|---|"]
     for f in files:
         doc = json.loads(f.read_text())
         for m, starts in doc["runs"].items():
             for start, r in starts.items():
                 if "final_rel_nfe" in r:
-                    out.append(f"| [{doc['task']}]({f.stem}.md) | {m} | {start} | {r['final_success']:.2f} | "
-                               f"{r['final_rel_nfe']:.3f} |")
-    return [*out, "", f"{json.loads(files[0].read_text())['env_steps']} env steps per run, far short of the paper's 5·10⁵.",
-            ""]
+                    out.append(f"| [{doc['task']}]({f.stem}.md) | {doc['env_steps']} | {m} | {start} | "
+                               f"{r['final_success']:.2f} | {r['final_rel_nfe']:.3f} |")
+    return [*out, "", "The paper trains online for 5·10⁵ env steps.", ""]
 
 
 def finetune(d: Path) -> list[str]:

@@ -168,11 +168,16 @@ def headroom_lines(d: dict) -> list[str]:
                    f"{ms['eqrl']['success']:.2f} at Rel. NFE {ms['eqrl']['rel_nfe']:.3f} against {said}.")
     h = d.get("headroom")
     if h:
-        fr = ", ".join(f"{m} {f:+.2f}" for m, f in h["fraction"].items() if f is not None)
+        fr = ", ".join(f"{m} {f:+.2f} (at {ms[m]['rel_nfe']:.3f})" for m, f in h["fraction"].items() if f is not None)
         gap = h["privileged"] - h["uniform"]
-        out.append(f"Headroom: privileged {h['privileged']:.2f} against best-uniform {h['uniform']:.2f} ({gap:+.2f}). "
-                   + (f"Share of it each row closes, (S − S_uniform) / (S_privileged − S_uniform): {fr}." if fr else
-                      "No headroom on these episodes, so no share is defined."))
+        p_nfe, u_nfe = ms["privileged"]["rel_nfe"], ms["best-uniform"]["rel_nfe"]
+        out.append(f"Headroom: privileged {h['privileged']:.2f} at Rel. NFE {p_nfe:.3f} against best-uniform "
+                   f"{h['uniform']:.2f} at {u_nfe:.3f} ({gap:+.2f}). "
+                   + (f"Share of it each row closes, (S − S_uniform) / (S_privileged − S_uniform), with its NFE: {fr}."
+                      if fr else "No headroom on these episodes, so no share is defined."))
+        if p_nfe > d["eqrl_closed_loop_nfe"]:
+            out.append(f"The privileged schedule spends more NFE ({p_nfe:.3f}) than EQRL ({d['eqrl_closed_loop_nfe']:.3f}): "
+                       "its headroom is measured at its own NFE, above the budget the uniform cell was held to.")
     return out
 
 
@@ -182,8 +187,8 @@ def differs_lines(tasks: dict) -> list[str]:
     out = []
     for task, d in tasks.items():
         if d.get("differs_from_paper"):
-            out += [f"EQRL's knobs on {task} that differ from the appendix's real-robot offline column (the rest are the "
-                    "same):", "", "| knob | paper | here |", "|---|---|---|",
+            out += [f"EQRL's knobs on {task} that differ from the appendix's real-robot offline column (every other knob of "
+                    "the config is the same):", "", "| knob | paper | here |", "|---|---|---|",
                     *(f"| {k} | {p} | {h} |" for k, p, h in d["differs_from_paper"]), ""]
     return out
 
