@@ -286,6 +286,14 @@ def test_best_uniform_cell_is_the_calibrations_best_at_no_more_nfe_ties_to_the_c
     assert best["eval_seeds"] == [7] and best["calibration"] == str(cal)
     assert (best_uniform_cell(cal, 0.2)["K"], best_uniform_cell(cal, 0.2)["C"]) == (1, 5)  # K/C = 0.2 itself counts
     assert best_uniform_cell(cal, 0.05) is None
+    from eqrl_offline.experiments.cells import hull_at_rows
+
+    hull = hull_at_rows(cal, {"eqrl": 0.15, "dsrl": 0.5, "x": 0.01})
+    # at 0.15 the best coin is (3, 40) at 0.075 with (1, 5) at 0.2: 0.4 * 0.65 + 0.6 * 0.9 = 0.80, above the fair coin
+    # of (2, 20) and (1, 5) (0.775); past every cell, the best one
+    assert hull["eqrl"]["success"] == pytest.approx(0.8) and (hull["eqrl"]["lower"], hull["eqrl"]["upper"]) == (
+        "fixed:3,40", "fixed:1,5") and hull["eqrl"]["rel_nfe"] == 0.15
+    assert hull["dsrl"]["success"] == 0.9 and "x" not in hull  # no cell is as cheap as 0.01
     assert headroom_fraction(0.75, 0.85, 0.65) == pytest.approx(0.5)
     assert headroom_fraction(0.6, 0.85, 0.65) == pytest.approx(-0.25) and headroom_fraction(0.9, 0.6, 0.65) is None
 
@@ -375,6 +383,8 @@ def test_report_names_the_best_uniform_cell_the_privileged_schedule_and_the_head
     t |= {"eqrl_closed_loop_nfe": 0.11, "overrides": ["nfe_upper=0.15"], "privileged": "phase:3,10,2,40:shadow",
           "best_uniform_cell": {"K": 3, "C": 40, "success": 0.65, "episodes": 40, "eval_seeds": [7], "calibration": "cal"},
           "headroom": {"privileged": 0.85, "uniform": 0.65, "fraction": {"eqrl": 0.5, "dsrl-best-cell": 0.25}},
+          "uniform_hull_at_rows": {"eqrl": {"rel_nfe": 0.11, "success": 0.7, "lower": "fixed:3,40", "upper": "fixed:1,5",
+                                            "weight": 0.7}},
           "differs_from_paper": differs_from_paper({"eqrl": {"k0": 10, "c0": 20, "k_min": 2, "nfe_upper": 0.15,
                                                               "target_entropy": "auto", "train_steps": 2000}})}
     from eqrl_offline.experiments.paper_table import add_significance
@@ -392,6 +402,8 @@ def test_report_names_the_best_uniform_cell_the_privileged_schedule_and_the_head
     assert "privileged is the schedule `phase:3,10,2,40:shadow`" in md
     assert "privileged 0.85 at Rel. NFE 0.090 against best-uniform 0.65 at 0.075 (+0.20)" in md
     assert "spends more NFE" not in md  # 0.09 against EQRL's 0.11
+    assert "hull at its own Rel. NFE, on the calibration log (other episodes, so no test" in md
+    assert "eqrl 0.75 at 0.110 against 0.70 ((3, 40)–(1, 5))" in md
     assert "**Does difficulty-aware allocation beat a uniform schedule here, at the seed level?**" in md
     # per-seed counts of 50 episodes: 38 / 50 against 32 / 50
     assert "best-uniform 0.65 at 0.075 (+0.12 for EQRL, Holm p = 0.900: EQRL within noise)" in md and "eqrl +0.50 (at 0.110), dsrl-best-cell +0.25 (at 0.075)" in md

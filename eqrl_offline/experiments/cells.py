@@ -70,6 +70,20 @@ def best_uniform_cell(folder: Path, max_nfe: float) -> dict | None:
     return {**max(cells, key=lambda c: (c["success"], -c["rel_nfe"])), "calibration": str(folder)}
 
 
+def hull_at_rows(folder: Path, rows: dict[str, float]) -> dict[str, dict]:
+    """Per row, the uniform cells' time-sharing hull (``analysis.headroom.uniform_hull_at``) of a calibration log at
+    that row's own closed-loop NFE: what a uniform schedule reaches at the row's compute, on other episodes."""
+    from eqrl_offline.analysis.headroom import uniform_hull_at
+
+    cells = [{**c, "method": f"fixed:{c['K']},{c['C']}"} for c in uniform_cells(folder)]
+    out = {}
+    for row, nfe in rows.items():
+        h = uniform_hull_at(cells, nfe)
+        if h is not None:
+            out[row] = {"rel_nfe": nfe, **h}
+    return out
+
+
 def headroom_fraction(row: float, privileged: float, uniform: float) -> float | None:
     """(S_row − S_uniform) / (S_privileged − S_uniform): the share of the privileged schedule's gain over the best
     uniform cell that a row closes (1 = all of it, 0 = none, < 0 = below the uniform cell); None without headroom

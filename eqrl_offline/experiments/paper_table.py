@@ -30,6 +30,7 @@ from eqrl_offline.experiments.cells import (  # noqa: F401  (best_fixed_cell, pr
     best_fixed_cell,
     best_uniform_cell,
     headroom_fraction,
+    hull_at_rows,
     matched_cell,
     proxy_fixed_cell,
 )
@@ -205,6 +206,9 @@ def task_table(task: str, store: str, sampler: str, seeds: list[int], steps: int
     t["differs_from_paper"] = differs_from_paper(json.loads((sdirs[seeds[0]] / "eqrl" / "config.json").read_text()))
     if uniform:
         t["best_uniform_cell"] = uniform
+    if opts.uniform:
+        t["uniform_hull_at_rows"] = hull_at_rows(opts.uniform, {m: r["rel_nfe"] for m, r in out.items()
+                                                                 if m not in ("best-uniform", "base")})
     if opts.privileged:
         t["privileged"] = opts.privileged
     if "privileged" in out and "best-uniform" in out:

@@ -139,6 +139,11 @@ def sensitivity_lines(out_dir: Path, task: str, target: bool) -> list[str]:
             "a bound that a uniform cheap cell with steering already comes close to."]
 
 
+def _cell(method: str) -> str:
+    """``fixed:3,40`` -> ``(3, 40)``."""
+    return f"({method.partition(':')[2].replace(',', ', ')})"
+
+
 def _flip(verdict: str) -> str:
     """A row's verdict against EQRL, said of EQRL against the row."""
     return {"better": "worse", "worse": "better"}.get(verdict, verdict)
@@ -166,6 +171,13 @@ def headroom_lines(d: dict) -> list[str]:
                          f"Holm p = {ms[m]['p_holm']:.3f}: EQRL {_flip(ms[m]['vs_eqrl'])})" for m in rivals)
         out.append(f"**Does difficulty-aware allocation beat a uniform schedule here, at the seed level?** EQRL "
                    f"{ms['eqrl']['success']:.2f} at Rel. NFE {ms['eqrl']['rel_nfe']:.3f} against {said}.")
+    hull = d.get("uniform_hull_at_rows")
+    if hull:
+        at = "; ".join(f"{m} {ms[m]['success']:.2f} at {v['rel_nfe']:.3f} against {v['success']:.2f}"
+                       + ("" if v["lower"] == v["upper"] else f" ({_cell(v['lower'])}–{_cell(v['upper'])})")
+                       for m, v in hull.items())
+        out.append(f"Each row against the uniform cells' time-sharing hull at its own Rel. NFE, on the calibration log "
+                   f"(other episodes, so no test; a coin per episode between two cells): {at}.")
     h = d.get("headroom")
     if h:
         fr = ", ".join(f"{m} {f:+.2f} (at {ms[m]['rel_nfe']:.3f})" for m, f in h["fraction"].items() if f is not None)
@@ -208,7 +220,7 @@ def write_report(tasks: dict, verdicts: dict, means: dict, best_cells: dict, out
                                      for m, v in d["methods"].items()},
                          "train_steps": d["train_steps"], "proxy_fixed_cell": d.get("proxy_fixed_cell"),
                          "cells": d.get("cells", {}), "eqrl_closed_loop_nfe": d.get("eqrl_closed_loop_nfe"),
-                         **{k: d[k] for k in ("peers", "overrides", "best_uniform_cell", "privileged", "headroom", "differs_from_paper")
+                         **{k: d[k] for k in ("peers", "overrides", "best_uniform_cell", "privileged", "headroom", "differs_from_paper", "uniform_hull_at_rows")
                             if k in d}, **verdicts[t]}
                      for t, d in tasks.items()},
            "mean_over_tasks": means, "significance_over_tasks": over_tasks or {}, "paper": PAPER}
