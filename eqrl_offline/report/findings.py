@@ -117,8 +117,15 @@ def headline_table(d: Path) -> list[str]:
         h = t.get("headroom")
         if h:
             fr = h["fraction"].get("eqrl")
-            out += ["", f"Headroom on these episodes: privileged {h['privileged']:.2f} against best-uniform "
-                    f"{h['uniform']:.2f}; EQRL closes " + (f"{fr:+.2f} of it." if fr is not None else "nothing definable.")]
+            out += ["", f"Headroom on these episodes: privileged {h['privileged']:.2f} at Rel. NFE "
+                    f"{ms['privileged']['rel_nfe']:.3f} against best-uniform {h['uniform']:.2f} at "
+                    f"{ms['best-uniform']['rel_nfe']:.3f}; EQRL closes "
+                    + (f"{fr:+.2f} of it." if fr is not None else "none: there is no headroom at its NFE.")]
+        hull = t.get("uniform_hull_at_rows", {})
+        if hull:
+            out += ["", "Against the uniform cells' time-sharing hull at each row's own NFE (calibration episodes, no "
+                    "test): " + "; ".join(f"{m} {ms[m]['success']:.2f} against {v['success']:.2f} at {v['rel_nfe']:.3f}"
+                                          for m, v in hull.items()) + "."]
         out.append("")
     return out
 
