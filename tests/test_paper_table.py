@@ -404,6 +404,9 @@ def test_report_names_the_best_uniform_cell_the_privileged_schedule_and_the_head
     assert "spends more NFE" not in md  # 0.09 against EQRL's 0.11
     assert "hull at its own Rel. NFE, on the calibration log (other episodes, so no test" in md
     assert "eqrl 0.75 at 0.110 against 0.70 ((3, 40)–(1, 5))" in md
+    # best-uniform spends 0.075 against EQRL's 0.11: a single cell's deficit is no deficit at equal compute
+    assert "spends 0.075, 32% less than EQRL" in md and "a coin between two uniform cells reaches 0.70" in md
+    assert "falls far below the cell" not in md  # 0.70 against the cell's 0.65: no collapse
     assert "**Does difficulty-aware allocation beat a uniform schedule here, at the seed level?**" in md
     # per-seed counts of 50 episodes: 38 / 50 against 32 / 50
     assert "best-uniform 0.65 at 0.075 (+0.12 for EQRL, Holm p = 0.900: EQRL within noise)" in md and "eqrl +0.50 (at 0.110), dsrl-best-cell +0.25 (at 0.075)" in md

@@ -120,7 +120,8 @@ def headline_table(d: Path) -> list[str]:
             out += ["", f"Headroom on these episodes: privileged {h['privileged']:.2f} at Rel. NFE "
                     f"{ms['privileged']['rel_nfe']:.3f} against best-uniform {h['uniform']:.2f} at "
                     f"{ms['best-uniform']['rel_nfe']:.3f}; EQRL closes "
-                    + (f"{fr:+.2f} of it." if fr is not None else "none: there is no headroom at its NFE.")]
+                    + (f"{fr:+.2f} of it, at Rel. NFE {e['rel_nfe']:.3f}." if fr is not None else
+                       "none: there is no headroom at its NFE.")]
         hull = t.get("uniform_hull_at_rows", {})
         if hull:
             out += ["", "Against the uniform cells' time-sharing hull at each row's own NFE (calibration episodes, no "

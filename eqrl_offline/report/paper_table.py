@@ -171,6 +171,18 @@ def headroom_lines(d: dict) -> list[str]:
                          f"Holm p = {ms[m]['p_holm']:.3f}: EQRL {_flip(ms[m]['vs_eqrl'])})" for m in rivals)
         out.append(f"**Does difficulty-aware allocation beat a uniform schedule here, at the seed level?** EQRL "
                    f"{ms['eqrl']['success']:.2f} at Rel. NFE {ms['eqrl']['rel_nfe']:.3f} against {said}.")
+        hull = d.get("uniform_hull_at_rows", {}).get("eqrl")
+        u_nfe, e_nfe = ms["best-uniform"]["rel_nfe"], ms["eqrl"]["rel_nfe"]
+        if hull and u_nfe < 0.9 * e_nfe:
+            out.append(f"The best single uniform cell at ≤ EQRL's NFE spends {u_nfe:.3f}, {1 - u_nfe / e_nfe:.0%} less than "
+                       f"EQRL (the grid has no cell between): at EQRL's own NFE a coin between two uniform cells reaches "
+                       f"{hull['success']:.2f} on the calibration episodes, against EQRL's {ms['eqrl']['success']:.2f}, so "
+                       "a gain over the single cell is not a gain over uniform schedules at equal compute.")
+        if "dsrl-best-cell" in ms and ms["dsrl-best-cell"]["success"] + 0.1 < ms["best-uniform"]["success"]:
+            out.append(f"DSRL steering w at that cell ({ms['dsrl-best-cell']['success']:.2f}) falls far below the cell "
+                       f"with w ~ N(0, I) ({ms['best-uniform']['success']:.2f}): the cell was picked for Gaussian latents, "
+                       "and a steered latent starts at the actor's mode, w ≈ 0, whose few-step chunk differs; so DSRL at "
+                       "the Gaussian-best cell is no strong baseline here.")
     hull = d.get("uniform_hull_at_rows")
     if hull:
         at = "; ".join(f"{m} {ms[m]['success']:.2f} at {v['rel_nfe']:.3f} against {v['success']:.2f}"
