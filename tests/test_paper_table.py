@@ -270,7 +270,12 @@ def test_a_missed_target_is_explained_with_the_tasks_compute_sensitivity(tmp_pat
 
 def _eval_log(folder, methods: dict[str, tuple[float, int]], seed: int = 7):
     folder.mkdir(parents=True, exist_ok=True)
-    doc = {"eval_seeds": [seed], "methods": {m: {"success": s, "episodes": n} for m, (s, n) in methods.items()}}
+    def nfe(m: str) -> float:  # what an eval log records: K/C for a uniform cell
+        k, c = m.split(":")[1].split(",")[:2]
+        return int(k) / int(c)
+
+    doc = {"eval_seeds": [seed], "methods": {m: {"success": s, "episodes": n, "rel_nfe": nfe(m)}
+                                             for m, (s, n) in methods.items()}}
     (folder / "summary.json").write_text(json.dumps(doc))
     return folder
 

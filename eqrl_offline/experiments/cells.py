@@ -49,25 +49,24 @@ def best_fixed_cell(out_dir: Path, task: str, max_nfe: float, label: str | None 
 
 
 def uniform_cells(folder: Path) -> list[dict]:
-    """The uniform cells (``fixed:K,C`` methods, w ~ N(0, I)) of an eval log, with their success and episodes."""
+    """The uniform cells (``fixed:K,C`` methods, w ~ N(0, I)) of an eval log as ``analysis.headroom`` reads them,
+    with their K, C and the log's eval seeds."""
+    from eqrl_offline.analysis.headroom import split_methods
+
     doc = json.loads((Path(folder) / "summary.json").read_text())
-    out = []
-    for name, m in doc["methods"].items():
-        if name.startswith("fixed:"):
-            k, c = (int(x) for x in name.removeprefix("fixed:").split(","))
-            out.append({"K": k, "C": c, "rel_nfe": k / c, "success": m["success"], "episodes": m["episodes"],
-                        "eval_seeds": doc["eval_seeds"]})
-    return out
+    cells = split_methods(doc["methods"], "gaussian")[0]
+    return [{**c, **dict(zip(("K", "C"), map(int, c["method"].removeprefix("fixed:").split(",")), strict=True)),
+             "eval_seeds": doc["eval_seeds"]} for c in cells]
 
 
 def best_uniform_cell(folder: Path, max_nfe: float) -> dict | None:
     """argmax_{(K, C): K/C ≤ max_nfe} success(K, C) over the uniform cells of a calibration eval log, ties to the
-    cheaper cell: the best uniform schedule at no more NFE, picked on episodes (an eval seed) that no row of the table
-    is scored on, e.g. the headroom calibration of ``scripts/headroom.sh``."""
-    cells = [c for c in uniform_cells(folder) if c["rel_nfe"] <= max_nfe + 1e-9]
-    if not cells:
-        return None
-    return {**max(cells, key=lambda c: (c["success"], -c["rel_nfe"])), "calibration": str(folder)}
+    cheaper cell (``analysis.headroom.best_uniform_at``): the best uniform schedule at no more NFE, picked on episodes
+    (an eval seed) that no row of the table is scored on, e.g. the headroom's held-out log of ``scripts/headroom.sh``."""
+    from eqrl_offline.analysis.headroom import best_uniform_at
+
+    best = best_uniform_at(uniform_cells(folder), max_nfe)
+    return None if best is None else {**best, "calibration": str(folder)}
 
 
 def hull_at_rows(folder: Path, rows: dict[str, float]) -> dict[str, dict]:
@@ -75,7 +74,7 @@ def hull_at_rows(folder: Path, rows: dict[str, float]) -> dict[str, dict]:
     that row's own closed-loop NFE: what a uniform schedule reaches at the row's compute, on other episodes."""
     from eqrl_offline.analysis.headroom import uniform_hull_at
 
-    cells = [{**c, "method": f"fixed:{c['K']},{c['C']}"} for c in uniform_cells(folder)]
+    cells = uniform_cells(folder)
     out = {}
     for row, nfe in rows.items():
         h = uniform_hull_at(cells, nfe)
