@@ -9,7 +9,7 @@ export PYTHONUNBUFFERED := 1
 # fast (the CPU's own kernels) or reproducible (oneMKL's COMPATIBLE branch: the same bits on any x86-64 CPU)
 NUMERICS ?= $(or $(EQRL_NUMERICS),fast)
 
-.PHONY: setup test test-fast test-learning lint demo bench bench-quick testbed headroom variants finetune paper-table lerobot-pipeline lerobot-images online docs findings clean
+.PHONY: setup test test-fast test-learning lint demo bench bench-quick testbed headroom variants finetune paper-table viz-check lerobot-pipeline lerobot-images online docs findings clean
 
 $(STAMP): pyproject.toml
 	@set -e; \
@@ -28,6 +28,7 @@ lint: $(STAMP)
 	$(VENV)/bin/ruff check eqrl_cli eqrl_offline tests scripts
 
 test: $(STAMP) lint
+	bash scripts/install_browser.sh
 	$(VENV)/bin/pytest -m "not learning" --durations=25
 
 test-fast: $(STAMP) lint
@@ -65,6 +66,9 @@ findings: $(STAMP)
 
 paper-table: $(STAMP)
 	bash scripts/paper_table.sh
+
+viz-check: $(STAMP)
+	bash scripts/viz_check.sh
 
 lerobot-pipeline: $(STAMP)
 	bash scripts/run_doc.sh docs/tutorial-own-policy.md

@@ -6,9 +6,10 @@ from pathlib import Path
 
 import typer
 
-from .common import handles_errors, out
+from .common import handles_errors, out, progress
 from .options import TrustRemoteCode
 
+AUTO_FRAMES = 600  # about a minute of replay and offscreen rendering on a 2-core machine, at most
 viz_app = typer.Typer(no_args_is_help=True, help="Rerun recordings of per-state schedules.")
 
 
@@ -26,6 +27,17 @@ def _parse_slice(text: str | None) -> slice | None:
     return slice(a, b)
 
 
+def _replay(traces, size: int, every: int) -> None:
+    """The scene camera of each method's episode, replayed from its env seed, under a progress bar."""
+    from eqrl_offline.viz.trajectory import add_replayed_frames
+
+    with progress() as bar:
+        task = bar.add_task("frames", total=sum(len(t.states) for t in traces), info=f"{size} px every {every}")
+        why = add_replayed_frames(traces, size, every, on_step=lambda _t: bar.advance(task))
+    if why:
+        out.print(why)
+
+
 @viz_app.command("trajectory")
 @handles_errors
 def trajectory_cmd(
@@ -41,6 +53,11 @@ def trajectory_cmd(
     raw_units: bool = typer.Option(False, "--raw-units", help="a LeRobot policy folder without processors takes dataset units"),
     trust_remote_code: TrustRemoteCode = False,
     serve: bool = typer.Option(False, "--serve", help="serve a web viewer on localhost"),
+    camera_size: int = typer.Option(160, "--camera-size", help="sim episodes: px of the scene camera's frames, rendered "
+                                                               "by replaying the episode; 0 records no frames"),
+    camera_every: int = typer.Option(None, "--camera-every", help="sim episodes: render a frame every N env steps "
+                                                                  f"(default: every step, or fewer, so that at most "
+                                                                  f"{AUTO_FRAMES} frames are rendered in all)"),
 ) -> None:
     """Write a Rerun recording of one episode's schedule: K, C, NFE, s(o), actions, 3D path, images."""
     from eqrl_offline.errors import EqrlError
@@ -60,8 +77,15 @@ def trajectory_cmd(
     check_out(out_file, force, kind="file")
     if episode < 0:
         raise EqrlError("--episode", f"{episode}: expected an episode index >= 0")
+    if camera_size != 0 and camera_size < 16:
+        raise EqrlError("--camera-size", f"{camera_size}: expected 0 (no frames) or a size of at least 16 px")
+    if camera_every is not None and camera_every < 1:
+        raise EqrlError("--camera-every", f"{camera_every}: expected a number of env steps >= 1")
     if (source / "summary.json").is_file():
         traces = traces_from_eval(source, episode, method or None)
+        if camera_size:
+            total = sum(len(t.states) for t in traces)
+            _replay(traces, camera_size, camera_every or max(1, -(-total // AUTO_FRAMES)))
     elif (source / "manifest.json").is_file():
         traces = [trace_from_store(source, episode, adaptor, sampler, raw_units=raw_units)]
     elif (source / "meta" / "info.json").is_file():

@@ -43,7 +43,6 @@ $E eval --sim metaworld:peg-insert-side --sampler $base --method base --method d
   --episodes $EP --workers 2 --out $W/eval-methods --report-dir $R --reference dsrl --force
 $E report schedule $W/eval-methods --report-dir $R
 $E viz trajectory $W/eval-methods --episode 0 --method dsrl --method eqrl --out $R/peg-insert-side.rrd --force
-[ "$MODE" = quick ] || $PY scripts/render_viz_frame.py $W/eval-methods --method eqrl --episode 0 --out docs/viz-frame.png
 echo "== the paper's comparison on ${TASKS// /, } (the iid-noise regime: reports/paper-table-iid.md)"
 $PY -m eqrl_offline.experiments.paper_table "${PAPER_TASKS[@]}" --seeds $PSEEDS --steps $((STEPS * 2 / 3)) \
   --episodes $PEP --ckpt-episodes $CKEP --work $W/paper --report-dir $R --name paper-table-iid --fresh

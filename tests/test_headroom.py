@@ -232,6 +232,11 @@ def test_harder_wall_variants_are_named_tasks_with_their_own_route_and_start():
         env.close()
     with pytest.raises(EqrlError, match="reach-wall only"):
         make_metaworld("push-wall-tight-strict-v3")
+    env = make_metaworld("push-wall-noisy-strict-v3")  # actuation noise alone fits every wall task
+    try:
+        assert type(env).__name__ == "ActuationNoise" and env.std == pytest.approx(0.1)
+    finally:
+        env.close()
 
 
 def test_the_noisy_variants_perturb_every_action_the_same_way_for_the_same_seed():

@@ -38,6 +38,12 @@ def test_demo_pipeline_smoke(tmp_path):
     verify(out / "demo.rrd")
     data = read_scalars(out / "demo.rrd")
     assert "/eqrl-s0/schedule/K" in data and "/dsrl-s0/schedule/K" in data
+    # the layout a user opens: camera frames replayed from the episode, the difficulty on its own axis, EQRL's band
+    for m in ("eqrl-s0", "dsrl-s0"):
+        assert {f"/{m}/camera/corner", f"/{m}/difficulty/s", f"/{m}/difficulty/q_std", f"/{m}/budget/nfe_running"} <= set(data)
+    band = json.loads((out / "eqrl-s0" / "config.json").read_text())["eqrl"]
+    assert [v[0] for _, v in data["/eqrl-s0/budget/lower"]] == pytest.approx([band["nfe_lower"]] * 2)
+    assert "/dsrl-s0/budget/lower" not in data  # DSRL trains without the budget
     for f in ("demo.md", "eval-peg-insert-side.md", "eval-peg-insert-side.json", "eval-peg-insert-side-frontier.png",
               "eval-peg-insert-side-timeline.png", "scores-store.md", "scores-store-heatmap.png"):
         assert (out / f).is_file() and (out / f).stat().st_size > 0, f

@@ -92,3 +92,13 @@ def load_agent(path: Path, sampler=None, allow_partial: bool = True, device: str
 def adaptor_digest(adaptor: str | Path) -> str:
     """sha256 of an adaptor's weights (16 hex digits): what an eval log records to say which adaptor it evaluated."""
     return file_digest(Path(adaptor) / WEIGHTS)
+
+
+def adaptor_band(adaptor: str | Path) -> tuple[float, float] | None:
+    """The NFE band an adaptor was trained under, (nfe_lower, the upper band at the end of training), or None when it
+    was trained without the budget (DSRL, steps-only)."""
+    from eqrl_offline.eqrl.budget import upper_band
+
+    path = Path(adaptor)
+    cfg = config_from_dict(read_adaptor_config(path)[0], path / CONFIG)
+    return (float(cfg.nfe_lower), float(upper_band(cfg, 1.0))) if cfg.use_budget else None

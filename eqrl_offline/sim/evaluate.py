@@ -16,7 +16,7 @@ from pathlib import Path
 import numpy as np
 
 from eqrl_offline.data.inputs import InputSpec
-from eqrl_offline.eqrl.policy_io import adaptor_digest
+from eqrl_offline.eqrl.policy_io import adaptor_band, adaptor_digest
 from eqrl_offline.eqrl.step_classifier import classifier_digest
 from eqrl_offline.errors import EqrlError
 from eqrl_offline.numerics import numerics
@@ -193,6 +193,7 @@ def prepare(spec: EvalSpec) -> tuple[EvalSpec, dict]:
     info = {"latency_s_intercept": a, "latency_s_per_nfe": b, "interrupted": False, "sampler_id": sampler.sampler_id,
             "control_hz": profile.control_hz, "adaptors": {m.name: adaptor_digest(m.adaptor) for m in spec.methods if m.adaptor},
             "schedules": {m.name: m.schedule for m in spec.methods if m.adaptor},
+            "budget_bands": {m.name: band for m in spec.methods if m.adaptor and (band := adaptor_band(m.adaptor))},
             "classifiers": {m.name: classifier_digest(m.classifier[0]) for m in spec.methods if m.classifier},
             "numerics": numerics(),
             **({"cameras": profile.cameras} if profile.cameras else {}),

@@ -34,8 +34,8 @@ def make_metaworld(task: str):
 
     name = base_task(task)
     variant, params = task_variant(task)
-    if variant and name != "reach-wall-v3":
-        raise EqrlError("--sim", f"{task!r}: the {variant} variant is defined for reach-wall only")
+    if set(params) - {"act_noise"} and name != "reach-wall-v3":  # the route and start changes are reach-wall's
+        raise EqrlError("--sim", f"{task!r}: the {variant} variant is defined for reach-wall only (noisy: every wall task)")
     if name not in ENV_POLICY_MAP:
         raise EqrlError("--sim", f"Meta-World task {task!r} has no scripted expert; known tasks include {', '.join(sorted(ENV_POLICY_MAP)[:5])}, ...")
     with warnings.catch_warnings():

@@ -1,0 +1,58 @@
+"""Scene-camera frames of an evaluated sim episode, made after the fact by replaying it.
+
+An eval log keeps each step's state and executed action, and the env seed of its episode. A Meta-World episode is
+deterministic given both (the actuation noise of a ``-noisy`` task is drawn from the same seed), so resetting the
+task's env with that seed and stepping the logged actions passes through the logged states again; the camera is
+rendered offscreen along the way. Every replayed state is checked against the logged one, so a frame is never shown
+for a state the policy did not see.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+
+import numpy as np
+
+from eqrl_offline.errors import EqrlError
+
+DEFAULT_CAMERA = "corner"
+STATE_ATOL = 1e-4  # the log stores float32 states; a replay that matches does so to float32 rounding
+
+
+def replayable(sim: str) -> bool:
+    return sim == "metaworld"
+
+
+def replay_frames(task: str, seed: int, states: np.ndarray, actions: np.ndarray, size: int, every: int,
+                  camera: str = DEFAULT_CAMERA, on_step: Callable[[int], None] | None = None) -> dict[int, np.ndarray]:
+    """{t: (size, size, 3) uint8} at t = 0, every, 2·every, ... for the episode logged as ``states`` (T, 39) and
+    ``actions`` (T, 4), replayed on ``task`` from env seed ``seed``. Raises when a replayed state leaves the log."""
+    from eqrl_offline.sim.cameras import CameraRig
+    from eqrl_offline.sim.metaworld_env import make_metaworld, reset_seeded
+
+    if size < 16 or every < 1:
+        raise EqrlError("--camera-size", f"{size} px every {every} steps: expected a size >= 16 and every >= 1")
+    env = make_metaworld(task)
+    rig = None
+    try:
+        rig = CameraRig(env, (camera,), size, flag="--camera")
+        obs = reset_seeded(env, seed)
+        frames: dict[int, np.ndarray] = {}
+        for t in range(len(states)):
+            gap = float(np.max(np.abs(obs[: states.shape[1]] - states[t])))
+            if gap > STATE_ATOL:
+                raise EqrlError("--camera-size", f"the replay of env seed {seed} leaves the logged states at step {t} "
+                                                 f"(max |difference| {gap:.2g}); pass --camera-size 0 to record "
+                                                 "without frames")
+            if t % every == 0:
+                frames[t] = rig.render(camera)
+            if on_step is not None:
+                on_step(t)
+            if t + 1 < len(states):
+                obs, *_ = env.step(np.asarray(actions[t], dtype=np.float64))
+                obs = np.asarray(obs, dtype=np.float64)
+        return frames
+    finally:
+        if rig is not None:
+            rig.close()
+        env.close()
