@@ -11,6 +11,7 @@ import typer
 
 from .common import handles_errors, out, progress
 from .options import (
+    HELP,
     Address,
     Cameras,
     DeviceOpt,
@@ -32,10 +33,10 @@ from .options import (
 
 @handles_errors
 def eval_cmd(
-    sim: Annotated[str, typer.Option("--sim", help="SIM:TASK, e.g. metaworld:peg-insert-side-v3")],
+    sim: Annotated[str, typer.Option("--sim", help=HELP["--sim"])],
     sampler: SamplerDir,
-    out_dir: Annotated[Path, typer.Option("--out", help="eval output folder (summary.json, queries/steps parquet)")],
-    method: Annotated[list[str], typer.Option("--method", help="base | base-zero | fixed:K,C | fixed-zero:K,C | NAME=ADAPTOR_DIR (schedule heads sampled) | NAME=mode:ADAPTOR_DIR (their mode) | bid:N,K,C | aac:N,K,TAU[,CMIN,CMAX] | dvac:K,M,TAU[,CMIN,CMAX] | classifier-steps[:Q]=DIR | phase:KA,CA,KB,CB[:band|shadow] (privileged: K, C from the wall task's phase; phase-zero: with w = 0) (repeatable)")] = [],  # noqa: B006
+    out_dir: Annotated[Path, typer.Option("--out", help=HELP["--out"])],
+    method: Annotated[list[str], typer.Option("--method", help=HELP["--method"])] = [],  # noqa: B006
     fixed_grid: Annotated[bool, typer.Option("--fixed-grid", help="evaluate the whole fixed-schedule table")] = False,
     grid_k: Annotated[str, typer.Option("--grid-k", help="--fixed-grid: the K values of the table (list or inclusive a:b range)")] = "1,2,3,5,10,15",
     grid_c: Annotated[str, typer.Option("--grid-c", help="--fixed-grid: the C values of the table")] = "5,10,20,40",
@@ -45,7 +46,7 @@ def eval_cmd(
     workers: Workers = 1,
     batch_envs: Annotated[int, typer.Option("--batch-envs", min=1, help="envs stepped together per worker (sampler batch)")] = 25,
     device: DeviceOpt = "cpu",
-    max_steps: Annotated[int, typer.Option("--max-steps", min=1)] = 500,
+    max_steps: Annotated[int, typer.Option("--max-steps", help=HELP["--max-steps"], min=1)] = 500,
     reference: Annotated[str, typer.Option("--reference", help="method the differences are taken against")] = "dsrl",
     report_dir: ReportDir = None,
     label: Annotated[str, typer.Option("--label", help="--fixed-grid: names the table base-schedule-<task>-<label> (one per sampler)")] = None,
@@ -58,11 +59,11 @@ def eval_cmd(
     trust_remote_code: TrustRemoteCode = False,
     camera: Cameras = [],  # noqa: B006
     task_text: TaskText = None,
-    latency_profile: Annotated[str, typer.Option("--latency-profile", help="the modeled time's query latency: measured "
-                                                 "(this sampler, timed), pi0-desktop, pi0-lerobot-4090, or PREFIX_MS,STEP_MS")] = "measured",
+    latency_profile: Annotated[str, typer.Option("--latency-profile", help=HELP["--latency-profile"])] = "measured",
     numerics: Numerics = None,
 ) -> None:
-    """Closed-loop MuJoCo evaluation: success, amortized NFE and time side by side."""
+    """Closed-loop MuJoCo evaluation: success, amortized NFE and time side by side, into the folder --out
+    (summary.json, queries/steps parquet) and, with --report-dir, its reports."""
     from eqrl_offline.analysis.eval import seeds_note, write_eval_reports
     from eqrl_offline.errors import EqrlError
     from eqrl_offline.fsutil import check_out

@@ -1,4 +1,4 @@
-"""``eqrl finetune --sim metaworld:TASK --sampler DIR --method flow-noise|flow-sde --base K,C --out DIR``."""
+"""``eqrl finetune --sim metaworld:TASK --sampler DIR --algorithm flow-noise|flow-sde --base K,C --out DIR``."""
 
 from __future__ import annotations
 
@@ -8,30 +8,33 @@ from typing import Annotated
 import typer
 
 from .common import handles_errors, out
-from .options import Force, Numerics, SamplerDir, existing, int_tuple
+from .options import HELP, Force, Numerics, SamplerDir, existing, int_tuple, renamed
 
 
 @handles_errors
 def finetune_cmd(
-    sim: Annotated[str, typer.Option("--sim", help="SIM:TASK, e.g. metaworld:push-wall-strict-v3")],
+    sim: Annotated[str, typer.Option("--sim", help=HELP["--sim"])],
     sampler: SamplerDir,
-    out_dir: Annotated[Path, typer.Option("--out", help="the fine-tuned sampler folder (+ checkpoints/ and curve.json)")],
-    method: Annotated[str, typer.Option("--method", help="flow-noise (learned noise per denoising step, ReinFlow) or "
-                                        "flow-sde (the ODE's SDE with the same marginals, Flow-GRPO)")] = "flow-sde",
-    base: Annotated[str, typer.Option("--base", help="K,C: the fixed cell the policy runs and is fine-tuned at")] = "10,20",
+    out_dir: Annotated[Path, typer.Option("--out", help=HELP["--out"])],
+    algorithm: Annotated[str | None, typer.Option("--algorithm", help="flow-noise (learned noise per denoising step, "
+                                                  "ReinFlow) or flow-sde (the ODE's SDE with the same marginals, "
+                                                  "Flow-GRPO)  [default: flow-sde]")] = None,
+    method_old: Annotated[str | None, typer.Option("--method", hidden=True)] = None,
+    base: Annotated[str, typer.Option("--base", help=HELP["--base"])] = "10,20",
     noise_level: Annotated[float, typer.Option("--noise-level", help="flow-sde: a in sigma_t = a*sqrt(t/(1-t))")] = 0.1,
-    set_: Annotated[list[str], typer.Option("--set", help="key=value override of the fine-tuning config (repeatable)")] = [],  # noqa: B006
+    set_: Annotated[list[str], typer.Option("--set", help=HELP["--set"])] = [],  # noqa: B006
     env_steps: Annotated[int, typer.Option("--env-steps", help="environment steps to train for")] = 20_000,
     eval_every: Annotated[int, typer.Option("--eval-every", help="env steps between checkpoints (each evaluated)")] = 5_000,
     eval_episodes: Annotated[int, typer.Option("--eval-episodes", help="held-out episodes per checkpoint eval")] = 20,
-    max_steps: Annotated[int, typer.Option("--max-steps", help="env steps per episode at most")] = 500,
-    seed: Annotated[int, typer.Option("--seed", min=0, help="seeds every RNG of the run")] = 0,
-    resume: Annotated[bool, typer.Option("--resume", help="continue an interrupted run in --out exactly")] = False,
+    max_steps: Annotated[int, typer.Option("--max-steps", help=HELP["--max-steps"])] = 500,
+    seed: Annotated[int, typer.Option("--seed", min=0, help=HELP["--seed"])] = 0,
+    resume: Annotated[bool, typer.Option("--resume", help=HELP["--resume"])] = False,
     force: Force = False,
     numerics: Numerics = None,
 ) -> None:
     """Fine-tune the built-in flow sampler's own weights online with PPO (the paper's NOISE and SDE baselines), with a
-    deterministic eval of the ODE sampler on held-out seeds at every checkpoint."""
+    deterministic eval of the ODE sampler on held-out seeds at every checkpoint. --out is the fine-tuned sampler folder
+    (+ checkpoints/ and curve.json); --base is the fixed cell the policy runs and is fine-tuned at (default 10,20)."""
     import torch
 
     from eqrl_offline.errors import EqrlError
@@ -44,6 +47,7 @@ def finetune_cmd(
     )
     from eqrl_offline.sim.tasks import parse_sim
 
+    method = renamed("--method", "--algorithm", method_old, algorithm, "flow-sde")
     kind, task = parse_sim(sim)
     if kind != "metaworld":
         raise EqrlError("--sim", f"{sim!r}: fine-tuning runs on Meta-World")

@@ -11,6 +11,7 @@ from rich.table import Table
 from eqrl_offline.data import ingest
 
 from .common import handles_errors, out
+from .options import HELP, Force
 
 
 def summary_table(m: dict) -> Table:
@@ -34,16 +35,17 @@ def summary_table(m: dict) -> Table:
 @handles_errors
 def ingest_cmd(
     source: Path = typer.Argument(..., help="local LeRobot dataset root (v3.0 or v2.1)"),
-    store: Path = typer.Option(..., "--out", help="store folder to write"),
+    store: Path = typer.Option(..., "--out", help=HELP["--out"]),
     episode_ids: str = typer.Option(None, "--episode-ids", help="episode indices to keep: inclusive range or list, e.g. 0:49 or 0,3,7"),
     state_key: str = typer.Option("observation.state", "--state-key"),
     action_key: str = typer.Option("action", "--action-key"),
-    force: bool = typer.Option(False, "--force", help="replace an existing store"),
+    force: Force = False,
     env_state: bool = typer.Option(True, "--env-state/--no-env-state",
                                    help="append observation.environment_state to the observation row when the dataset has it"),
-    as_json: bool = typer.Option(False, "--json", help="print the summary as JSON"),
+    as_json: bool = typer.Option(False, "--json", help=HELP["--json"]),
 ) -> None:
-    """Read a LeRobot dataset into an analysis store (frames, episodes, manifest)."""
+    """Read a LeRobot dataset into an analysis store, the folder --out (frames, episodes, manifest); --json prints
+    its summary."""
     m = ingest(source, store, episodes=episode_ids, state_key=state_key, action_key=action_key, force=force,
                env_state=env_state)
     if as_json:

@@ -60,16 +60,64 @@ def positive(value: float | None) -> float | None:
     return value
 
 
-Force = Annotated[bool, typer.Option("--force", help="replace an existing --out (the old one stays until the new one is whole)")]
+# One help text per flag name, whatever verb takes it (tests/test_cli_vocabulary.py): what differs between verbs (what
+# --out holds, a report's file-name pattern, a default) is said in the verb's own description.
+HELP = {
+    "--adaptor": "an adaptor folder ('eqrl train-offline' or 'train-online')",
+    "--base": "K0,C0: the base cell",
+    "--batch": "batch size: samples per forward pass",
+    "--classifier": "a step classifier folder ('eqrl train-classifier'); its K per state joins the peers' signals",
+    "--config": "TOML file with EQRLConfig keys (optionally under \\[eqrl])",
+    "--draws": "latent draws per state",
+    "--episodes": "a count of episodes",
+    "--fidelity": "base-schedule-<task>.json: also write proxy-fidelity-<task>.md/.json",
+    "--force": "replace an existing --out (the old one stays until the new one is whole)",
+    "--json": "print the result as JSON",
+    "--latency-profile": "the modeled time's query latency: measured (this sampler, timed), pi0-desktop, "
+                         "pi0-lerobot-4090, or PREFIX_MS,STEP_MS",
+    "--max-steps": "env steps per episode at most",
+    "--method": "a method of an eval, repeatable: base | base-zero | fixed:K,C | fixed-zero:K,C | NAME=ADAPTOR_DIR "
+                "(schedule heads sampled) | NAME=mode:ADAPTOR_DIR (their mode) | bid:N,K,C | aac:N,K,T; viz trajectory "
+                "takes the NAMEs an eval dir lists",
+    "--name": "the report's name in its file names (the verb's description gives the pattern and the default)",
+    "--out": "what the verb writes (its description says what); an existing one is replaced only with --force",
+    "--preset": "an EQRL preset: metaworld | dsrl | steps-only | chunks-only | budget-only | matched-nfe-dsrl | paper-*",
+    "--report-dir": "where the verb's reports go (.md with a .json twin)",
+    "--resume": "continue an interrupted run in --out exactly where it stopped",
+    "--sampler": "frozen sampler checkpoint folder",
+    "--scores": "scores.parquet of this store ('eqrl score')",
+    "--seed": "seeds every RNG of the run",
+    "--set": "KEY=VALUE override of the run's config (repeatable)",
+    "--sim": "SIM:TASK, e.g. metaworld:reach-wall-strict-v3",
+    "--steps": "gradient steps",
+    "--stride": "score every stride-th frame",
+    "--workers": "parallel worker processes on this machine",
+}
+
+
+def renamed(old: str, new: str, old_value, value, default=None):
+    """The value of a flag renamed from ``old`` to ``new`` (``old`` stays as a hidden alias for one release): one line
+    says so when the old spelling was used; both at once is refused."""
+    from .common import out
+
+    if old_value is None:
+        return default if value is None else value
+    if value is not None:
+        raise EqrlError(old, f"given with {new}; {old} is now {new}, pass that alone")
+    out.print(f"note: {old} is now {new}")
+    return old_value
+
+
+Force = Annotated[bool, typer.Option("--force", help=HELP["--force"])]
 DeviceOpt = Annotated[str, typer.Option("--device", callback=_device, help="torch device: cpu, cuda, cuda:N or mps")]
 EngineOpt = Annotated[Engine, typer.Option("--engine", help="local, or ray")]
 Address = Annotated[str | None, typer.Option("--address", help="ray: address of an existing cluster (default: a local Ray)")]
-SamplerDir = Annotated[Path, typer.Option("--sampler", help="frozen sampler checkpoint folder")]
+SamplerDir = Annotated[Path, typer.Option("--sampler", help=HELP["--sampler"])]
 StoreArg = Annotated[Path, typer.Argument(help="store written by 'eqrl ingest'")]
-ReportDir = Annotated[Path | None, typer.Option("--report-dir", help="also write reports there (e.g. reports/)")]
-Seed = Annotated[int, typer.Option("--seed", min=0, help="seeds every RNG of the run")]
-Episodes = Annotated[int, typer.Option("--episodes", min=1, help="a count of episodes")]
-Workers = Annotated[int, typer.Option("--workers", min=1, help="parallel worker processes on this machine")]
+ReportDir = Annotated[Path | None, typer.Option("--report-dir", help=HELP["--report-dir"])]
+Seed = Annotated[int, typer.Option("--seed", min=0, help=HELP["--seed"])]
+Episodes = Annotated[int, typer.Option("--episodes", min=1, help=HELP["--episodes"])]
+Workers = Annotated[int, typer.Option("--workers", min=1, help=HELP["--workers"])]
 RawUnits = Annotated[bool, typer.Option("--raw-units", help="a LeRobot policy folder without pre/post-processors takes and "
                                         "returns dataset units as they are (else it is refused)")]
 Numerics = Annotated[str | None, typer.Option(

@@ -9,7 +9,17 @@ from typing import Annotated
 import typer
 
 from .common import handles_errors, out
-from .options import DeviceOpt, Numerics, RawUnits, SamplerDir, Seed, StoreArg, TrustRemoteCode, positive
+from .options import (
+    HELP,
+    DeviceOpt,
+    Numerics,
+    RawUnits,
+    SamplerDir,
+    Seed,
+    StoreArg,
+    TrustRemoteCode,
+    positive,
+)
 
 GRID_K, GRID_C = (1, 2, 3, 5, 10, 15), (5, 10, 20, 40)
 
@@ -19,23 +29,23 @@ GRID_K, GRID_C = (1, 2, 3, 5, 10, 15), (5, 10, 20, 40)
 def recommend_cmd(
     store: StoreArg,
     sampler: SamplerDir,
-    scores: Annotated[Path | None, typer.Option("--scores", help="scores.parquet of this store and sampler ('eqrl score'); "
-                                                "without it, the store is scored here (K 1,2,3,5,10,15 x C 5,10,20,40)")] = None,
+    scores: Annotated[Path | None, typer.Option("--scores", help=HELP["--scores"])] = None,
     max_nfe: Annotated[float | None, typer.Option("--max-nfe", callback=positive, help="budget: K/C at most this")] = None,
-    latency_profile: Annotated[str, typer.Option("--latency-profile", help="measured (this sampler, timed), pi0-desktop, "
-                                                 "pi0-lerobot-4090, or PREFIX_MS,STEP_MS: the ms per action shown")] = "measured",
+    latency_profile: Annotated[str, typer.Option("--latency-profile", help=HELP["--latency-profile"])] = "measured",
     max_ms: Annotated[float | None, typer.Option("--max-ms", callback=positive, help="budget: inference ms per "
                                                  "executed action, (prefix + K step) / C, under --latency-profile")] = None,
-    draws: Annotated[int, typer.Option("--draws", min=1, help="latent draws per state, when scoring here")] = 4,
-    stride: Annotated[int, typer.Option("--stride", min=1, help="score every stride-th frame, when scoring here")] = 20,
+    draws: Annotated[int, typer.Option("--draws", min=1, help=HELP["--draws"])] = 4,
+    stride: Annotated[int, typer.Option("--stride", min=1, help=HELP["--stride"])] = 20,
     seed: Seed = 0,
     device: DeviceOpt = "cpu",
     raw_units: RawUnits = False,
     trust_remote_code: TrustRemoteCode = False,
-    as_json: Annotated[bool, typer.Option("--json", help="print the recommendation as JSON")] = False,
+    as_json: Annotated[bool, typer.Option("--json", help=HELP["--json"])] = False,
     numerics: Numerics = None,
 ) -> None:
-    """The fixed (K, C) the offline proxy ranks best under the budget: a training-free schedule."""
+    """The fixed (K, C) the offline proxy ranks best under the budget: a training-free schedule. Without --scores
+    the store is scored here (K 1,2,3,5,10,15 x C 5,10,20,40, with --draws and --stride); --json prints the
+    recommendation."""
     from eqrl_offline.analysis.recommend import recommend_for_store
     from eqrl_offline.latency import parse_latency_profile
 

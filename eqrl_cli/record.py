@@ -9,14 +9,15 @@ import typer
 from eqrl_offline.errors import EqrlError
 
 from .common import handles_errors, out, progress
+from .options import HELP, Force
 
 
 @handles_errors
 def record_cmd(
-    sim: str = typer.Option(..., "--sim", help="SIM:TASK, e.g. metaworld:peg-insert-side-v3"),
-    episodes: int = typer.Option(..., "--episodes", min=1, help="episodes to keep"),
-    out_dir: Path = typer.Option(..., "--out", help="new LeRobot dataset root"),
-    seed: int = typer.Option(0, "--seed", min=0, help="episode i tries env seed SEED + attempt; also seeds the expert's noise"),
+    sim: str = typer.Option(..., "--sim", help=HELP["--sim"]),
+    episodes: int = typer.Option(..., "--episodes", min=1, help=HELP["--episodes"]),
+    out_dir: Path = typer.Option(..., "--out", help=HELP["--out"]),
+    seed: int = typer.Option(0, "--seed", min=0, help=HELP["--seed"]),
     action_noise: float = typer.Option(0.0, "--action-noise", min=0.0, help="std of Gaussian noise on each executed action"),
     via_offset: float = typer.Option(0.0, "--via-offset", min=0.0, help="half-width of the per-episode random via-point detour"),
     cameras: str = typer.Option("", "--cameras", help="comma-separated camera names to record, e.g. corner,topview"),
@@ -24,10 +25,11 @@ def record_cmd(
     modes: str = typer.Option(None, "--modes", help="discrete expert strategies whose average fails: wall-side (reach-wall, push-wall, pick-place-wall)"),
     state_dims: int = typer.Option(None, "--state-dims", min=1, help="split the observation: its first N dims are observation.state (Meta-World: 4, hand and gripper), the rest observation.environment_state"),
     keep_failures: bool = typer.Option(False, "--keep-failures", help="keep episodes where the expert failed"),
-    max_steps: int = typer.Option(500, "--max-steps", min=1, help="step limit per episode"),
-    force: bool = typer.Option(False, "--force", help="replace an existing --out (the old one stays until the new one is whole)"),
+    max_steps: int = typer.Option(500, "--max-steps", min=1, help=HELP["--max-steps"]),
+    force: Force = False,
 ) -> None:
-    """Record scripted Meta-World experts into a LeRobot v3.0 dataset (LeRobot's own writer)."""
+    """Record scripted Meta-World experts into a new LeRobot v3.0 dataset root --out (LeRobot's own writer), keeping
+    --episodes successful episodes; episode i tries env seed SEED + attempt, and --seed also seeds the expert's noise."""
     from eqrl_offline.sim.metaworld_env import ExpertNoise
     from eqrl_offline.sim.record import RecordConfig, record, validate
     from eqrl_offline.sim.tasks import parse_sim

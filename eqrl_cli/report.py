@@ -7,7 +7,7 @@ from pathlib import Path
 import typer
 
 from .common import handles_errors, out
-from .options import existing, file_label
+from .options import HELP, existing, file_label
 
 report_app = typer.Typer(no_args_is_help=True, help="Reports from eval logs and score tables.")
 
@@ -16,14 +16,14 @@ report_app = typer.Typer(no_args_is_help=True, help="Reports from eval logs and 
 @handles_errors
 def schedule_cmd(
     source: Path = typer.Argument(..., help="an eval output dir, or a store with --adaptor/--sampler/--scores"),
-    out_dir: Path = typer.Option(Path("reports"), "--report-dir", help="where schedule-<task>.md/.json go"),
-    adaptor: Path = typer.Option(None, "--adaptor", help="offline: adaptor dir"),
-    sampler: Path = typer.Option(None, "--sampler", help="offline: sampler dir"),
-    scores: Path = typer.Option(None, "--scores", help="offline: scores.parquet of the store (proxy hardness)"),
-    classifier: Path = typer.Option(None, "--classifier", help="offline: a step classifier ('eqrl train-classifier') "
-                                    "whose K per state joins the peers' signals"),
+    out_dir: Path = typer.Option(Path("reports"), "--report-dir", help=HELP["--report-dir"]),
+    adaptor: Path = typer.Option(None, "--adaptor", help=HELP["--adaptor"]),
+    sampler: Path = typer.Option(None, "--sampler", help=HELP["--sampler"]),
+    scores: Path = typer.Option(None, "--scores", help=HELP["--scores"]),
+    classifier: Path = typer.Option(None, "--classifier", help=HELP["--classifier"]),
 ) -> None:
-    """Per difficulty decile and task phase: mean K, mean C, amortized NFE, success; Spearman s~K, s~C."""
+    """Per difficulty decile and task phase: mean K, mean C, amortized NFE, success; Spearman s~K, s~C; into
+    --report-dir/schedule-<task>.md/.json. Offline (a store): --adaptor, --sampler and --scores (proxy hardness)."""
     from eqrl_offline.analysis.schedule import write_offline_schedule_report, write_schedule_report
     from eqrl_offline.errors import EqrlError
     from eqrl_offline.naming import task_slug
@@ -52,11 +52,12 @@ def schedule_cmd(
 def scores_cmd(
     scores: Path = typer.Argument(..., help="scores.parquet written by 'eqrl score'"),
     store: Path = typer.Option(..., "--store", help="the store that was scored"),
-    out_dir: Path = typer.Option(Path("reports"), "--report-dir", help="where scores-<name>.md goes"),
-    name: str = typer.Option(None, "--name", help="report name suffix (default: the store folder's name)"),
-    fidelity: Path = typer.Option(None, "--fidelity", help="base-schedule-<task>.json: also write proxy-fidelity-<task>.md/.json"),
+    out_dir: Path = typer.Option(Path("reports"), "--report-dir", help=HELP["--report-dir"]),
+    name: str = typer.Option(None, "--name", help=HELP["--name"]),
+    fidelity: Path = typer.Option(None, "--fidelity", help=HELP["--fidelity"]),
 ) -> None:
-    """The analysis report of a scores table (and the proxy-fidelity report)."""
+    """The analysis report of a scores table, --report-dir/scores-NAME.md (NAME: the store folder's name by default),
+    and the proxy-fidelity report."""
     from eqrl_offline.analysis.scores import scores_report
     from eqrl_offline.data import Store
 
@@ -76,15 +77,16 @@ def scores_cmd(
 @handles_errors
 def testbed_cmd(
     tables: list[Path] = typer.Argument(..., help="fixed-schedule tables (base-schedule-*.json from 'eqrl eval --fixed-grid')"),
-    out_dir: Path = typer.Option(Path("reports"), "--report-dir", help="where testbed.md/.json go"),
-    preset: str = typer.Option("metaworld", "--preset", help="the EQRL preset whose base schedule (K0, C0) is judged"),
+    out_dir: Path = typer.Option(Path("reports"), "--report-dir", help=HELP["--report-dir"]),
+    preset: str = typer.Option("metaworld", "--preset", help=HELP["--preset"]),
     headroom: list[Path] = typer.Option([], "--headroom", help="headroom-<name>.json ('eqrl report headroom'): "
                                         "criterion (e) of its task and sampler (repeatable)"),
     dsrl: list[Path] = typer.Option([], "--dsrl", help="an eval folder of DSRL adaptors at (K0, C0), methods dsrl*, one "
                                     "per training seed: is the task below the ceiling? (repeatable)"),
 ) -> None:
     """The testbed criteria (a)-(e) of each table: is cutting compute costly on this task and sampler, and can a
-    non-uniform schedule beat every uniform cell?"""
+    non-uniform schedule beat every uniform cell? Into --report-dir/testbed.md/.json; --preset names the EQRL preset
+    whose base schedule (K0, C0) is judged."""
     from eqrl_offline.analysis.testbed import judge_tables, passing_tasks
     from eqrl_offline.eqrl.config import build_config
     from eqrl_offline.report.testbed_report import write_testbed_report
@@ -112,12 +114,13 @@ def headroom_cmd(
                                             "phase:/phase-zero: candidates, each latent's on the same episodes"),
     held_out: list[Path] = typer.Option([], "--held-out", help="eval folder(s) of the picks on other seeds: criterion "
                                         "(e) (repeatable)"),
-    name: str = typer.Option(None, "--name", help="report name suffix: headroom-<name>.md/.json (with --held-out)"),
-    out_dir: Path = typer.Option(Path("reports"), "--report-dir", help="where headroom-<name>.md/.json go"),
+    name: str = typer.Option(None, "--name", help=HELP["--name"]),
+    out_dir: Path = typer.Option(Path("reports"), "--report-dir", help=HELP["--report-dir"]),
     picks: bool = typer.Option(False, "--picks", help="print the calibration's picks as --method arguments, one per "
                                "line, and write nothing"),
 ) -> None:
-    """Criterion (e): does a privileged phase schedule beat the best uniform cell at no more NFE?"""
+    """Criterion (e): does a privileged phase schedule beat the best uniform cell at no more NFE? Into
+    --report-dir/headroom-NAME.md/.json (NAME with --held-out)."""
     from eqrl_offline.analysis.headroom import headroom_doc, held_out_methods, pick_nfe
     from eqrl_offline.errors import EqrlError
     from eqrl_offline.report.headroom_report import write_headroom_report
@@ -151,10 +154,11 @@ def headroom_cmd(
 @handles_errors
 def finetune_cmd(
     runs: list[Path] = typer.Argument(..., help="finished 'eqrl finetune' folders (each with curve.json)"),
-    name: str = typer.Option("finetune", "--name", help="report name: NAME.md / NAME.json"),
-    out_dir: Path = typer.Option(Path("reports"), "--report-dir", help="where NAME.md/.json go"),
+    name: str = typer.Option("finetune", "--name", help=HELP["--name"]),
+    out_dir: Path = typer.Option(Path("reports"), "--report-dir", help=HELP["--report-dir"]),
 ) -> None:
-    """Does fine-tuning the flow weights learn? Start and final success per run, and per method over its seeds."""
+    """Does fine-tuning the flow weights learn? Start and final success per run, and per method over its seeds, into
+    --report-dir/NAME.md/.json (NAME: finetune by default)."""
     from eqrl_offline.analysis.finetune import read_run, summarize_runs
     from eqrl_offline.report.finetune_report import write_finetune_report
 
@@ -170,12 +174,13 @@ def finetune_cmd(
 @handles_errors
 def steps_cmd(
     scores: Path = typer.Argument(..., help="scores.parquet written by 'eqrl score' (with K_few and K0 at C0)"),
-    out_dir: Path = typer.Option(Path("reports"), "--report-dir", help="where step-preference-<name>.md/.json go"),
-    name: str = typer.Option(..., "--name", help="report name suffix, e.g. reach-wall-strict-full"),
+    out_dir: Path = typer.Option(Path("reports"), "--report-dir", help=HELP["--report-dir"]),
+    name: str = typer.Option(..., "--name", help=HELP["--name"]),
     k_few: int = typer.Option(2, "--k-few", min=1, help="the few-step K compared with K0"),
-    preset: str = typer.Option("metaworld", "--preset", help="the EQRL preset: (K0, C0) and the proxy reward's weights"),
+    preset: str = typer.Option("metaworld", "--preset", help=HELP["--preset"]),
 ) -> None:
-    """Where the offline training reward prefers K0 over few steps, and whether that tracks the proxy hardness."""
+    """Where the offline training reward prefers K0 over few steps, and whether that tracks the proxy hardness: into
+    --report-dir/step-preference-NAME.md/.json; --preset gives (K0, C0) and the proxy reward's weights."""
     from eqrl_offline.analysis.step_preference import step_preference
     from eqrl_offline.eqrl.config import build_config
     from eqrl_offline.proxy.metrics import ProxyConfig
@@ -200,11 +205,11 @@ def frontier_cmd(
     table: Path = typer.Argument(..., help="the task's fixed-schedule table (base-schedule-*.json from 'eqrl eval --fixed-grid')"),
     evals: list[Path] = typer.Option([], "--eval", help="an eval folder on the same task and seeds (repeatable): its "  # noqa: B008
                                      "peers (bid:, aac:) and adaptors join the frontier"),
-    out_dir: Path = typer.Option(Path("reports"), "--report-dir", help="where frontier-<name>.md/.json/.png go"),
-    name: str = typer.Option(None, "--name", help="report name (default frontier-<task>)"),
+    out_dir: Path = typer.Option(Path("reports"), "--report-dir", help=HELP["--report-dir"]),
+    name: str = typer.Option(None, "--name", help=HELP["--name"]),
 ) -> None:
     """Fixed cells, training-free peers and adaptors on one success–NFE frontier, each against the best fixed cell
-    at no more NFE."""
+    at no more NFE: --report-dir/NAME.md/.json/.png, NAME frontier-<task> by default."""
     from eqrl_offline.analysis.frontier import frontier
     from eqrl_offline.naming import task_slug
     from eqrl_offline.report.frontier_report import write_frontier

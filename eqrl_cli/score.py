@@ -9,6 +9,7 @@ import typer
 
 from .common import handles_errors, out, progress
 from .options import (
+    HELP,
     Address,
     DeviceOpt,
     Engine,
@@ -32,13 +33,13 @@ from .options import (
 def score_cmd(
     store: StoreArg,
     sampler: SamplerDir,
-    out_path: Annotated[Path, typer.Option("--out", help="scores.parquet to write (with a .meta.json twin); ray: a folder")],
+    out_path: Annotated[Path, typer.Option("--out", help=HELP["--out"])],
     k: Annotated[str, typer.Option("--k", help="K grid: inclusive range a:b[:step] or list")] = "1:15",
     c: Annotated[str, typer.Option("--c", help="C grid: inclusive range a:b[:step] or list")] = "5:40:5",
-    draws: Annotated[int, typer.Option("--draws", min=1, help="latent draws per state")] = 4,
-    stride: Annotated[int, typer.Option("--stride", min=1, help="score every stride-th frame")] = 10,
+    draws: Annotated[int, typer.Option("--draws", min=1, help=HELP["--draws"])] = 4,
+    stride: Annotated[int, typer.Option("--stride", min=1, help=HELP["--stride"])] = 10,
     latent: Annotated[str, typer.Option("--latent", help="gaussian | zero | adaptor:DIR")] = "gaussian",
-    batch: Annotated[int, typer.Option("--batch", min=1, help="chunks per sampler call")] = 256,
+    batch: Annotated[int, typer.Option("--batch", min=1, help=HELP["--batch"])] = 256,
     discrete: Annotated[str, typer.Option("--discrete", help="discrete action dims scored separately, e.g. 3")] = "",
     seed: Seed = 0,
     engine: EngineOpt = Engine.local,
@@ -51,16 +52,15 @@ def score_cmd(
     raw_units: RawUnits = False,
     trust_remote_code: TrustRemoteCode = False,
     report_dir: ReportDir = None,
-    fidelity: Annotated[Path | None, typer.Option("--fidelity", help="base-schedule-<task>.json: also write "
-                                                  "proxy-fidelity-<task>.md/.json into --report-dir")] = None,
+    fidelity: Annotated[Path | None, typer.Option("--fidelity", help=HELP["--fidelity"])] = None,
     peer_signals: Annotated[str | None, typer.Option("--peer-signals", metavar="K0,C0", help="also write the training-free "
                                                      "peers' signals at the scored states, at cell (K0, C0), to "
                                                      "SCORES.peers.parquet ('report schedule' reads them)")] = None,
-    classifier: Annotated[Path | None, typer.Option("--classifier", help="--peer-signals: also a step classifier's K "
-                                                    "('eqrl train-classifier')")] = None,
+    classifier: Annotated[Path | None, typer.Option("--classifier", help=HELP["--classifier"])] = None,
     numerics: Numerics = None,
 ) -> None:
-    """Generate chunks at every (K, C) and score them against the expert's actions."""
+    """Generate chunks at every (K, C) and score them against the expert's actions, into --out: scores.parquet with
+    a .meta.json twin (with --engine ray, a folder). --classifier adds a step classifier's K to --peer-signals."""
     from eqrl_offline.data import Store
     from eqrl_offline.eqrl.policy import latent_policy
     from eqrl_offline.errors import EqrlError

@@ -9,6 +9,7 @@ import typer
 
 from .common import handles_errors, out
 from .options import (
+    HELP,
     Cameras,
     Episodes,
     Numerics,
@@ -25,11 +26,10 @@ from .options import (
 
 @handles_errors
 def sensitivity_cmd(
-    sim: Annotated[str, typer.Option("--sim", help="SIM:TASK, e.g. metaworld:reach-wall-strict-v3")],
+    sim: Annotated[str, typer.Option("--sim", help=HELP["--sim"])],
     sampler: SamplerDir,
     report_dir: ReportDir,
-    adaptor: Annotated[Path | None, typer.Option("--adaptor", help="a finished EQRL adaptor of this sampler: its q_std, "
-                                                 "s(o) and mode (K, C) at every state, against the ground truth")] = None,
+    adaptor: Annotated[Path | None, typer.Option("--adaptor", help=HELP["--adaptor"])] = None,
     episodes: Episodes = 10,
     eval_seed: Annotated[int, typer.Option("--eval-seed", min=0, help="eval seed index of the held-out base episodes "
                                            "(the fixed-schedule tables use 0)")] = 3,
@@ -38,17 +38,19 @@ def sensitivity_cmd(
                                                     "of each episode (default: all)")] = None,
     bounds: Annotated[str | None, typer.Option("--bounds", help="K_MIN,K_MAX,C_MIN,C_MAX of the branches (default: the "
                                                "adaptor's, else the metaworld preset's 2,15,5,40)")] = None,
-    base: Annotated[str | None, typer.Option("--base", help="K0,C0: the base schedule (default: the adaptor's, else "
-                                             "10,20)")] = None,
+    base: Annotated[str | None, typer.Option("--base", help=HELP["--base"])] = None,
     workers: Workers = 2,
-    name: Annotated[str | None, typer.Option("--name", help="report file name (default compute-sensitivity-<task>)")] = None,
+    name: Annotated[str | None, typer.Option("--name", help=HELP["--name"])] = None,
     raw_units: RawUnits = False,
     trust_remote_code: TrustRemoteCode = False,
     camera: Cameras = [],  # noqa: B006
     numerics: Numerics = None,
 ) -> None:
     """Where extra compute pays, measured in simulation: branch every query of held-out base episodes at
-    (K_min, C0), (K0, C0), (K_max, C0), (K0, C_min), (K0, C_max), then the base schedule to the end."""
+    (K_min, C0), (K0, C0), (K_max, C0), (K0, C_min), (K0, C_max), then the base schedule to the end. --adaptor: a
+    finished adaptor of this sampler, whose q_std, s(o) and mode (K, C) at every state are set against that ground
+    truth; --base defaults to the adaptor's (K0, C0), else 10,20; the report is --report-dir/NAME.md/.json, NAME
+    compute-sensitivity-<task> by default."""
     from eqrl_offline.analysis.compute_sensitivity import measure
     from eqrl_offline.errors import EqrlError
     from eqrl_offline.naming import task_slug

@@ -8,28 +8,28 @@ from typing import Annotated
 import typer
 
 from .common import handles_errors, out, progress
-from .options import DeviceOpt, Force, Numerics, RawUnits, SamplerDir, StoreArg, TrustRemoteCode
+from .options import HELP, DeviceOpt, Force, Numerics, RawUnits, SamplerDir, StoreArg, TrustRemoteCode
 
 
 @handles_errors
 def train_offline_cmd(
     store: StoreArg,
     sampler: SamplerDir,
-    out_dir: Annotated[Path, typer.Option("--out", help="adaptor folder")],
-    preset: Annotated[str, typer.Option("--preset", help="metaworld | dsrl | steps-only | chunks-only | budget-only | "
-                                        "matched-nfe-dsrl | paper-*")] = "metaworld",
-    config: Annotated[Path | None, typer.Option("--config", help="TOML file with EQRLConfig keys (optionally under \\[eqrl])")] = None,
-    set_: Annotated[list[str], typer.Option("--set", help="key=value override (repeatable)")] = [],  # noqa: B006
-    steps: Annotated[int | None, typer.Option("--steps", min=1, help="gradient steps (train_steps)")] = None,
-    seed: Annotated[int | None, typer.Option("--seed", min=0)] = None,
-    resume: Annotated[bool, typer.Option("--resume", help="continue a run in --out exactly where it stopped")] = False,
+    out_dir: Annotated[Path, typer.Option("--out", help=HELP["--out"])],
+    preset: Annotated[str, typer.Option("--preset", help=HELP["--preset"])] = "metaworld",
+    config: Annotated[Path | None, typer.Option("--config", help=HELP["--config"])] = None,
+    set_: Annotated[list[str], typer.Option("--set", help=HELP["--set"])] = [],  # noqa: B006
+    steps: Annotated[int | None, typer.Option("--steps", min=1, help=HELP["--steps"])] = None,
+    seed: Annotated[int | None, typer.Option("--seed", help=HELP["--seed"], min=0)] = None,
+    resume: Annotated[bool, typer.Option("--resume", help=HELP["--resume"])] = False,
     force: Force = False,
     device: DeviceOpt = "cpu",
     raw_units: RawUnits = False,
     trust_remote_code: TrustRemoteCode = False,
     numerics: Numerics = None,
 ) -> None:
-    """Train the EQRL adaptor (or DSRL / an ablation) on the dataset-replay MDP."""
+    """Train the EQRL adaptor (or DSRL / an ablation) on the dataset-replay MDP into the adaptor folder --out;
+    --steps sets train_steps."""
 
     import torch
 

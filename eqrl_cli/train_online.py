@@ -8,17 +8,27 @@ from typing import Annotated
 import typer
 
 from .common import handles_errors, out
-from .options import Cameras, DeviceOpt, Force, Numerics, RawUnits, SamplerDir, TrustRemoteCode, existing
+from .options import (
+    HELP,
+    Cameras,
+    DeviceOpt,
+    Force,
+    Numerics,
+    RawUnits,
+    SamplerDir,
+    TrustRemoteCode,
+    existing,
+)
 
 
 @handles_errors
 def train_online_cmd(
-    sim: Annotated[str, typer.Option("--sim", help="SIM:TASK, e.g. metaworld:reach-wall-strict-v3")],
+    sim: Annotated[str, typer.Option("--sim", help=HELP["--sim"])],
     sampler: SamplerDir,
-    out_dir: Annotated[Path, typer.Option("--out", help="adaptor folder (+ checkpoints/ and curve.json)")],
-    preset: Annotated[str, typer.Option("--preset", help="metaworld (EQRL) | dsrl | budget-only | ... (as train-offline)")] = "metaworld",
-    config: Annotated[Path | None, typer.Option("--config", help="TOML file with EQRLConfig keys")] = None,
-    set_: Annotated[list[str], typer.Option("--set", help="key=value override (repeatable)")] = [],  # noqa: B006
+    out_dir: Annotated[Path, typer.Option("--out", help=HELP["--out"])],
+    preset: Annotated[str, typer.Option("--preset", help=HELP["--preset"])] = "metaworld",
+    config: Annotated[Path | None, typer.Option("--config", help=HELP["--config"])] = None,
+    set_: Annotated[list[str], typer.Option("--set", help=HELP["--set"])] = [],  # noqa: B006
     init: Annotated[Path | None, typer.Option("--init", help="start from this offline adaptor (offline -> online)")] = None,
     offline_store: Annotated[Path | None, typer.Option("--offline-store", help="mix dataset-replay transitions of this "
                                                        "store into every batch (RLPD)")] = None,
@@ -28,13 +38,12 @@ def train_online_cmd(
     utd: Annotated[float, typer.Option("--utd", help="SAC updates per collected query")] = 1.0,
     env_steps: Annotated[int, typer.Option("--env-steps", help="environment steps to train for")] = 20_000,
     envs: Annotated[int, typer.Option("--envs", help="envs stepped together (one wave of episodes per collection)")] = 8,
-    workers: Annotated[int, typer.Option("--workers", help="processes the collection waves run over (at most --envs); "
-                                         "a run is deterministic for its number of workers")] = 1,
+    workers: Annotated[int, typer.Option("--workers", help=HELP["--workers"])] = 1,
     eval_every: Annotated[int, typer.Option("--eval-every", help="env steps between checkpoints (each evaluated)")] = 5_000,
     eval_episodes: Annotated[int, typer.Option("--eval-episodes", help="held-out episodes per checkpoint eval")] = 20,
-    max_steps: Annotated[int, typer.Option("--max-steps", help="env steps per episode at most")] = 500,
-    seed: Annotated[int | None, typer.Option("--seed", min=0)] = None,
-    resume: Annotated[bool, typer.Option("--resume", help="continue an interrupted run in --out exactly")] = False,
+    max_steps: Annotated[int, typer.Option("--max-steps", help=HELP["--max-steps"])] = 500,
+    seed: Annotated[int | None, typer.Option("--seed", help=HELP["--seed"], min=0)] = None,
+    resume: Annotated[bool, typer.Option("--resume", help=HELP["--resume"])] = False,
     force: Force = False,
     raw_units: RawUnits = False,
     trust_remote_code: TrustRemoteCode = False,
@@ -43,7 +52,9 @@ def train_online_cmd(
     device: DeviceOpt = "cpu",
 ) -> None:
     """Train the adaptor in the simulator's closed loop, on the env's own success (from scratch or from an offline
-    adaptor), with a deterministic eval on held-out seeds at every checkpoint."""
+    adaptor), with a deterministic eval on held-out seeds at every checkpoint, into the adaptor folder --out
+    (+ checkpoints/ and curve.json). --workers: the processes the collection waves run over (at most --envs); a run
+    is deterministic for its number of workers."""
     import torch
 
     from eqrl_offline.eqrl.config import build_config

@@ -7,7 +7,7 @@ from pathlib import Path
 import typer
 
 from .common import handles_errors, out, progress
-from .options import TrustRemoteCode
+from .options import HELP, Force, RawUnits, TrustRemoteCode
 
 AUTO_FRAMES = 600  # about a minute of replay and offscreen rendering on a 2-core machine, at most
 viz_app = typer.Typer(no_args_is_help=True, help="Rerun recordings of per-state schedules.")
@@ -43,14 +43,14 @@ def _replay(traces, size: int, every: int) -> None:
 def trajectory_cmd(
     source: Path = typer.Argument(..., help="an eval output dir, a store (with --adaptor/--sampler), or a LeRobot dataset root"),
     episode: int = typer.Option(0, "--episode", help="episode index"),
-    method: list[str] = typer.Option([], "--method", help="method(s) of an eval dir to show (repeat to compare)"),
-    adaptor: Path = typer.Option(None, "--adaptor", help="adaptor dir, for offline schedules on a store"),
-    sampler: Path = typer.Option(None, "--sampler", help="sampler dir, with --adaptor"),
-    out_file: Path = typer.Option(Path("trajectory.rrd"), "--out", help=".rrd file to write"),
+    method: list[str] = typer.Option([], "--method", help=HELP["--method"]),
+    adaptor: Path = typer.Option(None, "--adaptor", help=HELP["--adaptor"]),
+    sampler: Path = typer.Option(None, "--sampler", help=HELP["--sampler"]),
+    out_file: Path = typer.Option(Path("trajectory.rrd"), "--out", help=HELP["--out"]),
     ee_slice: str = typer.Option(None, "--ee-slice", help="state dims of the end-effector position, e.g. 0:3"),
     spawn: bool = typer.Option(False, "--spawn", help="open the Rerun viewer (needs a display)"),
-    force: bool = typer.Option(False, "--force", help="replace an existing --out file"),
-    raw_units: bool = typer.Option(False, "--raw-units", help="a LeRobot policy folder without processors takes dataset units"),
+    force: Force = False,
+    raw_units: RawUnits = False,
     trust_remote_code: TrustRemoteCode = False,
     serve: bool = typer.Option(False, "--serve", help="serve a web viewer on localhost"),
     camera_size: int = typer.Option(160, "--camera-size", help="sim episodes: px of the scene camera's frames, rendered "
@@ -59,7 +59,9 @@ def trajectory_cmd(
                                                                   f"(default: every step, or fewer, so that at most "
                                                                   f"{AUTO_FRAMES} frames are rendered in all)"),
 ) -> None:
-    """Write a Rerun recording of one episode's schedule: K, C, NFE, s(o), actions, 3D path, images."""
+    """Write a Rerun recording (the .rrd file --out) of one episode's schedule: K, C, NFE, s(o), actions, 3D path,
+    images. --method picks methods of an eval dir by name (repeat to compare); --adaptor with --sampler shows an
+    adaptor's offline schedule along a store's episode."""
     from eqrl_offline.errors import EqrlError
     from eqrl_offline.fsutil import check_out
     from eqrl_offline.viz.trajectory import (

@@ -17,7 +17,7 @@ BASE=models/peg-insert-side-v3-base
 mkdir -p "$OUT"
 echo "== 1/6 ingest the shipped LeRobot dataset"
 $E ingest datasets/peg-insert-side-v3 --out "$OUT/store" --force
-echo "== 2/6 frozen base sampler: shipped at $BASE (made by: $E train-base STORE --out $BASE --steps 15000 --latent full --hidden 256 --seed 0)"
+echo "== 2/6 frozen base sampler: shipped at $BASE (made by: $E train-base STORE --out $BASE --steps 15000 --latent-shape full --hidden 256 --seed 0)"
 echo "== 3/6 score chunks at every (K, C) against the expert"
 $E score "$OUT/store" --sampler $BASE --out "$OUT/scores.parquet" --k 1,2,3,5,10,15 --c 5,10,20,40 --draws 4 --stride 20 \
   --report-dir "$OUT" --force

@@ -15,7 +15,7 @@ for m in flow-sde flow-noise; do
   for s in $SEEDS; do
     d=$W/reach-wall-tiled-$m-s$s
     [ -f "$d/curve.json" ] || $E finetune --sim metaworld:reach-wall-strict --sampler models/reach-wall-strict-v3-tiled \
-      --method $m --base 10,10 --env-steps "$STEPS" --eval-every "$EVERY" --eval-episodes "$EP" --set groups=4 \
+      --algorithm $m --base 10,10 --env-steps "$STEPS" --eval-every "$EVERY" --eval-episodes "$EP" --set groups=4 \
       --seed "$s" --out "$d" --force | tail -1
     RUNS+=("$d")
   done

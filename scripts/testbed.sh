@@ -82,7 +82,7 @@ for t in $FRONT; do
   done
   # classifier-steps: a step classifier fit offline to the scores (labels from the best draw, and from the mean)
   for lab in best mean; do
-    $E train-classifier "$store" --scores "$W/scores-$task-full.parquet" --label $lab --out "$W/cls-$task-$lab" \
+    $E train-classifier "$store" --scores "$W/scores-$task-full.parquet" --label-rule $lab --out "$W/cls-$task-$lab" \
       --force >/dev/null
   done
   for q in 0.5 0.9 0.99; do M+=(--method "classifier-steps-best:$q=classifier-steps:$q:$W/cls-$task-best"); done

@@ -21,7 +21,7 @@ for v in $VARIANTS; do
   fi
   $E ingest "$W/$task-v3" --out "$W/store-$task" --force >/dev/null
   if [ ! -f "$W/$task-v3-full/model.safetensors" ]; then
-    $E train-base "$W/store-$task" --out "$W/$task-v3-full" --steps 15000 --latent full --hidden 256 --seed 0 --force | tail -1
+    $E train-base "$W/store-$task" --out "$W/$task-v3-full" --steps 15000 --latent-shape full --hidden 256 --seed 0 --force | tail -1
   fi
   echo "== $task / full: fixed-schedule table (50 episodes per cell)"
   $E eval --sim metaworld:$task --sampler "$W/$task-v3-full" --fixed-grid --grid-cross 10,20 --episodes 50 --workers 2 \

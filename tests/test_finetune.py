@@ -131,10 +131,10 @@ def test_finetune_refuses_bad_input_in_one_line_before_any_rollout(tmp_path, sha
     base = ["finetune", *ARGS, "--out", str(out)]
     lerobot = shared_fixtures / "lerobot_diffusion_envstate"
     cases = [(["--noise-level", "-0.1"], "--noise-level: -0.1; expected a number > 0"),
-             (["--method", "flow-noise", "--noise-level", "-1"], "--noise-level: -1.0; expected a number >= 0"),
+             (["--algorithm", "flow-noise", "--noise-level", "-1"], "--noise-level: -1.0; expected a number >= 0"),
              (["--env-steps", "0"], "--env-steps: 0"), (["--base", "5,60"], "C = 60; expected 1 <= C"),
              (["--base", "1,20"], "K = 1; expected K >= 2"), (["--base", "ten"], "--base: 'ten'"),
-             (["--method", "ppo"], "--method: 'ppo'"), (["--set", "lr=fast"], "expected a float for lr"),
+             (["--algorithm", "ppo"], "--algorithm: 'ppo'"), (["--set", "lr=fast"], "expected a float for lr"),
              (["--set", "k=3"], "expected key=value with key one of"), (["--set", "group=1"], "at least 2 episodes"),
              (["--sampler", str(lerobot)], "needs a GPU to fine-tune"),
              (["--sampler", str(tmp_path / "nope")], "no such sampler folder"),

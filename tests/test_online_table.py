@@ -103,7 +103,7 @@ def test_noise_and_sde_rows_are_planned_and_judged_against_eqrl_and_dsrl(tmp_pat
     _, todo = plan("reach-wall-strict-v3", "store", "sampler", runs, [0, 1], 4000, 1000, 3000)
     ft = [c for c in todo if "finetune" in c]
     assert len(todo) == len(ft) == 4  # every other run is there; NOISE and SDE for each seed are not
-    assert {c[c.index("--method") + 1] for c in ft} == {"flow-noise", "flow-sde"}
+    assert {c[c.index("--algorithm") + 1] for c in ft} == {"flow-noise", "flow-sde"}
     assert all(c[c.index("--base") + 1] == "8,20" and c[c.index("--env-steps") + 1] == "4000" for c in ft)
     assert "sde" not in collect("reach-wall-strict-v3", runs, [0, 1], 4000)["runs"]  # not run yet: no row
     for name, s in (("noise", [0.5, 0.5, 0.6, 0.6, 0.7]), ("sde", [0.5, 0.4, 0.4, 0.45, 0.5])):

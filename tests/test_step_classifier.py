@@ -116,7 +116,7 @@ def test_train_classifier_and_its_method_refuse_bad_input_in_one_line(store3, ti
     alien.write_bytes(sc.read_bytes())
     meta = json.loads(sc.with_suffix(".meta.json").read_text())
     alien.with_suffix(".meta.json").write_text(json.dumps({**meta, "store_fingerprint": "0" * 64}))
-    cases = [(["--delta", "1.5"], "--delta"), (["--label", "median"], "--label"),
+    cases = [(["--delta", "1.5"], "--delta"), (["--label-rule", "median"], "--label-rule"),
              (["--c0", "7"], "is not a scored C"),
              (["--scores", str(alien)], "was scored on another store"),
              (["--scores", str(tmp_path / "none.parquet")], "none.meta.json")]

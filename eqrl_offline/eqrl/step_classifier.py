@@ -52,7 +52,7 @@ class ClassifierConfig:
 
     def validate(self) -> None:
         if self.label not in ("best", "mean"):
-            raise EqrlError("--label", f"{self.label!r}: expected best or mean")
+            raise EqrlError("--label-rule", f"{self.label!r}: expected best or mean")
         if not 0.0 <= self.delta < 1.0:
             raise EqrlError("--delta", f"{self.delta}: expected a fraction in [0, 1)")
         for flag, v in (("--steps", self.steps), ("--hidden", self.hidden), ("--batch", self.batch), ("--c0", self.c0)):

@@ -65,7 +65,7 @@ def plan(task: str, store: str, sampler: str, out: Path, seeds: list[int], env_s
         for seed in seeds:
             run = out / f"{name}-scratch-s{seed}"
             if not (run / "curve.json").is_file():
-                online.append([*_eqrl(), "finetune", "--sim", f"metaworld:{task}", "--sampler", sampler, "--method",
+                online.append([*_eqrl(), "finetune", "--sim", f"metaworld:{task}", "--sampler", sampler, "--algorithm",
                                method, "--base", ",".join(map(str, FT_CELL)), "--env-steps", str(env_steps),
                                "--eval-every", str(eval_every), "--eval-episodes", "20", "--seed", str(seed),
                                "--out", str(run), "--force"])

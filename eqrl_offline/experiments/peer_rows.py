@@ -2,7 +2,7 @@
 
 A user who does not want to train anything tunes a peer's knob instead. Each peer family has a grid of settings
 (``PEER_GRID``; ``classifier-steps`` also needs the task's scores table, to fit its classifier with
-``eqrl train-classifier --label best``). Per task:
+``eqrl train-classifier --label-rule best``). Per task:
 
 1. calibration: every setting runs once on an eval seed that no row is scored on (index max(seeds) + 1,
    ``calib_episodes`` episodes);
@@ -34,7 +34,7 @@ PEERS = tuple(PEER_GRID)
 
 
 def classifier_cmd(store: str, scores: str, out: Path) -> list[str]:
-    return eqrl_cmd("train-classifier", store, "--scores", scores, "--label", "best", "--seed", "0", "--out", str(out),
+    return eqrl_cmd("train-classifier", store, "--scores", scores, "--label-rule", "best", "--seed", "0", "--out", str(out),
                     "--force")
 
 

@@ -100,7 +100,7 @@ def check_config(cfg: FinetuneConfig, horizon: int) -> None:
             raise EqrlError("--noise-level" if name == "noise_level" else "--set",
                             f"{name} = {getattr(cfg, name)}; expected a finite number")
     if cfg.method not in METHODS:
-        raise EqrlError("--method", f"{cfg.method!r}; expected one of {', '.join(METHODS)}")
+        raise EqrlError("--algorithm", f"{cfg.method!r}; expected one of {', '.join(METHODS)}")
     if cfg.k < (2 if cfg.method == "flow-sde" else 1):
         raise EqrlError("--base", f"K = {cfg.k}; expected K >= {2 if cfg.method == 'flow-sde' else 1}"
                                   + (" (flow-sde's one-step chain has no noise: σ_τ at τ = 1 is taken at 1 − Δ = 0)"

@@ -47,7 +47,7 @@ def train_base(store: Store, out: Path, tc: TrainBaseConfig, force: bool = False
                on_step: Callable[[int, float], None] | None = None) -> dict:
     """Train and write config.json, model.safetensors, normalization.safetensors and metrics.json to ``out``."""
     if tc.latent not in ("tiled", "full"):
-        raise EqrlError("--latent", f"{tc.latent!r} is not a latent mode; expected tiled or full")
+        raise EqrlError("--latent-shape", f"{tc.latent!r} is not a latent shape; expected tiled or full")
     for flag, v in (("--horizon", tc.horizon), ("--steps", tc.steps), ("--batch", tc.batch), ("--hidden", tc.hidden),
                     ("--layers", tc.layers)):
         if v < 1:
