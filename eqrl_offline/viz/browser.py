@@ -16,7 +16,9 @@ import base64
 import contextlib
 import io
 import json
+import os
 import shutil
+import signal
 import socket
 import subprocess
 import tempfile
@@ -51,11 +53,15 @@ def _free_port() -> int:
 
 
 def _stop(proc: subprocess.Popen) -> None:
-    proc.terminate()
+    """End ``proc`` and everything it started: the ``rerun`` entry point is a Python wrapper that runs the viewer as
+    a child, and Chromium runs a process per role, so the whole process group goes (each was started in its own)."""
+    with contextlib.suppress(ProcessLookupError):
+        os.killpg(proc.pid, signal.SIGTERM)
     with contextlib.suppress(subprocess.TimeoutExpired):
         proc.wait(10)
-    if proc.poll() is None:
-        proc.kill()
+    with contextlib.suppress(ProcessLookupError):
+        os.killpg(proc.pid, signal.SIGKILL)  # whatever of the group outlived its leader
+    proc.wait()
 
 
 @contextlib.contextmanager
@@ -64,7 +70,7 @@ def serve(rrd: Path, timeout_s: float = 30.0):
     web, grpc = _free_port(), _free_port()
     log = tempfile.TemporaryFile()
     proc = subprocess.Popen([rerun_cli(), str(rrd), "--serve-web", "--web-viewer-port", str(web), "--port", str(grpc)],
-                            stdout=log, stderr=subprocess.STDOUT)
+                            stdout=log, stderr=subprocess.STDOUT, start_new_session=True)
     try:
         deadline = time.monotonic() + timeout_s
         while True:
@@ -135,7 +141,7 @@ def _launch(browser: str, size: tuple[int, int], profile: str) -> tuple[subproce
                              "--enable-unsafe-swiftshader", "--no-first-run", "--disable-extensions",
                              f"--window-size={size[0]},{size[1]}", f"--remote-debugging-port={port}",
                              f"--user-data-dir={profile}", "about:blank"],
-                            stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+                            stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, start_new_session=True)
     return proc, port
 
 
