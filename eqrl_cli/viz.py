@@ -33,9 +33,9 @@ def _replay(traces, size: int, every: int) -> None:
 
     with progress() as bar:
         task = bar.add_task("frames", total=sum(len(t.states) for t in traces), info=f"{size} px every {every}")
-        why = add_replayed_frames(traces, size, every, on_step=lambda _t: bar.advance(task))
-    if why:
-        out.print(why)
+        notes = add_replayed_frames(traces, size, every, on_step=lambda _t: bar.advance(task))
+    for note in notes:
+        out.print(note)
 
 
 @viz_app.command("trajectory")

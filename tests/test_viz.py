@@ -102,26 +102,27 @@ def test_offline_schedule_from_store_and_adaptor(store3, eval_dir, tmp_path):
     assert cfg["nfe_upper_anneal"] != cfg["nfe_upper"]  # the annealed upper band, not the starting one
 
 
-def test_sim_frames_are_the_replayed_episode_and_a_replay_that_leaves_the_log_is_refused(eval_dir, tmp_path):
+def test_sim_frames_are_the_replayed_episode_and_stop_where_a_replay_leaves_the_log(eval_dir, tmp_path):
     """The scene camera of an eval episode, rendered by replaying it from its env seed and logged actions: the
-    replayed states equal the logged ones at every step (else a clear refusal), frames fall every N steps, and the
-    replay repeats exactly."""
+    replayed states equal the logged ones at every step (the frames stop, said in a line, where they do not), frames
+    fall every N steps, and the replay repeats exactly."""
     import numpy as np
 
     from eqrl_offline.viz.replay import replay_frames
     from eqrl_offline.viz.trajectory import traces_from_eval
 
     (tr,) = traces_from_eval(eval_dir, 0, ["fixed:3,10"])
-    frames = replay_frames(tr.task, tr.seed, tr.states, tr.actions, size=32, every=4)
-    assert sorted(frames) == list(range(0, len(tr.states), 4)) and frames[0].shape == (32, 32, 3)
+    frames, why = replay_frames(tr.task, tr.seed, tr.states, tr.actions, size=32, every=4)
+    assert why is None and sorted(frames) == list(range(0, len(tr.states), 4)) and frames[0].shape == (32, 32, 3)
     assert frames[0].dtype == np.uint8 and frames[0].std() > 5  # a rendered scene, not a blank frame
     assert not np.array_equal(frames[0], frames[28])  # the arm moved
-    again = replay_frames(tr.task, tr.seed, tr.states, tr.actions, size=32, every=4)
+    again, _ = replay_frames(tr.task, tr.seed, tr.states, tr.actions, size=32, every=4)
     assert all(np.array_equal(frames[t], again[t]) for t in frames)
     bad = tr.states.copy()
-    bad[11, 0] += 0.01
-    with pytest.raises(Exception, match="leaves the logged states at step 11"):
-        replay_frames(tr.task, tr.seed, bad, tr.actions, size=32, every=4)
+    bad[11, 0] += 0.01  # 1 cm off the log at step 11: no frame from there on
+    cut, why = replay_frames(tr.task, tr.seed, bad, tr.actions, size=32, every=4)
+    assert sorted(cut) == [0, 4, 8] and "frames stop at step 11 of 30" in why
+    assert all(np.array_equal(cut[t], frames[t]) for t in cut)
     out = tmp_path / "n.rrd"
     r = CliRunner().invoke(app, ["viz", "trajectory", str(eval_dir), "--method", "fixed:3,10", "--camera-size", "0",
                                  "--out", str(out)])

@@ -4,7 +4,8 @@ An eval log keeps each step's state and executed action, and the env seed of its
 deterministic given both (the actuation noise of a ``-noisy`` task is drawn from the same seed), so resetting the
 task's env with that seed and stepping the logged actions passes through the logged states again; the camera is
 rendered offscreen along the way. Every replayed state is checked against the logged one, so a frame is never shown
-for a state the policy did not see.
+for a state the policy did not see: the log keeps float32 actions, whose rounding can compound in contact, and where the
+replay leaves the log by more than ``STATE_ATOL`` the frames stop.
 """
 
 from __future__ import annotations
@@ -16,7 +17,7 @@ import numpy as np
 from eqrl_offline.errors import EqrlError
 
 DEFAULT_CAMERA = "corner"
-STATE_ATOL = 1e-4  # the log stores float32 states; a replay that matches does so to float32 rounding
+STATE_ATOL = 1e-3  # 1 mm in Meta-World's positions: the float32 rounding of logged actions stays far below it
 
 
 def replayable(sim: str) -> bool:
@@ -24,9 +25,11 @@ def replayable(sim: str) -> bool:
 
 
 def replay_frames(task: str, seed: int, states: np.ndarray, actions: np.ndarray, size: int, every: int,
-                  camera: str = DEFAULT_CAMERA, on_step: Callable[[int], None] | None = None) -> dict[int, np.ndarray]:
-    """{t: (size, size, 3) uint8} at t = 0, every, 2·every, ... for the episode logged as ``states`` (T, 39) and
-    ``actions`` (T, 4), replayed on ``task`` from env seed ``seed``. Raises when a replayed state leaves the log."""
+                  camera: str = DEFAULT_CAMERA, on_step: Callable[[int], None] | None = None
+                  ) -> tuple[dict[int, np.ndarray], str | None]:
+    """({t: (size, size, 3) uint8} at t = 0, every, 2·every, ..., why the frames stop early or None) for the episode
+    logged as ``states`` (T, 39) and ``actions`` (T, 4), replayed on ``task`` from env seed ``seed``. The frames end
+    at the first step whose replayed state leaves the logged one."""
     from eqrl_offline.sim.cameras import CameraRig
     from eqrl_offline.sim.metaworld_env import make_metaworld, reset_seeded
 
@@ -41,9 +44,8 @@ def replay_frames(task: str, seed: int, states: np.ndarray, actions: np.ndarray,
         for t in range(len(states)):
             gap = float(np.max(np.abs(obs[: states.shape[1]] - states[t])))
             if gap > STATE_ATOL:
-                raise EqrlError("--camera-size", f"the replay of env seed {seed} leaves the logged states at step {t} "
-                                                 f"(max |difference| {gap:.2g}); pass --camera-size 0 to record "
-                                                 "without frames")
+                return frames, (f"frames stop at step {t} of {len(states)}: the replay of env seed {seed} leaves the "
+                                f"logged states there (max |difference| {gap:.2g})")
             if t % every == 0:
                 frames[t] = rig.render(camera)
             if on_step is not None:
@@ -51,7 +53,7 @@ def replay_frames(task: str, seed: int, states: np.ndarray, actions: np.ndarray,
             if t + 1 < len(states):
                 obs, *_ = env.step(np.asarray(actions[t], dtype=np.float64))
                 obs = np.asarray(obs, dtype=np.float64)
-        return frames
+        return frames, None
     finally:
         if rig is not None:
             rig.close()

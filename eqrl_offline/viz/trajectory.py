@@ -171,16 +171,21 @@ def traces_from_eval(path: Path, episode: int, methods: list[str] | None) -> lis
     return out
 
 
-def add_replayed_frames(traces: list[Trace], size: int, every: int, on_step=None) -> str | None:
-    """Render each sim trace's scene camera by replaying its episode (``viz/replay.py``); the reason when it cannot."""
+def add_replayed_frames(traces: list[Trace], size: int, every: int, on_step=None) -> list[str]:
+    """Render each sim trace's scene camera by replaying its episode (``viz/replay.py``); a line for each trace whose
+    frames could not be made, or stop early."""
     from eqrl_offline.viz.replay import DEFAULT_CAMERA, replay_frames, replayable
 
+    notes = []
     for tr in traces:
         if not replayable(tr.sim):
-            return f"no frames: replaying a {tr.sim} episode is not supported (Meta-World only)"
+            return [f"no frames: replaying a {tr.sim} episode is not supported (Meta-World only)"]
     for tr in traces:
-        tr.images[DEFAULT_CAMERA] = replay_frames(tr.task, tr.seed, tr.states, tr.actions, size, every, on_step=on_step)
-    return None
+        tr.images[DEFAULT_CAMERA], why = replay_frames(tr.task, tr.seed, tr.states, tr.actions, size, every,
+                                                       on_step=on_step)
+        if why:
+            notes.append(f"{tr.method}: {why}")
+    return notes
 
 
 def trace_from_store(store_path: Path, episode: int, adaptor: Path | None, sampler_path: Path | None,
