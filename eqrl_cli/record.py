@@ -1,4 +1,4 @@
-"""``eqrl record --sim metaworld:<task> --episodes N --out DIR``."""
+"""``eqrl record --sim metaworld:<task>|aloha:<task> --episodes N --out DIR``."""
 
 from __future__ import annotations
 
@@ -6,8 +6,6 @@ from pathlib import Path
 from typing import Annotated
 
 import typer
-
-from eqrl_offline.errors import EqrlError
 
 from .common import handles_errors, out, progress
 from .options import HELP, Cameras, Force, renamed
@@ -24,29 +22,31 @@ def record_cmd(
     camera: Cameras = [],  # noqa: B006
     cameras_old: Annotated[str, typer.Option("--cameras", hidden=True)] = None,
     image_size: Annotated[int, typer.Option("--image-size", min=8, help="square image size in pixels")] = 64,
-    modes: Annotated[str, typer.Option("--modes", help="discrete expert strategies whose average fails: wall-side (reach-wall, push-wall, pick-place-wall)")] = None,
+    modes: Annotated[str, typer.Option("--modes", help="discrete expert strategies, one drawn per episode: wall-side (reach-wall, push-wall, pick-place-wall), peg-roll (aloha:insertion), handover-roll (aloha:transfer-cube)")] = None,
     state_dims: Annotated[int, typer.Option("--state-dims", min=1, help="split the observation: its first N dims are observation.state (Meta-World: 4, hand and gripper), the rest observation.environment_state")] = None,
     keep_failures: Annotated[bool, typer.Option("--keep-failures", help="keep episodes where the expert failed")] = False,
-    max_steps: Annotated[int, typer.Option("--max-steps", min=1, help=HELP["--max-steps"])] = 500,
+    max_steps: Annotated[int, typer.Option("--max-steps", min=1, help=HELP["--max-steps"])] = None,
     force: Force = False,
 ) -> None:
-    """Record scripted Meta-World experts into a new LeRobot v3.0 dataset root --out (LeRobot's own writer), keeping
-    --episodes successful episodes; episode i tries env seed SEED + attempt, and --seed also seeds the expert's noise.
-    Each --camera is recorded as the image feature observation.images.CAMERA."""
+    """Record scripted Meta-World or ALOHA experts into a new LeRobot v3.0 dataset root --out (LeRobot's own writer),
+    keeping --episodes successful episodes; episode i tries env seed SEED + attempt, and --seed also seeds the expert's
+    noise and modes. Each --camera is recorded as the image feature observation.images.CAMERA. An aloha recording
+    (transfer-cube, insertion) has the 14 joints as observation.state, the objects' poses as
+    observation.environment_state and 14 joint targets as action, at 50 fps. --max-steps defaults to 500 on
+    metaworld and 400 (gym-aloha's episode) on aloha."""
     from eqrl_offline.sim.cameras import recorded_cameras
     from eqrl_offline.sim.metaworld_env import ExpertNoise
     from eqrl_offline.sim.record import RecordConfig, record, validate
     from eqrl_offline.sim.tasks import parse_sim
 
     kind, task = parse_sim(sim)
-    if kind != "metaworld":
-        raise EqrlError("--sim", f"recording supports metaworld only for now, not {kind!r}")
     listed = renamed("--cameras", "--camera", None if cameras_old is None else [c for c in cameras_old.split(",") if c],
                      camera or None, [])
     cams = recorded_cameras(listed)
     cfg = RecordConfig(task=task, episodes=episodes, out=out_dir, seed=seed, noise=ExpertNoise(action_noise, via_offset),
-                       cameras=cams, image_size=image_size, keep_failures=keep_failures, max_steps=max_steps,
-                       strategy=modes, state_dims=state_dims, force=force)
+                       cameras=cams, image_size=image_size, keep_failures=keep_failures,
+                       max_steps=max_steps or (400 if kind == "aloha" else 500), strategy=modes, state_dims=state_dims,
+                       force=force, sim=kind)
     validate(cfg)
     stats = {"ok": 0, "n": 0}
     with progress() as bar:

@@ -12,8 +12,6 @@ from __future__ import annotations
 
 import json
 import shutil
-import subprocess
-import sys
 from pathlib import Path
 
 import numpy as np
@@ -23,26 +21,11 @@ import torch
 from typer.testing import CliRunner
 
 from eqrl_cli.main import app
-from lerobot_checks import assert_scored_mse_is_the_chunks
+from lerobot_checks import assert_scored_mse_is_the_chunks, lerobot_train
 
 pytestmark = pytest.mark.slow
 FIX = Path(__file__).parent / "fixtures"
 FRONT = "observation.images.front"
-
-
-def lerobot_train(dataset: Path, out: Path, n_obs_steps: int) -> Path:
-    exe = Path(sys.executable).with_name("lerobot-train")
-    if not exe.exists():
-        pytest.skip("lerobot-train is not installed (the 'training' extra)")
-    cmd = [str(exe), f"--dataset.root={dataset}", "--dataset.repo_id=local/images", "--policy.type=diffusion",
-           "--policy.noise_scheduler_type=DDIM", "--policy.pretrained_backbone_weights=null", "--policy.crop_shape=null",
-           "--policy.device=cpu", "--policy.push_to_hub=false", "--wandb.enable=false", "--num_workers=0",
-           f"--output_dir={out}", "--steps=2", "--batch_size=4", "--save_freq=2", "--policy.down_dims=[16,32]",
-           "--policy.horizon=8", "--policy.n_action_steps=4", f"--policy.n_obs_steps={n_obs_steps}",
-           "--policy.diffusion_step_embed_dim=16", "--policy.num_train_timesteps=20", "--policy.num_inference_steps=10"]
-    r = subprocess.run(cmd, capture_output=True, text=True, env={"HF_HUB_OFFLINE": "1", "PATH": "/usr/bin:/bin"})
-    assert r.returncode == 0, r.stderr[-2000:]
-    return out / "checkpoints" / "000002" / "pretrained_model"
 
 
 @pytest.fixture(scope="module")

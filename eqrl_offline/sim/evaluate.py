@@ -87,13 +87,23 @@ def sim_profile(sim: str, task: str, inputs: InputSpec | None = None, cameras: d
     a size past the off-screen buffer) is refused before any rollout; ``probe=False`` takes ``cameras`` as the mapping
     a probe already resolved and checked (eval's workers, after :func:`prepare`)."""
     if sim == "aloha":
-        from eqrl_offline.sim.aloha_env import ALOHA_HZ, ALOHA_MAX_STEPS, check_aloha, make_aloha, reset_aloha
+        from eqrl_offline.sim.aloha_env import (
+            ALOHA_HZ,
+            ALOHA_MAX_STEPS,
+            OBJECT_DIMS,
+            check_aloha,
+            check_task,
+            make_aloha,
+            reset_aloha,
+        )
 
+        check_task(task)
         if inputs is not None and not inputs.empty:
             raise EqrlError("--sampler", "the policy takes camera frames or a task string; the aloha profile renders "
                                          "no cameras yet (metaworld does)")
         check_aloha()
-        return SimProfile(lambda: make_aloha(task), reset_aloha, ALOHA_HZ, ALOHA_MAX_STEPS, action_dim=14, obs_dim=21)
+        return SimProfile(lambda: make_aloha(task), reset_aloha, ALOHA_HZ, ALOHA_MAX_STEPS, action_dim=14,
+                          obs_dim=14 + OBJECT_DIMS[task])
     if inputs is None or inputs.empty:
         return SimProfile(lambda: make_metaworld(task), reset_seeded, CONTROL_HZ, action_dim=4, obs_dim=39)
     text = task_text(task) if text is None else text

@@ -1,10 +1,10 @@
-"""``eqrl record``: scripted Meta-World experts -> a LeRobot v3.0 dataset, through LeRobot's own writer."""
+"""``eqrl record``: scripted Meta-World or ALOHA experts -> a LeRobot v3.0 dataset, through LeRobot's own writer."""
 
 from __future__ import annotations
 
 import shutil
 from collections.abc import Callable
-from dataclasses import asdict, dataclass, field
+from dataclasses import asdict, dataclass, field, replace
 from pathlib import Path
 
 import numpy as np
@@ -38,6 +38,7 @@ class RecordConfig:
     state_dims: int | None = None  # split: the first N dims -> observation.state, the rest -> observation.environment_state
     strategy: str | None = None  # discrete expert modes (sim/strategies.py); the mode of every episode is recorded
     force: bool = False  # replace an existing --out (published by one rename once the new dataset is whole)
+    sim: str = "metaworld"  # or "aloha" (sim/aloha_expert.py): state = the 14 joints, environment_state = the objects
 
 
 @dataclass
@@ -75,9 +76,10 @@ def dataset_features(state_dim: int, action_dim: int, cameras: tuple[str, ...], 
     return feats
 
 
-def rollout_expert(env, expert: NoisyExpert, seed: int, cfg: RecordConfig, rig: CameraRig | None) -> tuple[list[dict], bool]:
+def rollout_expert(env, expert: NoisyExpert, seed: int, cfg: RecordConfig, rig: CameraRig | None,
+                   reset: Callable = reset_seeded) -> tuple[list[dict], bool]:
     """One expert episode; each frame holds the state before the action, the action, and what followed it."""
-    obs = reset_seeded(env, seed)
+    obs = reset(env, seed)
     expert.start_episode()
     frames: list[dict] = []
     success_at = None
@@ -113,12 +115,42 @@ def validate(cfg: RecordConfig) -> None:
 
     if cfg.episodes < 1:
         raise EqrlError("--episodes", f"{cfg.episodes} episodes requested; expected at least 1")
+    if cfg.sim == "aloha":
+        return validate_aloha(cfg)
     if cfg.state_dims is not None and not 1 <= cfg.state_dims < OBS_DIM:
         raise EqrlError("--state-dims", f"{cfg.state_dims} is not in 1..{OBS_DIM - 1} (the observation has {OBS_DIM} dims)")
     if cfg.strategy is not None:
         from eqrl_offline.sim.strategies import check_strategy
 
         check_strategy(cfg.strategy, cfg.task)
+
+
+def validate_aloha(cfg: RecordConfig) -> None:
+    from eqrl_offline.sim.aloha_env import ALOHA_MAX_STEPS, check_aloha, check_task
+    from eqrl_offline.sim.aloha_expert import check_modes
+
+    check_task(cfg.task)
+    check_modes(cfg.task, cfg.strategy)
+    for flag, value in (("--state-dims", cfg.state_dims), ("--action-noise", cfg.noise.action_noise or None),
+                        ("--via-offset", cfg.noise.via_offset or None)):
+        if value is not None:
+            raise EqrlError(flag, "applies to Meta-World only; an aloha recording's state is its 14 joints and its "
+                                  "environment_state the objects' poses")
+    if not 1 <= cfg.max_steps <= ALOHA_MAX_STEPS:
+        raise EqrlError("--max-steps", f"{cfg.max_steps} is not in 1..{ALOHA_MAX_STEPS} (an ALOHA episode)")
+    check_aloha()
+
+
+def _source(cfg: RecordConfig):
+    """(env, reset(env, seed), expert, fps, robot type) of the simulator ``cfg.sim``."""
+    rng = np.random.default_rng(cfg.seed)
+    if cfg.sim == "aloha":
+        from eqrl_offline.sim.aloha_env import ALOHA_HZ, make_aloha, reset_aloha
+        from eqrl_offline.sim.aloha_expert import AlohaExpert
+
+        return make_aloha(cfg.task), reset_aloha, AlohaExpert(cfg.task, rng, cfg.strategy), ALOHA_HZ, "aloha"
+    expert = NoisyExpert(cfg.task, cfg.noise, rng, cfg.strategy)
+    return make_metaworld(cfg.task), reset_seeded, expert, CONTROL_HZ, "sawyer"
 
 
 def record(cfg: RecordConfig, on_episode: Callable[[int, bool], None] | None = None) -> RecordResult:
@@ -131,11 +163,16 @@ def record(cfg: RecordConfig, on_episode: Callable[[int, bool], None] | None = N
     out = Path(cfg.out)
     validate(cfg)
     check_out(out, force=cfg.force, kind="dir")
-    env = make_metaworld(cfg.task)
-    rig = CameraRig(env, cfg.cameras, cfg.image_size) if cfg.cameras else None
-    expert = NoisyExpert(cfg.task, cfg.noise, np.random.default_rng(cfg.seed), cfg.strategy)
-    state_dim = env.observation_space.shape[0]
-    action_dim = env.action_space.shape[0]
+    if cfg.sim == "aloha":
+        cfg = replace(cfg, state_dims=14)  # the joints; the rest of the observation is the objects' poses
+    env, reset, expert, fps, robot = _source(cfg)
+    try:
+        rig = CameraRig(env, cfg.cameras, cfg.image_size) if cfg.cameras else None
+    except BaseException:
+        env.close()
+        raise
+    state_dim = env.obs_dim if cfg.sim == "aloha" else env.observation_space.shape[0]
+    action_dim = env.action_dim if cfg.sim == "aloha" else env.action_space.shape[0]
     out.parent.mkdir(parents=True, exist_ok=True)
     clean_stale(out)
     tmp = tmp_sibling(out)
@@ -143,10 +180,10 @@ def record(cfg: RecordConfig, on_episode: Callable[[int, bool], None] | None = N
     try:
         ds = LeRobotDataset.create(
             repo_id=f"eqrl/{cfg.task}",
-            fps=int(CONTROL_HZ),
+            fps=int(fps),
             features=dataset_features(state_dim, action_dim, cfg.cameras, cfg.image_size, cfg.state_dims),
             root=tmp,
-            robot_type="sawyer",
+            robot_type=robot,
             use_videos=False,
         )
         result = RecordResult(attempts=0, successes=0, kept=0, frames=0, seeds=[])
@@ -154,12 +191,12 @@ def record(cfg: RecordConfig, on_episode: Callable[[int, bool], None] | None = N
             if result.attempts >= cfg.max_attempts_factor * cfg.episodes:
                 raise EqrlError("--episodes", f"only {result.kept} of {cfg.episodes} expert episodes succeeded in {result.attempts} attempts; lower the noise or pass --keep-failures")
             seed = cfg.seed + result.attempts
-            frames, success = rollout_expert(env, expert, seed, cfg, rig)
+            frames, success = rollout_expert(env, expert, seed, cfg, rig, reset)
             result.attempts += 1
             result.successes += int(success)
             if success or cfg.keep_failures:
                 for f in frames:
-                    ds.add_frame({**f, "task": task_text(cfg.task)})
+                    ds.add_frame({**f, "task": task_text(cfg.task) if cfg.sim == "metaworld" else cfg.task.replace("-", " ")})
                 ds.save_episode()
                 result.kept += 1
                 result.frames += len(frames)
@@ -171,7 +208,7 @@ def record(cfg: RecordConfig, on_episode: Callable[[int, bool], None] | None = N
                 on_episode(result.attempts, success)
         ds.finalize()
         write_json_atomic(tmp / "meta" / "eqrl_record.json", {
-            "task": cfg.task, "seed": cfg.seed, "episode_seeds": result.seeds, "attempts": result.attempts,
+            "sim": cfg.sim, "task": cfg.task, "seed": cfg.seed, "episode_seeds": result.seeds, "attempts": result.attempts,
             "expert_successes": result.successes, "noise": asdict(cfg.noise), "cameras": list(cfg.cameras),
             "image_size": cfg.image_size, "keep_failures": cfg.keep_failures, "max_steps": cfg.max_steps,
             "post_success_steps": cfg.post_success_steps, "state_dims": cfg.state_dims,
@@ -183,5 +220,7 @@ def record(cfg: RecordConfig, on_episode: Callable[[int, bool], None] | None = N
         shutil.rmtree(tmp, ignore_errors=True)
         raise
     finally:
+        if rig is not None:
+            rig.close()
         env.close()
     return result
