@@ -11,7 +11,7 @@ NUMERICS ?= $(or $(EQRL_NUMERICS),fast)
 # pytest worker processes for `make test` / `make test-fast` (pytest-xdist; each test file stays on one worker)
 TEST_WORKERS ?= 2
 
-.PHONY: setup test test-fast test-learning lint demo bench bench-quick testbed headroom variants finetune paper-table viz-check lerobot-pipeline lerobot-images online docs findings clean
+.PHONY: setup test test-fast test-learning lint demo bench bench-quick testbed aloha headroom variants finetune paper-table viz-check lerobot-pipeline lerobot-images online docs findings clean
 
 $(STAMP): pyproject.toml
 	@set -e; \
@@ -50,6 +50,9 @@ bench-quick: $(STAMP)
 
 testbed: $(STAMP)
 	bash scripts/testbed.sh full
+
+aloha: $(STAMP)
+	bash scripts/aloha.sh full
 
 headroom: $(STAMP)
 	bash scripts/headroom.sh full

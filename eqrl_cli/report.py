@@ -84,10 +84,12 @@ def testbed_cmd(
                                         "criterion (e) of its task and sampler (repeatable)")] = [],  # noqa: B006
     dsrl: Annotated[list[Path], typer.Option("--dsrl", help="an eval folder of DSRL adaptors at (K0, C0), methods dsrl*, one "
                                     "per training seed: is the task below the ceiling? (repeatable)")] = [],  # noqa: B006
+    task_preset: Annotated[list[str], typer.Option("--task-preset", help="TASK=PRESET: judge TASK's tables at that "
+                                                   "preset's (K0, C0), e.g. insertion=paper-aloha (repeatable)")] = [],  # noqa: B006
 ) -> None:
     """The testbed criteria (a)-(e) of each table: is cutting compute costly on this task and sampler, and can a
     non-uniform schedule beat every uniform cell? Into --report-dir/testbed.md/.json; --preset names the EQRL preset
-    whose base schedule (K0, C0) is judged."""
+    whose base schedule (K0, C0) is judged, and --task-preset another for a task of another benchmark."""
     from eqrl_offline.analysis.testbed import judge_tables, passing_tasks
     from eqrl_offline.eqrl.config import build_config
     from eqrl_offline.report.testbed_report import write_testbed_report
@@ -96,8 +98,21 @@ def testbed_cmd(
         existing(h, "--headroom", "headroom report")
     for d in dsrl:
         existing(d, "--dsrl", "eval folder")
+    from eqrl_offline.errors import EqrlError
+
     cfg = build_config(preset)
-    doc = judge_tables(tables, cfg.k0, cfg.c0, headroom, dsrl)
+    bases = {}
+    for item in task_preset:
+        task, sep, name = item.partition("=")
+        try:
+            if not sep or not task:
+                raise ValueError
+            b = build_config(name)
+        except (ValueError, EqrlError):
+            raise EqrlError("--task-preset", f"{item!r} is not TASK=PRESET with a known preset, e.g. "
+                                             "insertion=paper-aloha") from None
+        bases[task] = (b.k0, b.c0)
+    doc = judge_tables(tables, cfg.k0, cfg.c0, headroom, dsrl, bases)
     path = write_testbed_report(out_dir, doc)
     for task, rows in doc["tasks"].items():
         for sampler, r in rows.items():

@@ -285,3 +285,28 @@ def test_cross_grid_keeps_the_row_and_column_through_k0_c0():
     cells = {(m.K, m.C) for m in fixed_grid_methods(KS, CS, cross=(10, 20))}
     assert cells == {(k, 20) for k in KS} | {(10, c) for c in CS}
     assert len(cells) == len(KS) + len(CS) - 1
+
+
+def test_a_task_of_another_benchmark_is_judged_at_its_own_base(tmp_path):
+    """ALOHA's paper base is (10, 50): --task-preset insertion=paper-aloha judges that table there, the rest at (10, 20)."""
+    ks, cs = (1, 2, 3, 5, 10, 13), (10, 20, 35, 50)
+    s = {(1, 50): 0.2, (2, 50): 0.5, (3, 50): 0.8, (5, 50): 0.85, (10, 50): 0.9, (13, 50): 0.9, (10, 10): 0.6}
+    aloha = tmp_path / "base-schedule-insertion-full.json"
+    aloha.write_text(json.dumps({"task": "insertion", "label": "full", "cells": [
+        {"K": k, "C": c, "success": s.get((k, c), 0.85), "episodes": 50} for k in ks for c in cs]}))
+    wall = tmp_path / "base-schedule-reach-wall-full.json"
+    wall.write_text(json.dumps({"task": "reach-wall-v3", "label": "full", "cells": table(paper_regime())}))
+    dsrl = _dsrl_eval(tmp_path / "dsrl", "insertion", [0.6, 0.7], cell=(10.0, 50.0))
+    r = CliRunner().invoke(app, ["report", "testbed", str(aloha), str(wall), "--task-preset", "insertion=paper-aloha",
+                                 "--dsrl", str(dsrl), "--report-dir", str(tmp_path / "r")])
+    assert r.exit_code == 0, r.output
+    doc = json.loads((tmp_path / "r" / "testbed.json").read_text())
+    row = doc["tasks"]["insertion"]["full"]
+    assert (row["k0"], row["c0"]) == (10, 50) and row["criteria"]["a"]["value"] == pytest.approx(0.9)
+    assert row["criteria"]["b"]["value"] == pytest.approx(0.4) and row["criteria"]["d"]["value"] == pytest.approx(0.3)
+    assert row["criteria"]["dsrl"]["value"] == pytest.approx(0.65)
+    assert (doc["tasks"]["reach-wall-v3"]["full"]["k0"], doc["tasks"]["reach-wall-v3"]["full"]["c0"]) == (10, 20)
+    assert "insertion (10, 50)" in (tmp_path / "r" / "testbed.md").read_text()
+    r = CliRunner().invoke(app, ["report", "testbed", str(aloha), "--task-preset", "insertion=nope",
+                                 "--report-dir", str(tmp_path / "r2")])
+    assert r.exit_code == 2 and "--task-preset" in r.output and len(r.output.strip().splitlines()) == 1

@@ -131,10 +131,12 @@ def criterion_ceiling(entry: dict | None) -> dict:
     return {"measured": True, "value": v, "pass": BELOW_CEILING[0] <= v <= BELOW_CEILING[1], **entry}
 
 
-def judge_tables(tables: list[Path], k0: int, c0: int, headroom: list[Path] = (), dsrl: list[Path] = ()) -> dict:
+def judge_tables(tables: list[Path], k0: int, c0: int, headroom: list[Path] = (), dsrl: list[Path] = (),
+                 bases: dict[str, tuple[int, int]] | None = None) -> dict:
     """``{"tasks": {TASK: {SAMPLER: {"table": path, "k0", "c0", "criteria", "pass", "pass_e"}}}}`` over the given
     tables; ``pass`` is (a)-(d), ``pass_e`` (a)-(e) (criterion (e) from the ``headroom`` report of that task and
-    sampler, unmeasured without one).
+    sampler, unmeasured without one). Every table is judged at (k0, c0), a task of ``bases`` at its own (K0, C0)
+    (ALOHA: the paper's (10, 50)); a DSRL eval of such a task must have run at that base.
 
     The sampler's name is the table's ``label`` (``eqrl eval --label``), else its ``sampler`` folder name; a headroom
     report's sampler is its ``label`` too (the sampler folder's name, e.g. ``push-wall-strict-v3-full``), matched on the
@@ -150,9 +152,14 @@ def judge_tables(tables: list[Path], k0: int, c0: int, headroom: list[Path] = ()
             if key in rooms:
                 raise EqrlError(h, f"is a second headroom report of {key[0]} / {key[1]} (the first: {rooms[key][1]})")
             rooms[key] = (d, str(h))
+    bases = dict(bases or {})
+    for path in tables:
+        task = read_table(path)["task"]
+        bases.setdefault(task, (k0, c0))
     ceilings = {}
     for d in dsrl:
-        task, folder, entry = read_dsrl(d, k0, c0)
+        task = str(read_json_object(Path(d) / "summary.json", "an eval summary ('eqrl eval --out')").get("task"))
+        task, folder, entry = read_dsrl(d, *bases.get(task, (k0, c0)))
         if (task, folder) in ceilings:
             raise EqrlError(d, f"is a second DSRL eval of {task} / {folder} (the first: {ceilings[(task, folder)]['report']})")
         ceilings[(task, folder.removeprefix(task).removeprefix("-"))] = entry
@@ -161,7 +168,7 @@ def judge_tables(tables: list[Path], k0: int, c0: int, headroom: list[Path] = ()
     for path in tables:
         doc = read_table(path)
         sampler = doc.get("label") or Path(str(doc.get("sampler", "base"))).name
-        row = judge_table(doc["cells"], k0, c0, str(path))
+        row = judge_table(doc["cells"], *bases[doc["task"]], str(path))
         room, where = rooms.get((doc["task"], sampler), (None, None))
         row["criteria"]["e"] = criterion_e(room, where)
         row["pass_e"] = row["pass"] and row["criteria"]["e"]["pass"]

@@ -1,6 +1,6 @@
 """Benchmarks behind ``make bench``: every figure measured in one run, written to reports/*.md + .json.
 
-    python -m eqrl_offline.experiments.bench ingest|sampler|score|train|eval|scale|online [--quick]
+    python -m eqrl_offline.experiments.bench aloha|ingest|sampler|score|train|eval|scale|online [--quick]
 """
 
 from __future__ import annotations
@@ -311,7 +311,75 @@ def bench_numerics(quick: bool, out_dir: Path) -> None:
     _write(out_dir, "numerics-bench", doc)
 
 
-BENCHES = {"ingest": bench_ingest, "sampler": bench_sampler, "score": bench_score, "train": bench_train, "eval": bench_eval,
+def _aloha_env_rate(env, actions) -> float:
+    """Control steps/s of the state-only env over ``actions`` from the held-out seed."""
+    from eqrl_offline.experiments.aloha_experts import HELD_OUT
+    from eqrl_offline.sim.aloha_env import reset_aloha
+
+    reset_aloha(env, HELD_OUT)
+    t0 = time.perf_counter()
+    for a in actions:
+        env.step(a)
+    return len(actions) / (time.perf_counter() - t0)
+
+
+def _aloha_raw_rate(env, ctrls, n_sub: int) -> float:
+    """The same control period as raw physics: the actuator targets set, ``n_sub`` MuJoCo steps."""
+    from eqrl_offline.experiments.aloha_experts import HELD_OUT
+    from eqrl_offline.sim.aloha_env import reset_aloha
+
+    reset_aloha(env, HELD_OUT)
+    t0 = time.perf_counter()
+    for c in ctrls:
+        env.physics.set_control(c)
+        env.physics.step(n_sub)
+    return len(ctrls) / (time.perf_counter() - t0)
+
+
+def bench_aloha(quick: bool, out_dir: Path) -> None:
+    """gym-aloha's scenes: the state-only env's control steps/s against raw ``physics.step`` of the same scene over the
+    same control period (the same joint targets, the same sub-steps), interleaved rounds; and the top camera's render."""
+    from eqrl_offline.experiments.aloha_experts import HELD_OUT, episode
+    from eqrl_offline.sim.aloha_env import ALOHA_TASKS, make_aloha, reset_aloha
+    from eqrl_offline.sim.aloha_expert import AlohaExpert
+    from eqrl_offline.sim.cameras import CameraRig
+
+    rounds, sizes = (3 if quick else 7), (64, 224, 480)
+    tasks = {}
+    for task in ALOHA_TASKS:
+        env = make_aloha(task)
+        actions, _ = episode(env, AlohaExpert(task, np.random.default_rng(0)), HELD_OUT)
+        phys, inner = env.physics, env._env
+        n_sub = int(round(inner.control_timestep() / phys.timestep()))
+        ctrls = []
+        reset_aloha(env, HELD_OUT)
+        for a in actions:  # the actuator targets the task writes for each action (its before_step)
+            inner.task.before_step(a, phys)
+            ctrls.append(phys.data.ctrl.copy())
+            env.step(a)
+
+        rates = {"env": [], "raw": []}
+        for _ in range(rounds):
+            rates["env"].append(_aloha_env_rate(env, actions))
+            rates["raw"].append(_aloha_raw_rate(env, ctrls, n_sub))
+        med = {k: float(np.median(v)) for k, v in rates.items()}
+        render, frames = {}, 20 if quick else 100
+        for size in sizes:
+            hw = (size, size) if size != 480 else (480, 640)
+            rig = CameraRig(env, ("top",), hw)  # what record --camera and eval's image inputs use
+            rig.frames()
+            t0 = time.perf_counter()
+            for _ in range(frames):
+                rig.frames()
+            render[f"{hw[0]}x{hw[1]}"] = (time.perf_counter() - t0) / frames * 1e3
+            rig.close()
+        tasks[task] = {"control_steps_per_s": med["env"], "raw_steps_per_s": med["raw"],
+                       "overhead": med["raw"] / med["env"] - 1, "sub_steps": n_sub, "rounds": rates,
+                       "render_top_ms": render}
+    _write(out_dir, "aloha-bench", {"rounds": rounds, "tasks": tasks, "threads": torch.get_num_threads()})
+
+
+BENCHES = {"aloha": bench_aloha, "ingest": bench_ingest, "sampler": bench_sampler, "score": bench_score, "train": bench_train, "eval": bench_eval,
            "scale": bench_scale, "online": bench_online, "numerics": bench_numerics}
 
 

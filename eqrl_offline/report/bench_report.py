@@ -143,7 +143,26 @@ def numerics_md(d: dict) -> list[str]:
         "(`reports/cross-cpu-ops.md`)."]
 
 
-RENDER = {"ingest": ingest_md, "sampler": sampler_md, "score-bench": score_md, "train-bench": train_md,
+def aloha_md(d: dict) -> list[str]:
+    t = d["tasks"]
+    sizes = list(next(iter(t.values()))["render_top_ms"])
+    return [
+        "# gym-aloha's scenes: the state-only env against raw physics, and the top camera", "",
+        f"Control steps/s of `sim/aloha_env.AlohaStateEnv` (one 400-step expert episode, held-out seed 1,000,000) and of "
+        f"raw `physics.step` of the same scene with the same actuator targets over the same control period; median of "
+        f"{d['rounds']} interleaved rounds, one process, on this machine. The wrapper adds gym-aloha's task (its "
+        "`before_step` and its reward, which names every contact pair) and the observation.", "",
+        "| task | sub-steps per control step | env steps/s | raw steps/s | wrapper overhead | "
+        + " | ".join(f"top camera {s} (ms)" for s in sizes) + " |", "|---|---|---|---|---|" + "---|" * len(sizes),
+        *[f"| {k} | {v['sub_steps']} | {v['control_steps_per_s']:.0f} | {v['raw_steps_per_s']:.0f} | "
+          f"{100 * v['overhead']:+.0f} % | " + " | ".join(f"{v['render_top_ms'][s]:.1f}" for s in sizes) + " |"
+          for k, v in t.items()],
+        "", "The camera columns are one frame of `sim/cameras.CameraRig` (what `record --camera` and eval's image inputs "
+        "use), shadows and multisampling off. An episode of 400 steps at C = 50 makes 8 queries, so eval is env-bound; "
+        "rendering only at query steps costs 1/C of a per-step render."]
+
+
+RENDER = {"aloha-bench": aloha_md, "ingest": ingest_md, "sampler": sampler_md, "score-bench": score_md, "train-bench": train_md,
           "eval-bench": eval_md, "scale": scale_md, "online-bench": online_md, "numerics-bench": numerics_md}
 
 

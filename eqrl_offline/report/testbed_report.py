@@ -32,13 +32,20 @@ def _ceiling(c: dict | None) -> str:
     return f"{c['value']:.2f} ({seeds}) {'✓' if c['pass'] else '✗'}"
 
 
+def _other_bases(doc: dict) -> dict[str, tuple[int, int]]:
+    return {t: (r["k0"], r["c0"]) for t, rows in doc["tasks"].items() for r in rows.values()
+            if (r["k0"], r["c0"]) != (doc["k0"], doc["c0"])}
+
+
 def write_testbed_report(out_dir: Path, doc: dict, notes: list[str] | None = None) -> Path:
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
     th = doc["thresholds"]
     lines = ["# Testbed: is cutting compute costly here?", "",
              f"Each row is one frozen sampler on one task, judged on its fixed-schedule table (closed-loop success at "
-             f"each fixed (K, C), held-out seeds) at the preset's base schedule (K0, C0) = ({doc['k0']}, {doc['c0']}).", ""]
+             f"each fixed (K, C), held-out seeds) at the preset's base schedule (K0, C0) = ({doc['k0']}, {doc['c0']})"
+             + ("" if not _other_bases(doc) else ", except where the row names its own (the paper's base of that "
+                "benchmark: " + ", ".join(f"{t} ({k}, {c})" for t, (k, c) in _other_bases(doc).items()) + ")") + ".", ""]
     lines += [f"- **({k})** {rule.format(**{'dsrl': (0.3, 0.9), **th})}" for k, rule in RULES.items()]
     lines += ["", "| task | sampler | (a) base | (b) few-step drop | (c) gap to best K | (d) C spread | (a)-(d) | "
               "(e) headroom | (a)-(e) | DSRL (K0, C0) | headline | table |", "|---|---|---|---|---|---|---|---|---|---|---|---|"]
