@@ -24,6 +24,8 @@ def train_base_cmd(
     latent_shape: Annotated[TrainLatent | None, typer.Option("--latent-shape", help="tiled (w in R^A, DSRL-pi0) or full "
                                                              "(w in R^{HxA})  [default: tiled]")] = None,
     latent_old: Annotated[TrainLatent | None, typer.Option("--latent", hidden=True)] = None,
+    predict: Annotated[str, typer.Option("--predict", help="what the network outputs: velocity (v_θ) or data (the chunk, "
+                                         "v_θ = (x_τ − Â)/τ; for chunks wider than --hidden, e.g. ALOHA's 50 × 14)")] = "velocity",
     seed: Seed = 0,
     device: DeviceOpt = "cpu",
     force: Force = False,
@@ -36,7 +38,7 @@ def train_base_cmd(
     latent = renamed("--latent", "--latent-shape", latent_old, latent_shape, TrainLatent.tiled)
     st = Store(store)
     tc = TrainBaseConfig(horizon=horizon, latent=latent.value, steps=steps, batch=batch, lr=lr, hidden=hidden, layers=layers,
-                         seed=seed, device=device)
+                         seed=seed, device=device, predict=predict)
     with progress() as bar:
         job = bar.add_task("train-base", total=steps, info="")
 

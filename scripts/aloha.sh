@@ -29,7 +29,9 @@ for t in $TASKS; do
     model=$M/aloha-$t-$lat
     if [ "$MODE" = quick ] || [ ! -f "$model/config.json" ]; then
       echo "== $t / $lat: frozen sampler ($STEPS steps)"
-      $E train-base "$store" --out "$model" --steps $STEPS --latent-shape $lat --hidden 256 --horizon 50 --seed 0 --force | tail -1
+      # the network predicts the chunk (sampler/flow.py: predict="data"): a 50 x 14 chunk is wider than its 256 units
+      $E train-base "$store" --out "$model" --steps $STEPS --latent-shape $lat --hidden 256 --horizon 50 --predict data \
+        --seed 0 --force | tail -1
     fi
     echo "== $t / $lat: fixed-schedule table ($EP episodes per cell)"
     # shellcheck disable=SC2086

@@ -184,7 +184,7 @@ def test_eval_refuses_a_sampler_of_another_action_size(tmp_path, tiny_flow_sampl
 
 @pytest.mark.parametrize("extra,needle", [
     (["--hidden", "0"], "--hidden"), (["--batch", "0"], "--batch"), (["--device", "gpu"], "--device"),
-    (["--latent-shape", "half"], "--latent-shape"),
+    (["--latent-shape", "half"], "--latent-shape"), (["--predict", "noise"], "--predict"),
 ])
 def test_train_base_refuses_nonsense(store3, tmp_path, extra, needle):
     one_line_error(run("train-base", store3, "--out", tmp_path / "b", "--steps", 5, *extra), needle)

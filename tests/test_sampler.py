@@ -15,6 +15,7 @@ from eqrl_offline.sampler.flow import (
     Normalizer,
     VelocityNet,
     euler_sample,
+    flow_matching_loss,
     load_flow_sampler,
     save_checkpoint,
 )
@@ -55,6 +56,36 @@ def test_euler_matches_hand_integration():
     # x <- x - (1/K) v with tau = 1, 1/2 for K = 2: 1 - 0.5*1 - 0.5*0.5 = 0.25
     out = euler_sample(net, torch.zeros(1, 2), x1, 2)
     torch.testing.assert_close(out, torch.full((1, 2, 1), 0.25))
+
+
+def test_a_data_predicting_sampler_lands_on_its_chunk_estimate(tmp_path):
+    """predict="data": v = (x − Â)/τ, so K = 1 (τ = 1) returns Â(o, 1, ε) and the last of K steps lands on Â;
+    its loss is ‖Â − A‖²; the config names it, and a velocity sampler's config stays without the key."""
+    cfg = FlowConfig(obs_dim=3, action_dim=2, horizon=4, latent="full", hidden=8, layers=1, predict="data")
+    torch.manual_seed(0)
+    net = VelocityNet(cfg)
+    obs, x = torch.randn(2, 3), torch.randn(2, 4, 2)
+    torch.testing.assert_close(euler_sample(net, obs, x, 1), net.head(obs, torch.ones(2), x))
+    tau = torch.tensor([0.3, 0.8])
+    torch.testing.assert_close(net(obs, tau, x), (x - net.head(obs, tau, x)) / tau[:, None, None])
+    act, eps = torch.randn(2, 4, 2), torch.randn(2, 4, 2)
+    t = tau[:, None, None]
+    want = ((net.head(obs, tau, t * eps + (1 - t) * act) - act) ** 2).mean()
+    torch.testing.assert_close(flow_matching_loss(net, obs, act, torch.ones(2, 4, dtype=torch.bool), eps, tau), want)
+    norm = Normalizer.from_stats({"mean": [0.0] * 3, "std": [1.0] * 3}, {"mean": [0.0] * 2, "std": [1.0] * 2})
+    (tmp_path / "d").mkdir()
+    save_checkpoint(tmp_path / "d", cfg, net, norm)
+    assert json.loads((tmp_path / "d" / "config.json").read_text())["predict"] == "data"
+    s = load_flow_sampler(tmp_path / "d")
+    np.testing.assert_allclose(s.sample(obs.numpy(), x.numpy(), 1), net.head(obs, torch.ones(2), x).detach().numpy(),
+                               rtol=1e-5, atol=1e-6)
+    (tmp_path / "v").mkdir()
+    tiny_flow(tmp_path / "v")
+    assert "predict" not in json.loads((tmp_path / "v" / "config.json").read_text())
+    doc = json.loads((tmp_path / "d" / "config.json").read_text())
+    (tmp_path / "d" / "config.json").write_text(json.dumps({**doc, "predict": "noise"}))
+    with pytest.raises(EqrlError, match="predict is 'noise'"):
+        load_flow_sampler(tmp_path / "d")
 
 
 def test_tiled_latent_is_repeated_over_the_chunk(tmp_path):

@@ -5,6 +5,11 @@ Conditional flow matching over a chunk A ∈ R^{H×A}:
 and sampling integrates dx/dτ = v_θ(o, τ, x) with Euler from τ = 1 (x_1 = ε) to τ = 0 in K steps:
     x_{τ − 1/K} = x_τ − (1/K)·v_θ(o, τ, x_τ).
 
+``predict="data"``: the network outputs the chunk estimate Â_θ(o, τ, x_τ) and the velocity is the one it implies,
+    v_θ = (x_τ − Â_θ)/τ        (from u = (x_τ − A)/τ),   trained on ‖Â_θ − A‖²,
+whose minimiser is the same E[u | o, x_τ]. The network then never has to carry the H×A noise through its width: a
+velocity network narrower than H·A (hidden 256 against ALOHA's 50 × 14 = 700) cannot, and its chunks keep noise.
+
 Latent w (what an EQRL adaptor chooses): with ``latent="tiled"`` (default, the DSRL-π0 convention)
 w ∈ R^A is one noise vector repeated over the H steps, ε = tile(w); with ``latent="full"`` w ∈ R^{H×A} is
 the whole noise. Training draws ε from the same mapping (ε = tile(N(0, I_A)) when tiled), so the sampler's
@@ -29,6 +34,7 @@ from eqrl_offline.errors import EqrlError
 from eqrl_offline.sampler.interface import FrozenSampler, tile_latent
 
 CONFIG_NAME = "config.json"
+PREDICT = ("velocity", "data")
 WEIGHTS_NAME = "model.safetensors"
 NORM_NAME = "normalization.safetensors"
 
@@ -49,6 +55,7 @@ class FlowConfig:
     features: dict = field(default_factory=dict)  # the store's feature schema the sampler was trained on
     store_fingerprint: str = ""
     kind: str = "eqrl-flow"
+    predict: str = "velocity"  # "velocity": the net is v_θ; "data": it is Â_θ and v_θ = (x_τ − Â_θ)/τ
 
     @property
     def latent_shape(self) -> tuple[int, ...]:
@@ -85,10 +92,16 @@ class VelocityNet(nn.Module):
         self.blocks = nn.Sequential(*[ResidualBlock(cfg.hidden) for _ in range(cfg.layers)])
         self.out = nn.Sequential(nn.LayerNorm(cfg.hidden), nn.Linear(cfg.hidden, flat))
 
-    def forward(self, obs_n: torch.Tensor, tau: torch.Tensor, x: torch.Tensor) -> torch.Tensor:
+    def head(self, obs_n: torch.Tensor, tau: torch.Tensor, x: torch.Tensor) -> torch.Tensor:
+        """The network's own output: v_θ, or Â_θ when ``predict="data"``."""
         b = x.shape[0]
         h = torch.cat([obs_n, tau_embedding(tau, self.cfg.tau_embed), x.reshape(b, -1)], dim=-1)
         return self.out(self.blocks(self.inp(h))).reshape(b, self.cfg.horizon, self.cfg.action_dim)
+
+    def forward(self, obs_n: torch.Tensor, tau: torch.Tensor, x: torch.Tensor) -> torch.Tensor:
+        """v_θ(o, τ, x_τ)."""
+        y = self.head(obs_n, tau, x)
+        return (x - y) / tau[:, None, None] if self.cfg.predict == "data" else y
 
 
 @dataclass
@@ -145,10 +158,14 @@ def euler_trace(net: VelocityNet, obs_n: torch.Tensor, x1: torch.Tensor, k: int)
 
 def flow_matching_loss(net: VelocityNet, obs_n: torch.Tensor, act_n: torch.Tensor, mask: torch.Tensor,
                        eps: torch.Tensor, tau: torch.Tensor) -> torch.Tensor:
-    """‖v_θ(o, τ, x_τ) − (ε − A)‖² over valid chunk steps, with x_τ = τ ε + (1 − τ) A."""
+    """‖v_θ(o, τ, x_τ) − (ε − A)‖² over valid chunk steps, with x_τ = τ ε + (1 − τ) A; ``predict="data"``:
+    ‖Â_θ(o, τ, x_τ) − A‖²."""
     t = tau[:, None, None]
     x_tau = t * eps + (1.0 - t) * act_n
-    err = (net(obs_n, tau, x_tau) - (eps - act_n)) ** 2
+    if net.cfg.predict == "data":
+        err = (net.head(obs_n, tau, x_tau) - act_n) ** 2
+    else:
+        err = (net(obs_n, tau, x_tau) - (eps - act_n)) ** 2
     m = mask[:, :, None].float()
     return (err * m).sum() / (m.sum() * act_n.shape[-1]).clamp_min(1.0)
 
@@ -194,7 +211,10 @@ class FlowSampler(FrozenSampler):
 
 def save_checkpoint(out: Path, cfg: FlowConfig, net: VelocityNet, norm: Normalizer) -> None:
     out = Path(out)
-    (out / CONFIG_NAME).write_text(json.dumps(asdict(cfg), indent=2) + "\n")
+    doc = asdict(cfg)
+    if doc["predict"] == "velocity":  # the original parametrization: its config stays as before the option existed
+        del doc["predict"]
+    (out / CONFIG_NAME).write_text(json.dumps(doc, indent=2) + "\n")
     save_file({k: v.detach().cpu().contiguous() for k, v in net.state_dict().items()}, out / WEIGHTS_NAME)
     save_file({k: v.cpu().contiguous() for k, v in norm.tensors().items()}, out / NORM_NAME)
 
@@ -221,6 +241,8 @@ def load_flow_sampler(path: Path, device: str = "cpu") -> FlowSampler:
             raise EqrlError(path / CONFIG_NAME, f"{name} is {v!r}; expected an integer >= 1")
     if cfg.latent not in ("tiled", "full"):
         raise EqrlError(path / CONFIG_NAME, f"latent is {cfg.latent!r}; expected tiled or full")
+    if cfg.predict not in PREDICT:
+        raise EqrlError(path / CONFIG_NAME, f"predict is {cfg.predict!r}; expected {' or '.join(PREDICT)}")
     for name in (WEIGHTS_NAME, NORM_NAME):
         if not (path / name).is_file():
             raise EqrlError(path / name, "missing from the sampler checkpoint")

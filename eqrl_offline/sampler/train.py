@@ -14,6 +14,7 @@ from eqrl_offline.data.store import Store
 from eqrl_offline.errors import EqrlError
 from eqrl_offline.fsutil import atomic_dir, check_out, write_json_atomic
 from eqrl_offline.sampler.flow import (
+    PREDICT,
     FlowConfig,
     Normalizer,
     VelocityNet,
@@ -36,6 +37,7 @@ class TrainBaseConfig:
     layers: int = 4
     seed: int = 0
     device: str = "cpu"
+    predict: str = "velocity"  # sampler/flow.py: "data" for a chunk wider than the network (H·A > hidden)
 
 
 def set_seed(seed: int) -> None:
@@ -48,6 +50,8 @@ def train_base(store: Store, out: Path, tc: TrainBaseConfig, force: bool = False
     """Train and write config.json, model.safetensors, normalization.safetensors and metrics.json to ``out``."""
     if tc.latent not in ("tiled", "full"):
         raise EqrlError("--latent-shape", f"{tc.latent!r} is not a latent shape; expected tiled or full")
+    if tc.predict not in PREDICT:
+        raise EqrlError("--predict", f"{tc.predict!r} is not a parametrization; expected {' or '.join(PREDICT)}")
     for flag, v in (("--horizon", tc.horizon), ("--steps", tc.steps), ("--batch", tc.batch), ("--hidden", tc.hidden),
                     ("--layers", tc.layers)):
         if v < 1:
@@ -59,7 +63,7 @@ def train_base(store: Store, out: Path, tc: TrainBaseConfig, force: bool = False
     rng = np.random.default_rng(tc.seed)
     device = torch.device(tc.device)
     cfg = FlowConfig(obs_dim=store.state_dim, action_dim=store.action_dim, horizon=tc.horizon, latent=tc.latent,
-                     hidden=tc.hidden, layers=tc.layers,
+                     hidden=tc.hidden, layers=tc.layers, predict=tc.predict,
                      features={k: store.manifest["features"][k] for k in ("observation.state", "action")},
                      store_fingerprint=store.fingerprint)
     norm = Normalizer.from_stats(store.manifest["stats"]["observation.state"], store.manifest["stats"]["action"])
