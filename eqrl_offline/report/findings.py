@@ -52,7 +52,9 @@ def testbed(d: Path) -> list[str]:
 
             e = f"{c['e']['value']:+.2f}" + ("" if c["e"]["pass"] else " ✗") if c["e"].get("measured") else "—"
             ds = f"{c['dsrl']['value']:.2f}" + ("" if c["dsrl"]["pass"] else " ✗") if c["dsrl"].get("measured") else "—"
-            out.append(f"| {task} | {s} | {v('a')} | {v('b')} | {v('c')} | {v('d')} | {e} | {ds} | "
+            base = (row.get("k0", doc["k0"]), row.get("c0", doc["c0"]))
+            name = task if base == (doc["k0"], doc["c0"]) else f"{task} at ({base[0]}, {base[1]})"
+            out.append(f"| {name} | {s} | {v('a')} | {v('b')} | {v('c')} | {v('d')} | {e} | {ds} | "
                        f"{'**yes**' if row.get('headline') else 'no'} |")
     heads = [t for t, ss in doc["tasks"].items() for r in ss.values() if r.get("headline")]
     out += ["", "✗ marks a criterion that fails. " + (f"Headline tasks: {', '.join(heads)}." if heads else
@@ -222,7 +224,22 @@ def numerics(d: Path) -> list[str]:
             f"{r['nfe_per_s_batch25']:.2f}× (batch 25) of the CPU's own kernels, which stay the default.", ""]
 
 
-SECTIONS = (headline_table, testbed, headroom, wall_table, sensitivity, online, finetune, numerics)
+def aloha_experts(d: Path) -> list[str]:
+    """The ALOHA experts per mode, and the average of the two modes' actions (``aloha-experts.json``)."""
+    doc = _load(d, "aloha-experts.json")
+    if doc is None:
+        return []
+    out = ["## ALOHA's scripted experts ([aloha-experts.md](aloha-experts.md))", "",
+           f"On {doc['episodes']} held-out seeds per task: each expert mode, and the element-wise mean of the two modes' "
+           "actions (what a sampler that averages the modes would execute).", "",
+           "| task | modes | " + " | ".join(("mode 1", "mode 2", "their average")) + " |", "|---|---|---|---|---|"]
+    for t in doc["tasks"]:
+        cells = [f"{m} {r['success']:.2f}" if m != "average" else f"{r['success']:.2f}" for m, r in t["rows"].items()]
+        out.append(f"| {t['task']} | `{t['modes']}` | " + " | ".join(cells) + " |")
+    return out + [""]
+
+
+SECTIONS = (headline_table, testbed, aloha_experts, headroom, wall_table, sensitivity, online, finetune, numerics)
 
 
 def render(d: Path) -> str:
