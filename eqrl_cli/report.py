@@ -111,6 +111,8 @@ def testbed_cmd(
         except (ValueError, EqrlError):
             raise EqrlError("--task-preset", f"{item!r} is not TASK=PRESET with a known preset, e.g. "
                                              "insertion=paper-aloha") from None
+        if task in bases:
+            raise EqrlError("--task-preset", f"{task!r} is given twice")
         bases[task] = (b.k0, b.c0)
     doc = judge_tables(tables, cfg.k0, cfg.c0, headroom, dsrl, bases)
     path = write_testbed_report(out_dir, doc)

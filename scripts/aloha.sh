@@ -17,7 +17,8 @@ else
 fi
 mkdir -p "$W" "$R" "$M"
 for t in $TASKS; do
-  case $t in insertion) modes=peg-roll ;; transfer-cube) modes=handover-roll ;; esac
+  case $t in insertion) modes=peg-roll ;; transfer-cube) modes=handover-roll ;;
+    *) echo "ALOHA_TASKS: unknown task $t; expected insertion or transfer-cube" >&2; exit 2 ;; esac
   data=datasets/aloha-$t
   if [ "$MODE" = quick ]; then
     data=$W/data-$t

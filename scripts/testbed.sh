@@ -110,8 +110,10 @@ for f in "$R"/base-schedule-*-strict-*.json; do
   case " ${TABLES[*]} " in *" $f "*) ;; *) TABLES+=("$f") ;; esac
 done
 # ALOHA's tables (scripts/aloha.sh), judged at the paper's ALOHA base (10, 50)
+BASES=()
 for t in insertion transfer-cube; do
   for f in "$R"/base-schedule-$t-*.json; do [ -f "$f" ] && TABLES+=("$f"); done
+  ls "$R"/base-schedule-$t-*.json >/dev/null 2>&1 && BASES+=(--task-preset "$t=paper-aloha")
 done
 OLD=()
 for t in peg-insert-side assembly pick-out-of-hole; do
@@ -122,5 +124,4 @@ HEAD=()
 for f in "$R"/headroom-*.json; do [ -f "$f" ] && HEAD+=(--headroom "$f"); done
 # DSRL at (K0, C0) over training seeds, where scripts/variants.sh measured it: is the task below the ceiling?
 for d in runs/variants/dsrl-check-*/; do [ -f "$d/summary.json" ] && HEAD+=(--dsrl "${d%/}"); done
-$E report testbed "${OLD[@]}" "${TABLES[@]}" "${HEAD[@]}" --task-preset insertion=paper-aloha \
-  --task-preset transfer-cube=paper-aloha --report-dir "$R"
+$E report testbed "${OLD[@]}" "${TABLES[@]}" "${HEAD[@]}" "${BASES[@]}" --report-dir "$R"

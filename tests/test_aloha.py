@@ -85,10 +85,11 @@ def test_record_writes_a_lerobot_dataset_with_the_modes_and_repeats_itself(tmp_p
     assert len(meta["episode_modes"]) == 3 and set(meta["episode_modes"]) <= {"roll0", "roll180"}
     fa, fb = frames(a), frames(b)
     assert fa.equals(fb)  # same seed, same episodes
-    # each episode ends a few steps after the expert's success, which the recorded reward shows
+    assert meta["post_success_steps"] == 0
+    # each episode ends at the expert's success (the env ends it there, as in eval), which the recorded reward shows
     for ep in fa.partition_by("episode_index"):
         success, reward = (np.ravel(ep[k].to_list()) for k in ("next.success", "next.reward"))
-        assert success[-1] and reward[-1] == 4.0 and not success[:-6].any()
+        assert success[-1] and reward[-1] == 4.0 and not success[:-1].any() and 200 < len(success) < 400
         wrist = np.array(ep["action"].to_list())[150, 12]
         mode = meta["episode_modes"][ep["episode_index"][0]]
         assert abs(wrist) == pytest.approx(np.pi if mode == "roll180" else 0.0, abs=1e-3)
@@ -113,6 +114,9 @@ def test_record_renders_the_top_camera(tmp_path):
     (["--sim", "aloha:insertion", "--state-dims", "4"], "--state-dims"),
     (["--sim", "aloha:insertion", "--action-noise", "0.1"], "--action-noise"),
     (["--sim", "aloha:insertion", "--max-steps", "401"], "--max-steps"),
+    (["--sim", "aloha:insertion", "--via-offset", "0.2"], "--via-offset"),
+    (["--sim", "aloha:insertion", "--camera", "top", "--image-size", "481"], "--image-size"),
+    (["--sim", "metaworld:no-such-task"], "--sim"),
 ])
 def test_record_refuses_bad_aloha_input_in_one_line(tmp_path, args, flag):
     r, out = record(tmp_path, "x", "--episodes", "1", *args)

@@ -13,6 +13,7 @@ import sys
 import time
 from pathlib import Path
 
+import numpy as np
 import pytest
 from typer.testing import CliRunner
 
@@ -491,3 +492,16 @@ def test_every_optimizer_of_the_package_is_fused():
             elif name in ("RMSprop", "Adagrad", "Adadelta", "Adamax", "NAdam", "RAdam"):  # sqrt through vector math
                 unfused.append(f"{path.name}:{node.lineno} ({name})")
     assert not unfused, unfused
+
+
+def test_train_base_predict_data_writes_a_sampler_that_says_so(store3, tmp_path):
+    r = run("train-base", store3, "--out", tmp_path / "b", "--steps", 2, "--hidden", 16, "--layers", 1, "--horizon", 4,
+            "--predict", "data")
+    assert r.exit_code == 0, r.output
+    assert json.loads((tmp_path / "b" / "config.json").read_text())["predict"] == "data"
+    from eqrl_offline.sampler import load_sampler
+
+    s = load_sampler(tmp_path / "b")
+    rng = np.random.default_rng(0)
+    chunk = s.sample(rng.normal(size=(2, s.obs_dim)).astype(np.float32), s.gaussian_latent(rng, 2), 3)
+    assert chunk.shape == (2, 4, s.action_dim) and np.isfinite(chunk).all()

@@ -307,6 +307,8 @@ def test_a_task_of_another_benchmark_is_judged_at_its_own_base(tmp_path):
     assert row["criteria"]["dsrl"]["value"] == pytest.approx(0.65)
     assert (doc["tasks"]["reach-wall-v3"]["full"]["k0"], doc["tasks"]["reach-wall-v3"]["full"]["c0"]) == (10, 20)
     assert "insertion (10, 50)" in (tmp_path / "r" / "testbed.md").read_text()
-    r = CliRunner().invoke(app, ["report", "testbed", str(aloha), "--task-preset", "insertion=nope",
-                                 "--report-dir", str(tmp_path / "r2")])
-    assert r.exit_code == 2 and "--task-preset" in r.output and len(r.output.strip().splitlines()) == 1
+    for bad in (["insertion=nope"], ["insertoin=paper-aloha"], ["insertion=paper-aloha", "insertion=metaworld"]):
+        args = [x for b in bad for x in ("--task-preset", b)]
+        r = CliRunner().invoke(app, ["report", "testbed", str(aloha), *args, "--report-dir", str(tmp_path / "r2")])
+        assert r.exit_code == 2 and "--task-preset" in r.output and len(r.output.strip().splitlines()) == 1, r.output
+    assert not (tmp_path / "r2").exists()

@@ -153,8 +153,10 @@ def judge_tables(tables: list[Path], k0: int, c0: int, headroom: list[Path] = ()
                 raise EqrlError(h, f"is a second headroom report of {key[0]} / {key[1]} (the first: {rooms[key][1]})")
             rooms[key] = (d, str(h))
     bases = dict(bases or {})
-    for path in tables:
-        task = read_table(path)["task"]
+    judged = {read_table(path)["task"] for path in tables}
+    for task in sorted(set(bases) - judged):
+        raise EqrlError("--task-preset", f"{task!r} is the task of none of the tables; their tasks: {', '.join(sorted(judged))}")
+    for task in judged:
         bases.setdefault(task, (k0, c0))
     ceilings = {}
     for d in dsrl:

@@ -90,7 +90,13 @@ def main(argv: list[str] | None = None) -> None:
     ap.add_argument("--tasks", default="transfer-cube,insertion")
     ap.add_argument("--report-dir", type=Path, default=Path("reports"))
     args = ap.parse_args(argv)
-    doc = {"episodes": args.episodes, "tasks": [measure(t, args.episodes) for t in args.tasks.split(",")]}
+    tasks = args.tasks.split(",")
+    if args.episodes < 1:
+        ap.error(f"--episodes {args.episodes}: expected at least 1")
+    for t in tasks:
+        if t not in MODES:
+            ap.error(f"--tasks: {t!r} is not an ALOHA task; expected {', '.join(MODES)}")
+    doc = {"episodes": args.episodes, "tasks": [measure(t, args.episodes) for t in tasks]}
     args.report_dir.mkdir(parents=True, exist_ok=True)
     write_json_atomic(args.report_dir / "aloha-experts.json", doc)
     write_text_atomic(args.report_dir / "aloha-experts.md", render(doc))

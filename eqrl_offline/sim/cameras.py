@@ -33,6 +33,10 @@ class CameraRig:
         model.vis.quality.shadowsize = 0
         model.vis.quality.offsamples = 0
         h, w = (size, size) if isinstance(size, int) else size
+        most = (model.vis.global_.offheight, model.vis.global_.offwidth)
+        if cameras and (h > most[0] or w > most[1]):
+            raise EqrlError("--image-size", f"{h}x{w} is larger than this scene's off-screen buffer, "
+                                            f"{most[0]}x{most[1]} (height x width) at most")
         self.env = env
         self.cameras = cameras
         self.renderer = mujoco.Renderer(model, h, w) if cameras else None

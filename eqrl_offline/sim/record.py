@@ -148,9 +148,14 @@ def _source(cfg: RecordConfig):
         from eqrl_offline.sim.aloha_env import ALOHA_HZ, make_aloha, reset_aloha
         from eqrl_offline.sim.aloha_expert import AlohaExpert
 
-        return make_aloha(cfg.task), reset_aloha, AlohaExpert(cfg.task, rng, cfg.strategy), ALOHA_HZ, "aloha"
-    expert = NoisyExpert(cfg.task, cfg.noise, rng, cfg.strategy)
-    return make_metaworld(cfg.task), reset_seeded, expert, CONTROL_HZ, "sawyer"
+        expert = AlohaExpert(cfg.task, rng, cfg.strategy)
+        return make_aloha(cfg.task), reset_aloha, expert, ALOHA_HZ, "aloha"
+    env = make_metaworld(cfg.task)  # first: it refuses a task without a scripted expert in one line
+    try:
+        return env, reset_seeded, NoisyExpert(cfg.task, cfg.noise, rng, cfg.strategy), CONTROL_HZ, "sawyer"
+    except BaseException:
+        env.close()
+        raise
 
 
 def record(cfg: RecordConfig, on_episode: Callable[[int, bool], None] | None = None) -> RecordResult:
@@ -164,20 +169,18 @@ def record(cfg: RecordConfig, on_episode: Callable[[int, bool], None] | None = N
     validate(cfg)
     check_out(out, force=cfg.force, kind="dir")
     if cfg.sim == "aloha":
-        cfg = replace(cfg, state_dims=14)  # the joints; the rest of the observation is the objects' poses
+        # the joints are the state, the rest of the observation the objects' poses; the env ends an episode at success
+        cfg = replace(cfg, state_dims=14, post_success_steps=0)
     env, reset, expert, fps, robot = _source(cfg)
+    rig, tmp = None, None
     try:
         rig = CameraRig(env, cfg.cameras, cfg.image_size) if cfg.cameras else None
-    except BaseException:
-        env.close()
-        raise
-    state_dim = env.obs_dim if cfg.sim == "aloha" else env.observation_space.shape[0]
-    action_dim = env.action_dim if cfg.sim == "aloha" else env.action_space.shape[0]
-    out.parent.mkdir(parents=True, exist_ok=True)
-    clean_stale(out)
-    tmp = tmp_sibling(out)
-    shutil.rmtree(tmp, ignore_errors=True)
-    try:
+        state_dim = env.obs_dim if cfg.sim == "aloha" else env.observation_space.shape[0]
+        action_dim = env.action_dim if cfg.sim == "aloha" else env.action_space.shape[0]
+        out.parent.mkdir(parents=True, exist_ok=True)
+        clean_stale(out)
+        tmp = tmp_sibling(out)
+        shutil.rmtree(tmp, ignore_errors=True)
         ds = LeRobotDataset.create(
             repo_id=f"eqrl/{cfg.task}",
             fps=int(fps),
@@ -217,7 +220,8 @@ def record(cfg: RecordConfig, on_episode: Callable[[int, bool], None] | None = N
         })
         publish(tmp, out, replace=cfg.force)
     except BaseException:
-        shutil.rmtree(tmp, ignore_errors=True)
+        if tmp is not None:
+            shutil.rmtree(tmp, ignore_errors=True)
         raise
     finally:
         if rig is not None:
