@@ -123,5 +123,5 @@ done
 HEAD=()
 for f in "$R"/headroom-*.json; do [ -f "$f" ] && HEAD+=(--headroom "$f"); done
 # DSRL at (K0, C0) over training seeds, where scripts/variants.sh measured it: is the task below the ceiling?
-for d in runs/variants/dsrl-check-*/; do [ -f "$d/summary.json" ] && HEAD+=(--dsrl "${d%/}"); done
+for d in runs/variants/dsrl-check-*/ runs/aloha/dsrl-check-*/; do [ -f "$d/summary.json" ] && HEAD+=(--dsrl "${d%/}"); done
 $E report testbed "${OLD[@]}" "${TABLES[@]}" "${HEAD[@]}" "${BASES[@]}" --report-dir "$R"

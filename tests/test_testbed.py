@@ -297,6 +297,8 @@ def test_a_task_of_another_benchmark_is_judged_at_its_own_base(tmp_path):
     wall = tmp_path / "base-schedule-reach-wall-full.json"
     wall.write_text(json.dumps({"task": "reach-wall-v3", "label": "full", "cells": table(paper_regime())}))
     dsrl = _dsrl_eval(tmp_path / "dsrl", "insertion", [0.6, 0.7], cell=(10.0, 50.0))
+    doc = json.loads((dsrl / "summary.json").read_text())  # the sampler folder as shipped: aloha-insertion-full
+    (dsrl / "summary.json").write_text(json.dumps({**doc, "sampler": "models/aloha-insertion-full"}))
     r = CliRunner().invoke(app, ["report", "testbed", str(aloha), str(wall), "--task-preset", "insertion=paper-aloha",
                                  "--dsrl", str(dsrl), "--report-dir", str(tmp_path / "r")])
     assert r.exit_code == 0, r.output

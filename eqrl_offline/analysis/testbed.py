@@ -166,6 +166,8 @@ def judge_tables(tables: list[Path], k0: int, c0: int, headroom: list[Path] = ()
             raise EqrlError(d, f"is a second DSRL eval of {task} / {folder} (the first: {ceilings[(task, folder)]['report']})")
         ceilings[(task, folder.removeprefix(task).removeprefix("-"))] = entry
         ceilings[(task, folder)] = entry
+        if f"{task}-" in folder:  # e.g. aloha-insertion-full -> full, the table's label
+            ceilings[(task, folder.rsplit(f"{task}-", 1)[-1])] = entry
     tasks: dict[str, dict] = {}
     for path in tables:
         doc = read_table(path)
