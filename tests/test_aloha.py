@@ -12,6 +12,7 @@ from typer.testing import CliRunner
 pytest.importorskip("gym_aloha", reason="the 'aloha' extra is not installed")
 
 from eqrl_cli.main import app  # noqa: E402
+from eqrl_offline.experiments.aloha_experts import episode  # noqa: E402
 from eqrl_offline.sim.aloha_env import make_aloha, reset_aloha  # noqa: E402
 from eqrl_offline.sim.aloha_expert import AlohaExpert  # noqa: E402
 
@@ -19,21 +20,11 @@ HELD_OUT = 1_000_000  # eval's env seeds; recordings use 0, 1, 2, ...
 
 
 def expert_episode(task: str, seed: int, mode: str) -> tuple[np.ndarray, bool]:
-    env, ex = make_aloha(task), AlohaExpert(task, np.random.default_rng(0))
-    ex.start_episode()
-    ex.mode = mode
-    obs, actions, success = reset_aloha(env, seed), [], False
-    for _ in range(400):
-        actions.append(ex.act(obs))
-        obs, _, hit, _, _ = env.step(actions[-1])
-        success |= hit
-    return np.array(actions), success
+    return episode(make_aloha(task), AlohaExpert(task, np.random.default_rng(0)), seed, mode)
 
 
 def replay(task: str, seed: int, actions: np.ndarray) -> bool:
-    env = make_aloha(task)
-    reset_aloha(env, seed)
-    return any(env.step(a)[2] for a in actions)
+    return episode(make_aloha(task), None, seed, actions=actions)[1]
 
 
 @pytest.mark.parametrize("task,modes", [("insertion", ("roll0", "roll180")), ("transfer-cube", ("roll+90", "roll-90"))])

@@ -102,10 +102,11 @@ def criterion_e(headroom: dict | None, path: str | None = None) -> dict:
             "latents": latents}
 
 
-def read_dsrl(path: Path, k0: int, c0: int) -> tuple[str, str, dict]:
-    """(task, sampler folder name, entry) of an eval folder of DSRL adaptors at (K0, C0): its methods named ``dsrl*``,
-    one per training seed; a DSRL method at another cell is refused by name."""
+def read_dsrl(path: Path, k0: int, c0: int, bases: dict[str, tuple[int, int]] | None = None) -> tuple[str, str, dict]:
+    """(task, sampler folder name, entry) of an eval folder of DSRL adaptors at (K0, C0) (its task's own base in
+    ``bases``): its methods named ``dsrl*``, one per training seed; a DSRL method at another cell is refused by name."""
     summary = read_json_object(Path(path) / "summary.json", "an eval summary ('eqrl eval --out')")
+    k0, c0 = (bases or {}).get(str(summary.get("task")), (k0, c0))
     if (summary.get("info") or {}).get("interrupted") or summary.get("episodes_finished", summary.get("episodes")) != \
             summary.get("episodes"):
         raise EqrlError(path, f"an interrupted eval ({summary.get('episodes_finished')} of {summary.get('episodes')} "
@@ -153,15 +154,15 @@ def judge_tables(tables: list[Path], k0: int, c0: int, headroom: list[Path] = ()
                 raise EqrlError(h, f"is a second headroom report of {key[0]} / {key[1]} (the first: {rooms[key][1]})")
             rooms[key] = (d, str(h))
     bases = dict(bases or {})
-    judged = {read_table(path)["task"] for path in tables}
+    docs = {path: read_table(path) for path in tables}
+    judged = {doc["task"] for doc in docs.values()}
     for task in sorted(set(bases) - judged):
         raise EqrlError("--task-preset", f"{task!r} is the task of none of the tables; their tasks: {', '.join(sorted(judged))}")
     for task in judged:
         bases.setdefault(task, (k0, c0))
     ceilings = {}
     for d in dsrl:
-        task = str(read_json_object(Path(d) / "summary.json", "an eval summary ('eqrl eval --out')").get("task"))
-        task, folder, entry = read_dsrl(d, *bases.get(task, (k0, c0)))
+        task, folder, entry = read_dsrl(d, k0, c0, bases)
         if (task, folder) in ceilings:
             raise EqrlError(d, f"is a second DSRL eval of {task} / {folder} (the first: {ceilings[(task, folder)]['report']})")
         ceilings[(task, folder.removeprefix(task).removeprefix("-"))] = entry
@@ -169,8 +170,7 @@ def judge_tables(tables: list[Path], k0: int, c0: int, headroom: list[Path] = ()
         if f"{task}-" in folder:  # e.g. aloha-insertion-full -> full, the table's label
             ceilings[(task, folder.rsplit(f"{task}-", 1)[-1])] = entry
     tasks: dict[str, dict] = {}
-    for path in tables:
-        doc = read_table(path)
+    for path, doc in docs.items():
         sampler = doc.get("label") or Path(str(doc.get("sampler", "base"))).name
         row = judge_table(doc["cells"], *bases[doc["task"]], str(path))
         room, where = rooms.get((doc["task"], sampler), (None, None))

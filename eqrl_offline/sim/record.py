@@ -189,6 +189,7 @@ def record(cfg: RecordConfig, on_episode: Callable[[int, bool], None] | None = N
             robot_type=robot,
             use_videos=False,
         )
+        text = task_text(cfg.task) if cfg.sim == "metaworld" else cfg.task.replace("-", " ")
         result = RecordResult(attempts=0, successes=0, kept=0, frames=0, seeds=[])
         while result.kept < cfg.episodes:
             if result.attempts >= cfg.max_attempts_factor * cfg.episodes:
@@ -199,7 +200,7 @@ def record(cfg: RecordConfig, on_episode: Callable[[int, bool], None] | None = N
             result.successes += int(success)
             if success or cfg.keep_failures:
                 for f in frames:
-                    ds.add_frame({**f, "task": task_text(cfg.task) if cfg.sim == "metaworld" else cfg.task.replace("-", " ")})
+                    ds.add_frame({**f, "task": text})
                 ds.save_episode()
                 result.kept += 1
                 result.frames += len(frames)
