@@ -11,7 +11,7 @@ NUMERICS ?= $(or $(EQRL_NUMERICS),fast)
 # pytest worker processes for `make test` / `make test-fast` (pytest-xdist; each test file stays on one worker)
 TEST_WORKERS ?= 2
 
-.PHONY: setup test test-fast test-learning lint demo bench bench-quick testbed aloha headroom variants finetune paper-table viz-check lerobot-pipeline lerobot-images online docs findings clean
+.PHONY: setup test test-fast test-learning lint demo bench bench-quick testbed aloha headroom variants finetune paper-table viz-check lerobot-pipeline lerobot-images lerobot-envs online docs findings clean
 
 $(STAMP): pyproject.toml
 	@set -e; \
@@ -21,7 +21,7 @@ $(STAMP): pyproject.toml
 	  "$$base" -m venv $(VENV); \
 	fi; \
 	$(PY) -m pip install -q --upgrade pip; \
-	$(PY) -m pip install -q -e '.[dev,aloha,vla]'; \
+	$(PY) -m pip install -q -e '.[dev,aloha,pusht,vla]'; \
 	touch $(STAMP)
 
 setup: $(STAMP)
@@ -80,6 +80,9 @@ lerobot-pipeline: $(STAMP)
 
 lerobot-images: $(STAMP)
 	bash scripts/lerobot_images.sh
+
+lerobot-envs: $(STAMP)
+	bash scripts/lerobot_envs.sh
 
 online: $(STAMP)
 	bash scripts/online.sh

@@ -92,7 +92,7 @@ HELP = {
     "--scores": "scores.parquet of this store ('eqrl score')",
     "--seed": "seeds every RNG of the run",
     "--set": "KEY=VALUE override of the run's config (repeatable)",
-    "--sim": "SIM:TASK, e.g. metaworld:reach-wall-strict-v3",
+    "--sim": "SIM:TASK, e.g. metaworld:reach-wall-strict-v3, aloha:insertion, or LeRobot's own env: lerobot:pusht, lerobot:aloha/AlohaTransferCube-v0",
     "--steps": "gradient steps",
     "--stride": "score every stride-th frame",
     "--workers": "parallel worker processes on this machine",

@@ -45,7 +45,7 @@ def record_cmd(
     cams = recorded_cameras(listed)
     cfg = RecordConfig(task=task, episodes=episodes, out=out_dir, seed=seed, noise=ExpertNoise(action_noise, via_offset),
                        cameras=cams, image_size=image_size, keep_failures=keep_failures,
-                       max_steps=max_steps or (400 if kind == "aloha" else 500), strategy=modes, state_dims=state_dims,
+                       max_steps=max_steps or {"aloha": 400, "lerobot": 300}.get(kind, 500), strategy=modes, state_dims=state_dims,
                        force=force, sim=kind)
     validate(cfg)
     stats = {"ok": 0, "n": 0}

@@ -58,8 +58,8 @@ def sensitivity_cmd(
     from eqrl_offline.sim.tasks import parse_sim
 
     kind, task = parse_sim(sim)
-    if kind != "metaworld":
-        raise EqrlError("--sim", f"{sim!r}: branching restores states by replay on Meta-World only")
+    if kind not in ("metaworld", "lerobot"):
+        raise EqrlError("--sim", f"{sim!r}: branching restores states by replay on Meta-World and LeRobot's envs only")
     existing(sampler, "--sampler", "sampler folder")
     if adaptor is not None:
         existing(adaptor, "--adaptor", "adaptor folder")
@@ -68,7 +68,8 @@ def sensitivity_cmd(
     name = file_label(name, "--name") or f"compute-sensitivity-{task_slug(task)}"
     doc = measure(task, sampler, adaptor, base=k0c0, bounds=bnd,
                   episodes=episodes, eval_seed=eval_seed, rollouts=rollouts, per_episode=per_episode, workers=workers,
-                  raw_units=raw_units, cameras=parse_camera_map(camera), on_stage=lambda msg: out.print(f"[dim]{msg}[/]"))
+                  raw_units=raw_units, cameras=parse_camera_map(camera), on_stage=lambda msg: out.print(f"[dim]{msg}[/]"),
+                  sim=kind)
     path = write_sensitivity(report_dir, name, doc)
     o = doc["oracle"]
     sp = ", ".join(f"{k} {v:+.2f}" if v is not None else f"{k} n/a" for k, v in doc.get("spearman", {}).items())

@@ -71,7 +71,8 @@ def train_online_cmd(
                       eval_episodes=eval_episodes, init=str(init) if init else None,
                       offline_store=str(offline_store) if offline_store else None, offline_ratio=offline_ratio,
                       offline_transitions=offline_transitions,
-                      max_steps=max_steps, raw_units=raw_units, cameras=parse_camera_map(camera), device=device)
+                      max_steps=max_steps, raw_units=raw_units, cameras=parse_camera_map(camera), device=device,
+                      sim=kind)
 
     def on_point(p: dict) -> None:
         out.print(f"env steps {p['env_steps']:>7}  grad steps {p['grad_steps']:>6}  success {p['success']:.2f}  "

@@ -96,6 +96,8 @@ def trajectory_cmd(
     else:
         raise EqrlError(source, "not an eval dir (summary.json), a store (manifest.json) or a LeRobot dataset (meta/info.json)")
     sl = _parse_slice(ee_slice)
-    path = write_recording(traces, out_file, ee_slice=sl or METAWORLD_LAYOUT["ee"], layout=None if sl else METAWORLD_LAYOUT,
-                           spawn=spawn, serve=serve)
+    # Meta-World's state layout (end effector, object, goal) by default; another sim's state has no 3-D positions there
+    meta = all(t.sim in (None, "metaworld") for t in traces)
+    path = write_recording(traces, out_file, ee_slice=sl or (METAWORLD_LAYOUT["ee"] if meta else None),
+                           layout=None if sl or not meta else METAWORLD_LAYOUT, spawn=spawn, serve=serve)
     out.print(f"recording of episode {episode} ({', '.join(t.method for t in traces)}) -> {path}")

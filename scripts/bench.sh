@@ -15,9 +15,13 @@ else
 fi
 mkdir -p $W $R
 echo "== throughput benchmarks -> $R"
-$PY -m eqrl_offline.experiments.bench ingest sampler score train eval scale online numerics aloha $Q --report-dir $R
+$PY -m eqrl_offline.experiments.bench ingest sampler score train eval scale online numerics aloha lerobot $Q --report-dir $R
 echo "== the ALOHA experts on held-out seeds -> $R/aloha-experts.md"
 $PY -m eqrl_offline.experiments.aloha_experts --episodes "$([ "$MODE" = quick ] && echo 5 || echo 50)" --report-dir $R
+echo "== eqrl eval --sim lerobot:pusht against lerobot-eval's rollout -> $R/lerobot-eval-agreement.md"
+$PY -m eqrl_offline.experiments.lerobot_agreement --policy models/lerobot-pusht-ddim --env pusht \
+  --episodes "$([ "$MODE" = quick ] && echo 4 || echo 50)" --envs "$([ "$MODE" = quick ] && echo 4 || echo 10)" \
+  --note "lerobot-train, 4,000 steps on datasets/lerobot-pusht" --out $R/lerobot-eval-agreement
 echo "== several seeds in one process -> $R/seed-batch-bench.md"
 if [ "$MODE" = quick ]; then $PY -m eqrl_offline.experiments.seed_batch --seeds 2 --seconds 2 --report-dir $R
 else $PY -m eqrl_offline.experiments.seed_batch --seeds 2,4,10 --seconds 20 --report-dir $R; fi

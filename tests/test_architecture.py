@@ -92,7 +92,7 @@ def test_the_query_loop_exists_once():
     hits = [str(f.relative_to(ROOT)) for f in ROOT.rglob("*.py") if ".commit = " in f.read_text() or "s.commit" in f.read_text()]
     assert hits == ["sim/elastic_loop.py"], hits
     users = sorted(str(f.relative_to(ROOT)) for f in ROOT.rglob("*.py") if "run_episodes(" in f.read_text())
-    assert users == ["finetune/loop.py", "online/loop.py", "online/pool.py", "sim/branching.py", "sim/elastic_loop.py",
+    assert users == ["experiments/lerobot_agreement.py", "finetune/loop.py", "online/loop.py", "online/pool.py", "sim/branching.py", "sim/elastic_loop.py",
                      "sim/evaluate.py", "viz/trajectory.py"], users
 
 

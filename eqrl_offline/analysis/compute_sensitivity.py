@@ -59,7 +59,7 @@ def check(sampler, cells: dict[str, tuple[int, int]], episodes: int, rollouts: i
 def measure(task: str, sampler_dir: Path, adaptor: Path | None, *, base: tuple[int, int] | None = None,
             bounds: tuple[int, int, int, int] | None = None, episodes: int = 10, eval_seed: int = 3,
             rollouts: int = 8, per_episode: int | None = None, workers: int = 2, latent_seed: int = 0,
-            raw_units: bool = False, cameras: dict[str, str] | None = None, on_stage=None) -> dict:
+            raw_units: bool = False, cameras: dict[str, str] | None = None, on_stage=None, sim: str = "metaworld") -> dict:
     """Branch every query state of ``episodes`` held-out base episodes (eval seed index ``eval_seed``) at the five
     cells from ``bounds`` = (K_min, K_max, C_min, C_max) around ``base`` = (K0, C0) (defaults: the adaptor's, else the
     metaworld preset's)."""
@@ -81,7 +81,7 @@ def measure(task: str, sampler_dir: Path, adaptor: Path | None, *, base: tuple[i
 
         agent, _ = load_agent(adaptor, sampler, allow_partial=False)
     spec = BranchSpec(task, str(sampler_dir), cells, k0, c0, rollouts=rollouts, workers=workers,
-                      latent_seed=latent_seed, raw_units=raw_units, cameras=dict(cameras or {}))
+                      latent_seed=latent_seed, raw_units=raw_units, cameras=dict(cameras or {}), sim=sim)
     stage = on_stage or (lambda msg: None)
     stage(f"{episodes} base episodes at (K0, C0) = ({k0}, {c0})")
     base = base_episodes(spec, eval_seeds(episodes, eval_seed), sampler)

@@ -1,6 +1,6 @@
 """Benchmarks behind ``make bench``: every figure measured in one run, written to reports/*.md + .json.
 
-    python -m eqrl_offline.experiments.bench aloha|ingest|sampler|score|train|eval|scale|online [--quick]
+    python -m eqrl_offline.experiments.bench aloha|lerobot|ingest|sampler|score|train|eval|scale|online [--quick]
 """
 
 from __future__ import annotations
@@ -379,7 +379,14 @@ def bench_aloha(quick: bool, out_dir: Path) -> None:
     _write(out_dir, "aloha-bench", {"rounds": rounds, "tasks": tasks, "threads": torch.get_num_threads()})
 
 
-BENCHES = {"aloha": bench_aloha, "ingest": bench_ingest, "sampler": bench_sampler, "score": bench_score, "train": bench_train, "eval": bench_eval,
+def bench_lerobot(quick: bool, out_dir: Path) -> None:
+    """``eqrl eval --sim lerobot:...`` against LeRobot's own rollout (``experiments/lerobot_bench.py``)."""
+    from eqrl_offline.experiments.lerobot_bench import bench
+
+    _write(out_dir, "lerobot-eval-bench", bench(quick))
+
+
+BENCHES = {"aloha": bench_aloha, "lerobot": bench_lerobot, "ingest": bench_ingest, "sampler": bench_sampler, "score": bench_score, "train": bench_train, "eval": bench_eval,
            "scale": bench_scale, "online": bench_online, "numerics": bench_numerics}
 
 

@@ -31,18 +31,22 @@ STATE_T, STATE_J = "online_state.safetensors", "online_state.json"
 
 def check_inputs(sim_kind: str, task: str, sampler: Path, init: Path | None, offline_store: Path | None,
                  offline_ratio: float) -> None:
-    """``eqrl train-online``'s refusals before any work: Meta-World only, the sampler's own task, the folders it names,
-    and --offline-ratio only with --offline-store."""
+    """``eqrl train-online``'s refusals before any work: Meta-World or a LeRobot env, the sampler's own task, the
+    folders it names, and --offline-ratio only with --offline-store."""
     from eqrl_offline.sampler.train import sampler_task
     from eqrl_offline.sim.tasks import parse_sim
 
-    if sim_kind != "metaworld":
-        raise EqrlError("--sim", f"{sim_kind + ':' + task!r}: online training runs on Meta-World")
+    if sim_kind not in ("metaworld", "lerobot"):
+        raise EqrlError("--sim", f"{sim_kind + ':' + task!r}: online training runs on Meta-World and LeRobot's envs")
+    if sim_kind == "lerobot":
+        from eqrl_offline.sim.lerobot_env import check_spec
+
+        check_spec(task)
     for path, flag, what in ((sampler, "--sampler", "sampler folder"), (init, "--init", "adaptor folder"),
                              (offline_store, "--offline-store", "store folder")):
         if path is not None:
             existing(path, flag, what)
-    trained_on = sampler_task(sampler)
+    trained_on = sampler_task(sampler) if sim_kind == "metaworld" else None
     if trained_on is not None and parse_sim(f"metaworld:{trained_on}")[1] != task:
         raise EqrlError("--sim", f"metaworld:{task}: the sampler {sampler} was trained on {trained_on} (its metrics.json); "
                                  "online training needs the task its sampler was trained for")
@@ -58,6 +62,7 @@ def _settings(spec: OnlineSpec) -> dict:
             "eval_every": spec.eval_every, "eval_episodes": spec.eval_episodes, "init": spec.init,
             "offline_store": spec.offline_store, "offline_ratio": spec.offline_ratio if spec.offline_store else 0.0,
             "offline_transitions": spec.offline_transitions, "max_steps": spec.max_steps,
+            **({"sim": spec.sim} if spec.sim != "metaworld" else {}),
             **({"workers": spec.workers} if spec.workers > 1 else {}),  # absent for one process, as before it existed
             **({"device": spec.device} if spec.device != "cpu" else {})}  # absent on the CPU, likewise
 

@@ -62,6 +62,7 @@ class OnlineSpec:
     raw_units: bool = False
     cameras: dict[str, str] = field(default_factory=dict)
     device: str = "cpu"  # the learner's agent and sampler (collection workers act on the CPU)
+    sim: str = "metaworld"  # or "lerobot" (LeRobot's own env, sim/lerobot_env.py)
 
 
 def validate(spec: OnlineSpec) -> None:
@@ -200,11 +201,11 @@ def train_online(spec: OnlineSpec, on_point: Callable[[dict], None] | None = Non
     validate(spec)
     cfg = spec.cfg
     sampler = load_sampler(spec.sampler_dir, device=spec.device, raw_units=spec.raw_units)
-    profile = sim_profile("metaworld", spec.task, sampler.input_spec, spec.cameras)
+    profile = sim_profile(spec.sim, spec.task, sampler.input_spec, spec.cameras, sampler=sampler)
     for what, mine, env in (("action", sampler.action_dim, profile.action_dim), ("state", sampler.obs_dim, profile.obs_dim)):
         if mine != env:
             raise EqrlError("--sampler", f"{spec.sampler_dir}: sampler {sampler.sampler_id} has {what} dim {mine}; "
-                                         f"metaworld:{spec.task} needs {env}")
+                                         f"{spec.sim}:{spec.task} needs {env}")
     if cfg.c_max > sampler.horizon:
         raise EqrlError("--set", f"c_max = {cfg.c_max} exceeds the sampler's horizon H = {sampler.horizon}")
     torch.manual_seed(cfg.seed)

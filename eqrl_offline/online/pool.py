@@ -62,7 +62,7 @@ def _worker(setup: _Setup, conn) -> None:
     envs = []
     try:
         sampler = load_sampler(spec.sampler_dir, raw_units=spec.raw_units)
-        profile = sim_profile("metaworld", spec.task, sampler.input_spec, setup.cameras, probe=False)
+        profile = sim_profile(spec.sim, spec.task, sampler.input_spec, setup.cameras, probe=False, sampler=sampler)
         envs = [profile.make_env() for _ in range(setup.envs)]
         agent = EQRLAgent(spec.cfg, sampler.obs_dim, int(np.prod(sampler.latent_shape)),
                           np.zeros(sampler.obs_dim), np.ones(sampler.obs_dim))

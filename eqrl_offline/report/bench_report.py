@@ -162,7 +162,27 @@ def aloha_md(d: dict) -> list[str]:
         "rendering only at query steps costs 1/C of a per-step render."]
 
 
-RENDER = {"aloha-bench": aloha_md, "ingest": ingest_md, "sampler": sampler_md, "score-bench": score_md, "train-bench": train_md,
+def lerobot_md(d: dict) -> list[str]:
+    lines = ["# `eqrl eval --sim lerobot:...` against `lerobot-eval`'s rollout: episodes/s", "",
+             "The same policy in LeRobot's own env, the same held-out seeds, the same envs stepped together in one "
+             "process, one torch thread; median of interleaved rounds, on this machine. LeRobot's side is its "
+             "`eval_policy` (the rollout `lerobot-eval` runs), called without video rendering; it renders the image "
+             "envs' cameras at every step, our loop only at query steps (`sim/lerobot_frames.py`).", "",
+             "| env | policy | episodes x cap | loop | (K, C) | episodes/s | x lerobot-eval |",
+             "|---|---|---|---|---|---|---|"]
+    for r in d["rows"]:
+        med, head = r["median_episodes_per_s"], f"| {r['task']} | {r['policy']} | {r['episodes']} x {r['max_steps']} |"
+        lines += [f"{head} lerobot-eval (`select_action` every step) | ({r['K0']}, {r['C0']}) | {med['lerobot']:.2f} | 1.00 |",
+                  f"{head} eqrl eval `--method base` | ({r['K0']}, {r['C0']}) | {med['ours']:.2f} | {r['ratio']:.2f} |",
+                  *[f"{head} eqrl eval `--method fixed:{k}` | ({k.replace(',', ', ')}) | {v:.2f} | "
+                    f"{r['ours_at_ratio'][k]:.2f} |" for k, v in r["ours_at"].items()]]
+    return lines + ["", "On the state-only env both loops batch the policy across the envs that query at the same "
+                        "step and do the same work at the policy's own cell; fewer denoising steps are what "
+                        "`lerobot-eval` cannot choose. On the image envs the renders LeRobot makes at the steps "
+                        "between queries are what our loop skips."]
+
+
+RENDER = {"aloha-bench": aloha_md, "lerobot-eval-bench": lerobot_md, "ingest": ingest_md, "sampler": sampler_md, "score-bench": score_md, "train-bench": train_md,
           "eval-bench": eval_md, "scale": scale_md, "online-bench": online_md, "numerics-bench": numerics_md}
 
 

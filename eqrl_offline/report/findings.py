@@ -239,7 +239,32 @@ def aloha_experts(d: Path) -> list[str]:
     return out + [""]
 
 
-SECTIONS = (headline_table, testbed, aloha_experts, headroom, wall_table, sensitivity, online, finetune, numerics)
+def lerobot_envs(d: Path) -> list[str]:
+    """Our loop against ``lerobot-eval``'s in LeRobot's own envs (``lerobot-eval-agreement.json``,
+    ``lerobot-eval-bench.json``)."""
+    agree, bench = _load(d, "lerobot-eval-agreement.json"), _load(d, "lerobot-eval-bench.json")
+    if agree is None and bench is None:
+        return []
+    out = ["## LeRobot's own envs ([lerobot-eval-agreement.md](lerobot-eval-agreement.md), "
+           "[lerobot-eval-bench.md](lerobot-eval-bench.md))", ""]
+    if agree is not None:
+        o, t = agree["ours"], agree["lerobot"]
+        out.append(f"On {agree['task']}, {o['episodes']} episodes each from the same seeds, `eqrl eval --method base` and "
+                   f"`lerobot-eval`'s rollout give success {o['success']:.2f} and {t['success']:.2f} (intervals "
+                   f"{'overlap' if agree['success_intervals_overlap'] else 'do not overlap'}) and mean best reward "
+                   f"{o['max_reward_mean']:.3f} and {t['max_reward_mean']:.3f} (Welch p = {agree['max_reward_p']:.2f}); "
+                   f"under the same noise the first chunk differs by at most {max(agree['first_chunk_max_abs_diff']):.1e}. "
+                   "The policy's demonstrations rarely succeed, so success cannot tell the loops apart there; the "
+                   "reward and the first chunk can.")
+    if bench is not None:
+        rows = {r["task"].split("/")[0]: r for r in bench["rows"]}
+        out.append("Episodes/s against `lerobot-eval`'s rollout at the policy's own cell: "
+                   + ", ".join(f"{k} {r['ratio']:.2f}×" for k, r in rows.items())
+                   + " (the image envs render only at query steps here).")
+    return out + [""]
+
+
+SECTIONS = (headline_table, testbed, aloha_experts, lerobot_envs, headroom, wall_table, sensitivity, online, finetune, numerics)
 
 
 def render(d: Path) -> str:

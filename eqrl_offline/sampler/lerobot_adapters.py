@@ -106,6 +106,11 @@ class LeRobotChunkSampler(FrozenSampler):
             self.noise_len, self.noise_width = int(cfg.chunk_size), int(cfg.max_action_dim)
             self.horizon = int(cfg.chunk_size)
         self.latent_shape = (self.noise_width,) if latent == "tiled" else (self.noise_len, self.noise_width)
+        # the (K, C) the policy runs at under LeRobot's own select_action: its denoising steps, its executed actions
+        steps = cfg.num_steps if self.kind == "smolvla" else cfg.num_inference_steps
+        if self.kind == "diffusion" and steps is None:
+            steps = cfg.num_train_timesteps
+        self.native_cell = (int(steps), int(cfg.n_action_steps))
         # π0 / SmolVLA's ``empty_cameras`` are filled by the policy itself: no frames to give for them
         images = {k: tuple(int(v) for v in f.shape) for k, f in (getattr(cfg, "image_features", None) or {}).items()
                   if "empty_camera" not in k}

@@ -108,7 +108,7 @@ def base_episodes(spec: BranchSpec, episodes: list[Episode], sampler=None) -> li
     from eqrl_offline.sim.evaluate import sim_profile
 
     sampler = sampler or load_sampler(spec.sampler_dir, raw_units=spec.raw_units)
-    prof = sim_profile(spec.sim, spec.task, sampler.input_spec, spec.cameras)
+    prof = sim_profile(spec.sim, spec.task, sampler.input_spec, spec.cameras, sampler=sampler)
     sched = FixedSchedule(spec.k0, spec.c0, "gaussian", sampler, name="base")
     return run_episodes(prof.make_env, prof.reset, sampler, sched, [episodes], spec.max_steps,
                         latent_seed=spec.latent_seed, log_steps=True)
@@ -183,7 +183,7 @@ def _work(args) -> list[tuple[int, float]]:
 
     torch.set_num_threads(1)
     sampler = load_sampler(spec.sampler_dir, raw_units=spec.raw_units)
-    prof = sim_profile(spec.sim, spec.task, sampler.input_spec, spec.cameras)
+    prof = sim_profile(spec.sim, spec.task, sampler.input_spec, spec.cameras, sampler=sampler)
     table = {key: states[key // 1000 // len(BRANCHES)] for wave in waves for _, key in wave}
 
     def make_env():

@@ -83,6 +83,9 @@ class _EnvSlot:
         if not np.isfinite(action).all():
             self._fail(f"step {t}: the sampler returned a non-finite action (query {len(self.result.queries) - 1})")
             return
+        want = getattr(self.env, "want_frames", None)  # an env that can skip rendering the frames nobody reads
+        if want is not None:
+            want(self.cursor + 1 >= self.commit)
         try:
             obs, _, terminated, truncated, info = self.env.step(action)
         except Exception as e:  # noqa: BLE001

@@ -77,15 +77,19 @@ class SimProfile:
     obs_dim: int | None = None
     cameras: dict[str, str] = field(default_factory=dict)  # the policy's image feature -> the scene camera rendering it
     task_text: str | None = None  # the string a language-conditioned policy reads
+    env_info: dict = field(default_factory=dict)  # a LeRobot env's observation type and row layout (for viz replay)
 
 
 def sim_profile(sim: str, task: str, inputs: InputSpec | None = None, cameras: dict[str, str] | None = None,
-                text: str | None = None, probe: bool = True) -> SimProfile:
+                text: str | None = None, probe: bool = True, sampler=None) -> SimProfile:
     """The simulator's profile; for a policy that takes camera frames or the task string (``inputs``) its envs render
     the cameras (``cameras``: feature -> scene camera, the rest by name) and give the task string ``text`` (default:
     the one ``record`` writes). A probe env renders every camera once here, so a renderer that cannot start (no EGL,
     a size past the off-screen buffer) is refused before any rollout; ``probe=False`` takes ``cameras`` as the mapping
-    a probe already resolved and checked (eval's workers, after :func:`prepare`)."""
+    a probe already resolved and checked (eval's workers, after :func:`prepare`). ``lerobot`` (LeRobot's own envs,
+    ``sim/lerobot_env.py``) needs the ``sampler``: the env's observation type is chosen for the inputs it takes."""
+    if sim == "lerobot":
+        return _lerobot_profile(task, sampler, cameras, text, probe)
     if sim == "aloha":
         from eqrl_offline.sim.aloha_env import (
             ALOHA_HZ,
@@ -126,6 +130,34 @@ def sim_profile(sim: str, task: str, inputs: InputSpec | None = None, cameras: d
         probe.close()
     return SimProfile(lambda: CameraEnv(make_metaworld(task), mapping, inputs, text), reset_seeded, CONTROL_HZ,
                       action_dim=4, obs_dim=39, cameras=mapping, task_text=text if inputs.task else None)
+
+
+def _lerobot_profile(task: str, sampler, cameras: dict[str, str] | None, text: str | None, probe: bool) -> SimProfile:
+    from eqrl_offline.sim.lerobot_env import LeRobotSimEnv, reset_lerobot, resolve
+
+    if sampler is None:
+        raise ValueError("a lerobot profile needs the sampler")
+    if cameras:
+        raise EqrlError("--camera", "a LeRobot env gives its own cameras' frames, under the feature names it maps them to")
+    setup = resolve(task, getattr(sampler, "obs_parts", None), sampler.input_spec, sampler.obs_dim, sampler.action_dim)
+    env = LeRobotSimEnv(setup, text) if probe else None
+    try:
+        cap = env.max_steps if env is not None else 10**9
+        if env is not None:  # one reset: an env that cannot start (EGL, assets) is refused before any rollout
+            reset_lerobot(env, EVAL_SEED_BASE)
+            if not sampler.input_spec.empty:
+                env.policy_inputs()
+    except EqrlError:
+        raise
+    except Exception as e:  # noqa: BLE001 - the env packages raise many types when they cannot start
+        raise EqrlError("--sim", f"lerobot:{task} could not start ({type(e).__name__}: {first_line(e, 120)})") from None
+    finally:
+        if env is not None:
+            env.close()
+    return SimProfile(lambda: LeRobotSimEnv(setup, text, lazy=True), reset_lerobot, setup.control_hz, cap,
+                      action_dim=setup.action_dim, obs_dim=setup.obs_dim,
+                      task_text=text if sampler.input_spec.task else None,
+                      env_info={"obs_type": setup.obs_type, "obs_parts": setup.obs_parts})
 
 
 def _check_finished(sampler_dir: Path, allow_partial: bool) -> None:
@@ -184,9 +216,13 @@ def prepare(spec: EvalSpec) -> tuple[EvalSpec, dict]:
         raise EqrlError("--episodes", "no episode to run; expected at least 1")
     if not spec.methods:
         raise EqrlError("--method", "no method given; pass --method base (repeatable) or --fixed-grid")
+    if spec.sim == "lerobot":  # the env first: loading a policy can take minutes
+        from eqrl_offline.sim.lerobot_env import check_spec
+
+        check_spec(spec.task)
     sampler = load_sampler(spec.sampler_dir, device=spec.device, raw_units=spec.raw_units)
     _check_finished(Path(spec.sampler_dir), spec.allow_partial)
-    profile = sim_profile(spec.sim, spec.task, sampler.input_spec, spec.cameras, spec.task_text)
+    profile = sim_profile(spec.sim, spec.task, sampler.input_spec, spec.cameras, spec.task_text, sampler=sampler)
     if sampler.input_spec.empty and spec.cameras:
         raise EqrlError("--camera", f"sampler {sampler.sampler_id} takes no camera frames")
     spec = replace(spec, max_steps=min(spec.max_steps, profile.max_steps), cameras=profile.cameras)  # resolved, checked
@@ -194,6 +230,10 @@ def prepare(spec: EvalSpec) -> tuple[EvalSpec, dict]:
         if env is not None and mine != env:
             raise EqrlError("--sampler", f"{spec.sampler_dir}: sampler {sampler.sampler_id} has {what} dim {mine}; "
                                          f"{spec.sim}:{spec.task} needs {env}")
+    if spec.sim == "lerobot" and getattr(sampler, "native_cell", None):  # base: the policy as lerobot-eval runs it
+        k0, c0 = sampler.native_cell
+        spec = replace(spec, methods=[replace(m, K=k0, C=c0) if m.name in ("base", "base-zero") else m
+                                      for m in spec.methods])
     spec = replace(spec, methods=bind_task(spec.methods, spec.task))
     check_methods(spec.methods, sampler)
     for m in spec.methods:  # an adaptor for another sampler, or unfinished, is refused here, not in a worker
@@ -207,6 +247,7 @@ def prepare(spec: EvalSpec) -> tuple[EvalSpec, dict]:
             "classifiers": {m.name: classifier_digest(m.classifier[0]) for m in spec.methods if m.classifier},
             "numerics": numerics(),
             **({"cameras": profile.cameras} if profile.cameras else {}),
+            **({"lerobot_env": profile.env_info} if profile.env_info else {}),
             **({"task_text": profile.task_text} if profile.task_text is not None else {})}
     return spec, info
 
@@ -220,7 +261,8 @@ def run_job(job: EvalJob, on_done: OnDone | None = None) -> dict[str, list[Episo
     torch.set_num_threads(job.torch_threads)
     sampler = load_sampler(spec.sampler_dir, device=spec.device, raw_units=spec.raw_units)
     a, b = job.latency
-    profile = sim_profile(spec.sim, spec.task, sampler.input_spec, spec.cameras, spec.task_text, probe=False)
+    profile = sim_profile(spec.sim, spec.task, sampler.input_spec, spec.cameras, spec.task_text, probe=False,
+                          sampler=sampler)
     out: dict[str, list[EpisodeResult]] = {}
     for m in spec.methods:
         sched = build_scheduler(m, sampler, spec.allow_partial)

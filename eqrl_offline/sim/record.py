@@ -38,7 +38,8 @@ class RecordConfig:
     state_dims: int | None = None  # split: the first N dims -> observation.state, the rest -> observation.environment_state
     strategy: str | None = None  # discrete expert modes (sim/strategies.py); the mode of every episode is recorded
     force: bool = False  # replace an existing --out (published by one rename once the new dataset is whole)
-    sim: str = "metaworld"  # or "aloha" (sim/aloha_expert.py): state = the 14 joints, environment_state = the objects
+    sim: str = "metaworld"  # or "aloha" (sim/aloha_expert.py): state = the 14 joints, environment_state = the objects;
+    # or "lerobot" (LeRobot's own env, sim/lerobot_record.py): the features its env gives a policy
 
 
 @dataclass
@@ -57,10 +58,11 @@ class RecordResult:
 
 
 def dataset_features(state_dim: int, action_dim: int, cameras: tuple[str, ...], size: int,
-                     state_dims: int | None = None) -> dict:
+                     state_dims: int | None = None, images: dict | None = None) -> dict:
     """LeRobot features; with ``state_dims`` the observation is split into the agent's own state (its first
     ``state_dims`` entries) and ``observation.environment_state`` (the rest), in that order, so that the two
-    concatenated are the simulator's observation again."""
+    concatenated are the simulator's observation again. ``images``: frame features of other names and sizes,
+    key -> (H, W, 3) (a LeRobot env's own)."""
     own = state_dim if state_dims is None else state_dims
     feats = {
         "observation.state": {"dtype": "float32", "shape": (own,), "names": None},
@@ -73,6 +75,8 @@ def dataset_features(state_dim: int, action_dim: int, cameras: tuple[str, ...], 
         feats["observation.environment_state"] = {"dtype": "float32", "shape": (state_dim - state_dims,), "names": None}
     for cam in cameras:
         feats[f"observation.images.{cam}"] = {"dtype": "image", "shape": (size, size, 3), "names": ["height", "width", "channels"]}
+    for key, shape in (images or {}).items():
+        feats[key] = {"dtype": "image", "shape": tuple(shape), "names": ["height", "width", "channels"]}
     return feats
 
 
@@ -117,6 +121,10 @@ def validate(cfg: RecordConfig) -> None:
         raise EqrlError("--episodes", f"{cfg.episodes} episodes requested; expected at least 1")
     if cfg.sim == "aloha":
         return validate_aloha(cfg)
+    if cfg.sim == "lerobot":
+        from eqrl_offline.sim.lerobot_record import check
+
+        return check(cfg)
     if cfg.state_dims is not None and not 1 <= cfg.state_dims < OBS_DIM:
         raise EqrlError("--state-dims", f"{cfg.state_dims} is not in 1..{OBS_DIM - 1} (the observation has {OBS_DIM} dims)")
     if cfg.strategy is not None:
@@ -131,14 +139,17 @@ def validate_aloha(cfg: RecordConfig) -> None:
 
     check_task(cfg.task)
     check_modes(cfg.task, cfg.strategy)
-    for flag, value in (("--state-dims", cfg.state_dims), ("--action-noise", cfg.noise.action_noise or None),
-                        ("--via-offset", cfg.noise.via_offset or None)):
-        if value is not None:
-            raise EqrlError(flag, "applies to Meta-World only; an aloha recording's state is its 14 joints and its "
-                                  "environment_state the objects' poses")
+    _not_for(cfg, "an aloha", "state is its 14 joints and its environment_state the objects' poses")
     if not 1 <= cfg.max_steps <= ALOHA_MAX_STEPS:
         raise EqrlError("--max-steps", f"{cfg.max_steps} is not in 1..{ALOHA_MAX_STEPS} (an ALOHA episode)")
     check_aloha()
+
+
+def _not_for(cfg: RecordConfig, sim: str, what: str) -> None:
+    for flag, value in (("--state-dims", cfg.state_dims), ("--action-noise", cfg.noise.action_noise or None),
+                        ("--via-offset", cfg.noise.via_offset or None)):
+        if value is not None:
+            raise EqrlError(flag, f"applies to Meta-World only; {sim} recording's {what}")
 
 
 def _source(cfg: RecordConfig):
@@ -168,15 +179,25 @@ def record(cfg: RecordConfig, on_episode: Callable[[int, bool], None] | None = N
     out = Path(cfg.out)
     validate(cfg)
     check_out(out, force=cfg.force, kind="dir")
-    if cfg.sim == "aloha":
-        # the joints are the state, the rest of the observation the objects' poses; the env ends an episode at success
-        cfg = replace(cfg, state_dims=14, post_success_steps=0)
-    env, reset, expert, fps, robot = _source(cfg)
-    rig, tmp = None, None
+    if cfg.sim == "aloha":  # the joints are the state, the rest of the observation the objects' poses
+        cfg = replace(cfg, state_dims=14)
+    if cfg.sim != "metaworld":  # the env ends an episode at success
+        cfg = replace(cfg, post_success_steps=0)
+    rig, tmp, images, text = None, None, {}, None
+    if cfg.sim == "lerobot":
+        from eqrl_offline.sim.lerobot_record import source
+
+        env, reset, expert, fps, robot, rig, text = source(cfg)
+        parts = env.setup.obs_parts
+        cfg = replace(cfg, state_dims=parts[0][1] if len(parts) > 1 else None)
+        images = rig.shapes if rig is not None else {}
+    else:
+        env, reset, expert, fps, robot = _source(cfg)
     try:
-        rig = CameraRig(env, cfg.cameras, cfg.image_size) if cfg.cameras else None
-        state_dim = env.obs_dim if cfg.sim == "aloha" else env.observation_space.shape[0]
-        action_dim = env.action_dim if cfg.sim == "aloha" else env.action_space.shape[0]
+        if cfg.cameras:
+            rig = CameraRig(env, cfg.cameras, cfg.image_size)
+        state_dim = env.obs_dim if cfg.sim != "metaworld" else env.observation_space.shape[0]
+        action_dim = env.action_dim if cfg.sim != "metaworld" else env.action_space.shape[0]
         out.parent.mkdir(parents=True, exist_ok=True)
         clean_stale(out)
         tmp = tmp_sibling(out)
@@ -184,12 +205,12 @@ def record(cfg: RecordConfig, on_episode: Callable[[int, bool], None] | None = N
         ds = LeRobotDataset.create(
             repo_id=f"eqrl/{cfg.task}",
             fps=int(fps),
-            features=dataset_features(state_dim, action_dim, cfg.cameras, cfg.image_size, cfg.state_dims),
+            features=dataset_features(state_dim, action_dim, cfg.cameras, cfg.image_size, cfg.state_dims, images),
             root=tmp,
             robot_type=robot,
             use_videos=False,
         )
-        text = task_text(cfg.task) if cfg.sim == "metaworld" else cfg.task.replace("-", " ")
+        text = text or (task_text(cfg.task) if cfg.sim == "metaworld" else cfg.task.replace("-", " "))
         result = RecordResult(attempts=0, successes=0, kept=0, frames=0, seeds=[])
         while result.kept < cfg.episodes:
             if result.attempts >= cfg.max_attempts_factor * cfg.episodes:

@@ -7,14 +7,16 @@ from eqrl_offline.errors import EqrlError
 
 
 def parse_sim(spec: str, flag: str = "--sim") -> tuple[str, str]:
-    """``"metaworld:peg-insert-side-v3"`` -> ("metaworld", "peg-insert-side-v3"); the -v3 suffix is optional."""
+    """``"metaworld:peg-insert-side-v3"`` -> ("metaworld", "peg-insert-side-v3"); the -v3 suffix is optional.
+    ``"lerobot:aloha/AlohaTransferCube-v0"`` -> ("lerobot", "aloha/AlohaTransferCube-v0"): LeRobot's own env."""
     if ":" not in spec:
         raise EqrlError(flag, f"{spec!r} is not of the form SIM:TASK, e.g. metaworld:peg-insert-side-v3")
     sim, task = spec.split(":", 1)
     if sim == "metaworld" and not task.endswith("-v3"):
         task = f"{task}-v3"
-    if sim not in ("metaworld", "aloha"):
-        raise EqrlError(flag, f"simulator {sim!r} is unknown; expected metaworld or aloha")
+    if sim not in ("metaworld", "aloha", "lerobot"):
+        raise EqrlError(flag, f"simulator {sim!r} is unknown; expected metaworld, aloha or lerobot "
+                              "(LeRobot's own envs: lerobot:<env_type>[/<task>])")
     return sim, task
 
 

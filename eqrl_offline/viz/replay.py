@@ -21,7 +21,7 @@ STATE_ATOL = 1e-3  # 1 mm in Meta-World's positions: the float32 rounding of log
 
 
 def replayable(sim: str) -> bool:
-    return sim == "metaworld"
+    return sim in ("metaworld", "lerobot")
 
 
 def replay_frames(task: str, seed: int, states: np.ndarray, actions: np.ndarray, size: int, every: int,
@@ -57,4 +57,38 @@ def replay_frames(task: str, seed: int, states: np.ndarray, actions: np.ndarray,
     finally:
         if rig is not None:
             rig.close()
+        env.close()
+
+
+def replay_lerobot_frames(task: str, env_info: dict, seed: int, states: np.ndarray, actions: np.ndarray, every: int,
+                          on_step: Callable[[int], None] | None = None) -> tuple[dict[int, np.ndarray], str | None]:
+    """The same for an episode of LeRobot's env ``task`` (``sim/lerobot_env.py``): its own ``render()`` (PushT's top
+    view, ALOHA's and Meta-World's cameras), at the env's render size; ``env_info`` is eval's record of the
+    observation type and row layout the episode ran with."""
+    from eqrl_offline.data.inputs import InputSpec
+    from eqrl_offline.sim.lerobot_env import LeRobotSetup, LeRobotSimEnv
+
+    if every < 1:
+        raise EqrlError("--camera-size", f"every {every} steps: expected every >= 1")
+    if not env_info.get("obs_type") or not env_info.get("obs_parts"):
+        return {}, "no frames: the eval log does not record the LeRobot env's observation type (info.lerobot_env)"
+    parts = [list(p) for p in env_info["obs_parts"]]
+    env = LeRobotSimEnv(LeRobotSetup(task, env_info["obs_type"], parts, InputSpec(), int(actions.shape[1])))
+    try:
+        obs = env.reset(seed)
+        inner = env.vec.envs[0]
+        frames: dict[int, np.ndarray] = {}
+        for t in range(len(states)):
+            gap = float(np.max(np.abs(obs.astype(np.float32) - states[t])))
+            if gap > STATE_ATOL:
+                return frames, (f"frames stop at step {t} of {len(states)}: the replay of env seed {seed} leaves the "
+                                f"logged states there (max |difference| {gap:.2g})")
+            if t % every == 0:
+                frames[t] = np.ascontiguousarray(inner.render())
+            if on_step is not None:
+                on_step(t)
+            if t + 1 < len(states):
+                obs = env.step(np.asarray(actions[t], dtype=np.float64))[0]
+        return frames, None
+    finally:
         env.close()

@@ -42,6 +42,7 @@ class Trace:
     seed: int | None = None  # a sim episode's env seed, simulator and task, for a replay of its frames
     sim: str | None = None
     task: str | None = None
+    env_info: dict | None = None  # a LeRobot env's observation type and row layout (eval's info["lerobot_env"])
 
 
 def colour(s: float) -> list[int]:
@@ -163,26 +164,31 @@ def traces_from_eval(path: Path, episode: int, methods: list[str] | None) -> lis
         q = queries.filter((pl.col("method") == m) & (pl.col("episode") == episode)).sort("t")
         if st.height == 0:
             raise EqrlError("--episode", f"episode {episode} of {m!r} has no step log in {path} (was it run with --no-steps?)")
-        out.append(Trace(method=m, fps=CONTROL_HZ, states=np.array(st["obs"].to_list(), np.float32),
+        out.append(Trace(method=m, fps=float(summary.get("info", {}).get("control_hz", CONTROL_HZ)), states=np.array(st["obs"].to_list(), np.float32),
                          actions=np.array(st["action"].to_list(), np.float32),
                          success=st["success"].cast(pl.Float64).to_numpy(), queries=q.to_dicts(),
                          band=tuple(bands[m]) if m in bands else None, seed=int(st["seed"][0]),
-                         sim=summary.get("sim", "metaworld"), task=summary["task"]))
+                         sim=summary.get("sim", "metaworld"), task=summary["task"],
+                         env_info=summary.get("info", {}).get("lerobot_env")))
     return out
 
 
 def add_replayed_frames(traces: list[Trace], size: int, every: int, on_step=None) -> list[str]:
     """Render each sim trace's scene camera by replaying its episode (``viz/replay.py``); a line for each trace whose
     frames could not be made, or stop early."""
-    from eqrl_offline.viz.replay import DEFAULT_CAMERA, replay_frames, replayable
+    from eqrl_offline.viz.replay import DEFAULT_CAMERA, replay_frames, replay_lerobot_frames, replayable
 
     notes = []
     for tr in traces:
         if not replayable(tr.sim):
-            return [f"no frames: replaying a {tr.sim} episode is not supported (Meta-World only)"]
+            return [f"no frames: replaying a {tr.sim} episode is not supported (Meta-World and LeRobot's envs only)"]
     for tr in traces:
-        tr.images[DEFAULT_CAMERA], why = replay_frames(tr.task, tr.seed, tr.states, tr.actions, size, every,
-                                                       on_step=on_step)
+        if tr.sim == "lerobot":
+            tr.images["env"], why = replay_lerobot_frames(tr.task, tr.env_info or {}, tr.seed, tr.states, tr.actions,
+                                                          every, on_step=on_step)
+        else:
+            tr.images[DEFAULT_CAMERA], why = replay_frames(tr.task, tr.seed, tr.states, tr.actions, size, every,
+                                                           on_step=on_step)
         if why:
             notes.append(f"{tr.method}: {why}")
     return notes
