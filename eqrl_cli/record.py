@@ -33,7 +33,7 @@ def record_cmd(
     noise and modes. Each --camera is recorded as the image feature observation.images.CAMERA. An aloha recording
     (transfer-cube, insertion) has the 14 joints as observation.state, the objects' poses as
     observation.environment_state and 14 joint targets as action, at 50 fps. --max-steps defaults to 500 on
-    metaworld and 400 (gym-aloha's episode) on aloha."""
+    metaworld, 400 (gym-aloha's episode) on aloha, the env's own cap on a LeRobot env."""
     from eqrl_offline.sim.cameras import recorded_cameras
     from eqrl_offline.sim.metaworld_env import ExpertNoise
     from eqrl_offline.sim.record import RecordConfig, record, validate
@@ -45,7 +45,7 @@ def record_cmd(
     cams = recorded_cameras(listed)
     cfg = RecordConfig(task=task, episodes=episodes, out=out_dir, seed=seed, noise=ExpertNoise(action_noise, via_offset),
                        cameras=cams, image_size=image_size, keep_failures=keep_failures,
-                       max_steps=max_steps or {"aloha": 400, "lerobot": 300}.get(kind, 500), strategy=modes, state_dims=state_dims,
+                       max_steps=max_steps or _default_max_steps(kind, task), strategy=modes, state_dims=state_dims,
                        force=force, sim=kind)
     validate(cfg)
     stats = {"ok": 0, "n": 0}
@@ -63,3 +63,12 @@ def record_cmd(
     if result.modes:
         counts = {m: result.modes.count(m) for m in sorted(set(result.modes))}
         out.print("episode modes: " + ", ".join(f"{m} {n}" for m, n in counts.items()) + " (meta/eqrl_record.json)")
+
+
+def _default_max_steps(kind: str, task: str) -> int:
+    """An episode of the simulator: ALOHA's 400 steps, a LeRobot env's own cap, Meta-World's 500."""
+    if kind == "lerobot":
+        from eqrl_offline.sim.lerobot_record import episode_cap
+
+        return episode_cap(task)
+    return 400 if kind == "aloha" else 500

@@ -241,3 +241,15 @@ def test_lazy_frames_are_lerobots_at_the_steps_asked_for_and_refused_at_the_othe
     finally:
         plain.close()
         lazy.close()
+
+
+@pytest.mark.slow
+def test_sensitivity_branches_in_a_lerobot_env_around_the_policys_own_cell(pusht_policy, tmp_path):
+    _, policy = pusht_policy
+    r = CliRunner().invoke(app, ["sensitivity", "--sim", "lerobot:pusht", "--sampler", str(policy), "--episodes", "1",
+                                 "--rollouts", "1", "--per-episode", "2", "--workers", "1", "--report-dir", str(tmp_path)])
+    assert r.exit_code == 0, r.output
+    doc = json.loads((tmp_path / "compute-sensitivity-pusht.json").read_text())
+    assert doc["states"] == 2 and (doc["k0"], doc["c0"]) == (10, 4)  # num_inference_steps, n_action_steps
+    assert {k: tuple(v) for k, v in doc["cells"].items()} == {"k_min": (1, 4), "base": (10, 4), "k_max": (20, 4),
+                                                              "c_min": (10, 1), "c_max": (10, 4)}

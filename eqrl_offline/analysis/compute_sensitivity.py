@@ -61,18 +61,27 @@ def measure(task: str, sampler_dir: Path, adaptor: Path | None, *, base: tuple[i
             rollouts: int = 8, per_episode: int | None = None, workers: int = 2, latent_seed: int = 0,
             raw_units: bool = False, cameras: dict[str, str] | None = None, on_stage=None, sim: str = "metaworld") -> dict:
     """Branch every query state of ``episodes`` held-out base episodes (eval seed index ``eval_seed``) at the five
-    cells from ``bounds`` = (K_min, K_max, C_min, C_max) around ``base`` = (K0, C0) (defaults: the adaptor's, else the
-    metaworld preset's)."""
+    cells from ``bounds`` = (K_min, K_max, C_min, C_max) around ``base`` = (K0, C0) (defaults: the adaptor's, else, for
+    a LeRobot policy in LeRobot's env, its own (K0, C0) with bounds (1, 2·K0, C0 // 4, C0), else the metaworld
+    preset's)."""
     from eqrl_offline.eqrl.config import build_config
     from eqrl_offline.eqrl.policy_io import read_adaptor_config
     from eqrl_offline.sampler import load_sampler
 
+    if sim == "lerobot":  # the env first: loading a policy can take minutes
+        from eqrl_offline.sim.lerobot_env import check_spec
+
+        check_spec(task)
     sampler = load_sampler(sampler_dir, raw_units=raw_units)
     pre = build_config("metaworld")
     src = read_adaptor_config(Path(adaptor))[0] if adaptor is not None else {}
+    native = getattr(sampler, "native_cell", None) if sim == "lerobot" and not src else None
+    if native is not None:  # a LeRobot policy in its own env: around the (K, C) it runs at there
+        k0, c0 = base if base is not None else native
+        bounds = bounds or (1, 2 * k0, max(1, c0 // 4), c0)
     if bounds is None:
         bounds = tuple(int(src.get(k, getattr(pre, k))) for k in ("k_min", "k_max", "c_min", "c_max"))
-    k0, c0 = base if base is not None else (int(src.get("k0", pre.k0)), int(src.get("c0", pre.c0)))
+    k0, c0 = base if base is not None else (native or (int(src.get("k0", pre.k0)), int(src.get("c0", pre.c0))))
     cells = branch_cells(k0, c0, *bounds)
     check(sampler, cells, episodes, rollouts, per_episode)
     agent = None

@@ -106,11 +106,6 @@ class LeRobotChunkSampler(FrozenSampler):
             self.noise_len, self.noise_width = int(cfg.chunk_size), int(cfg.max_action_dim)
             self.horizon = int(cfg.chunk_size)
         self.latent_shape = (self.noise_width,) if latent == "tiled" else (self.noise_len, self.noise_width)
-        # the (K, C) the policy runs at under LeRobot's own select_action: its denoising steps, its executed actions
-        steps = cfg.num_steps if self.kind == "smolvla" else cfg.num_inference_steps
-        if self.kind == "diffusion" and steps is None:
-            steps = cfg.num_train_timesteps
-        self.native_cell = (int(steps), int(cfg.n_action_steps))
         # π0 / SmolVLA's ``empty_cameras`` are filled by the policy itself: no frames to give for them
         images = {k: tuple(int(v) for v in f.shape) for k, f in (getattr(cfg, "image_features", None) or {}).items()
                   if "empty_camera" not in k}
@@ -121,6 +116,18 @@ class LeRobotChunkSampler(FrozenSampler):
         # the id names the weights, the units and the latent convention: scores or adaptors made under another
         # latent are refused by it
         self.sampler_id = f"{sampler_id or f'lerobot-{self.kind}'}+{latent}"
+
+    @property
+    def native_cell(self) -> tuple[int, int] | None:
+        """The (K, C) the policy runs at under LeRobot's own ``select_action``: its denoising steps (DDIM's
+        ``num_inference_steps``, else its ``num_train_timesteps``; SmolVLA's ``num_steps``) and its
+        ``n_action_steps``; None when its config does not say."""
+        cfg = self.policy.config
+        steps = getattr(cfg, "num_steps" if self.kind == "smolvla" else "num_inference_steps", None)
+        if steps is None and self.kind == "diffusion":
+            steps = getattr(cfg, "num_train_timesteps", None)
+        n = getattr(cfg, "n_action_steps", None)
+        return (int(steps), int(n)) if steps and n else None
 
     def full_noise(self, w: torch.Tensor) -> torch.Tensor:
         """(B, noise width) tiled to (B, chunk, noise width), or (B, chunk, noise width) as is."""

@@ -98,6 +98,11 @@ class _Budgeted:
     def policy_inputs(self):
         return self.env.policy_inputs()
 
+    def want_frames(self, needed: bool) -> None:
+        want = getattr(self.env, "want_frames", None)
+        if want is not None:
+            want(needed)
+
     def close(self) -> None:
         self.env.close()
 
@@ -131,7 +136,8 @@ def _replay_reset(table: dict[int, BranchState], reset_env):
     def reset(env: _Budgeted, key: int) -> np.ndarray:
         st = table[key]
         obs = reset_env(env.env, st.seed)
-        for a in st.actions:
+        for i, a in enumerate(st.actions):
+            env.want_frames(i == len(st.actions) - 1)  # the branch's first query reads the last step's frames
             obs = env.env.step(a)[0]
         if not np.allclose(np.asarray(obs, np.float32), st.obs, atol=1e-5):
             raise EqrlError("--sim", f"replaying episode {st.episode} to step {st.t} did not restore its state "

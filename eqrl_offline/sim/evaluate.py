@@ -140,10 +140,11 @@ def _lerobot_profile(task: str, sampler, cameras: dict[str, str] | None, text: s
     if cameras:
         raise EqrlError("--camera", "a LeRobot env gives its own cameras' frames, under the feature names it maps them to")
     setup = resolve(task, getattr(sampler, "obs_parts", None), sampler.input_spec, sampler.obs_dim, sampler.action_dim)
-    env = LeRobotSimEnv(setup, text) if probe else None
+    env, cap = None, 10**9
     try:
-        cap = env.max_steps if env is not None else 10**9
-        if env is not None:  # one reset: an env that cannot start (EGL, assets) is refused before any rollout
+        if probe:  # one reset: an env that cannot start (EGL, assets) is refused before any rollout
+            env = LeRobotSimEnv(setup, text)
+            cap = env.max_steps
             reset_lerobot(env, EVAL_SEED_BASE)
             if not sampler.input_spec.empty:
                 env.policy_inputs()

@@ -93,8 +93,8 @@ def check_env(cfg) -> None:
         from lerobot.envs.metaworld import TASK_DESCRIPTIONS
 
         if cfg.task not in TASK_DESCRIPTIONS and cfg.task.removeprefix("metaworld-") not in TASK_DESCRIPTIONS:
-            raise EqrlError(FLAG, f"lerobot:metaworld has no task {cfg.task!r}; its tasks include "
-                                  f"{', '.join(sorted(TASK_DESCRIPTIONS)[:4])}, ...")
+            raise EqrlError(FLAG, f"lerobot:metaworld has no task {cfg.task!r} (name one: lerobot:metaworld/<task>); "
+                                  f"its tasks include {', '.join(sorted(TASK_DESCRIPTIONS)[:4])}, ...")
         return
     if cfg.gym_id not in gym.registry:
         ids = sorted(k.split("/", 1)[1] for k in gym.registry if k.startswith(f"{cfg.package_name}/"))
@@ -174,12 +174,11 @@ def resolve(task: str, obs_parts: list | None, spec: InputSpec, obs_dim: int, ac
     cfg = env_config(task)
     check_env(cfg)
     feats = env_features(cfg)
-    parts = [list(p) for p in obs_parts] if obs_parts else _default_parts(feats, obs_dim)
-    needs = policy_needs(parts, spec)
     first = None
     for obs_type in dict.fromkeys((getattr(cfg, "obs_type", None), *OBS_TYPES.get(cfg.type, ()))):
         cand = cfg if obs_type in (None, getattr(cfg, "obs_type", None)) else env_config(task, obs_type)
-        why = _mismatch(needs, env_features(cand), spec.resize)
+        parts = [list(p) for p in obs_parts] if obs_parts else _default_parts(env_features(cand), obs_dim)
+        why = _mismatch(policy_needs(parts, spec), env_features(cand), spec.resize)
         first = first or why
         if why is None:
             env_act = cand.features.get("action")
@@ -222,13 +221,13 @@ class LeRobotSimEnv:
         self.processed: dict | None = None
         self.task_list: list[str] = [""]
         self.obs_dim, self.action_dim = setup.obs_dim, setup.action_dim
-        lazy = lazy and bool(setup.spec.images) and cfg.type in LAZY_TYPES
-        self.frames = LazyFrames(self.vec.envs[0].unwrapped, cfg.type) if lazy else None
+        self.frames = LazyFrames(self.vec.envs[0].unwrapped, cfg.type) if lazy and cfg.type in LAZY_TYPES else None
 
     def want_frames(self, needed: bool) -> None:
-        """Whether the observation of the next step is handed to the policy (a query follows it)."""
+        """Whether the observation of the next step is handed to the policy (a query follows it); a policy that
+        takes no frames never needs them."""
         if self.frames is not None:
-            self.frames.needed = needed
+            self.frames.needed = needed and bool(self.setup.spec.images)
 
     def _task(self) -> list[str]:
         if self.text is not None:

@@ -23,6 +23,17 @@ OBS_TYPE = {"pusht": "environment_state_agent_pos", "aloha": "pixels_agent_pos",
 PUSHT_TASK = "Push the T-shaped block onto the T-shaped target."
 
 
+def episode_cap(task: str) -> int:
+    """The env's own episode cap, without building it: its config's ``episode_length`` (PushT 300, ALOHA 400);
+    LeRobot's Meta-World env runs 500 steps whatever its config says."""
+    from eqrl_offline.sim.lerobot_env import env_config, parse_lerobot
+
+    env_type, _ = parse_lerobot(task)
+    if env_type == "metaworld":
+        return 500
+    return int(getattr(env_config(task, OBS_TYPE.get(env_type)), "episode_length", None) or 500)
+
+
 def check(cfg) -> None:
     """Every option of a lerobot recording, before any env is built."""
     from eqrl_offline.sim.lerobot_env import check_env, env_config, parse_lerobot
@@ -50,7 +61,7 @@ def check(cfg) -> None:
         check_modes(ALOHA_TASKS[env_cfg.task], cfg.strategy)
     elif cfg.strategy is not None:
         raise EqrlError("--modes", f"lerobot:{env_type}'s expert has no modes")
-    cap = getattr(env_cfg, "episode_length", None) or 500
+    cap = episode_cap(cfg.task)
     if not 1 <= cfg.max_steps <= cap:
         raise EqrlError("--max-steps", f"{cfg.max_steps} is not in 1..{cap} (a {env_cfg.task} episode)")
 
@@ -115,6 +126,14 @@ def source(cfg):
     setup = LeRobotSetup(cfg.task, OBS_TYPE[env_type], parts, InputSpec(images=images), feats_action(env_cfg),
                          float(env_cfg.fps))
     env = LeRobotSimEnv(setup, task_text="")
+    try:
+        return _with_expert(cfg, env, env_type, env_cfg, images, reset_lerobot)
+    except BaseException:
+        env.close()
+        raise
+
+
+def _with_expert(cfg, env, env_type: str, env_cfg, images: dict, reset_lerobot):
     rig = EnvFrames(env, {k: (s[1], s[2], s[0]) for k, s in images.items()}) if images else None
     rng = np.random.default_rng(cfg.seed)
     inner = env.vec.envs[0].unwrapped

@@ -73,8 +73,9 @@ def replay_lerobot_frames(task: str, env_info: dict, seed: int, states: np.ndarr
     if not env_info.get("obs_type") or not env_info.get("obs_parts"):
         return {}, "no frames: the eval log does not record the LeRobot env's observation type (info.lerobot_env)"
     parts = [list(p) for p in env_info["obs_parts"]]
-    env = LeRobotSimEnv(LeRobotSetup(task, env_info["obs_type"], parts, InputSpec(), int(actions.shape[1])))
+    env = None
     try:
+        env = LeRobotSimEnv(LeRobotSetup(task, env_info["obs_type"], parts, InputSpec(), int(actions.shape[1])))
         obs = env.reset(seed)
         inner = env.vec.envs[0]
         frames: dict[int, np.ndarray] = {}
@@ -90,5 +91,10 @@ def replay_lerobot_frames(task: str, env_info: dict, seed: int, states: np.ndarr
             if t + 1 < len(states):
                 obs = env.step(np.asarray(actions[t], dtype=np.float64))[0]
         return frames, None
+    except EqrlError:
+        raise
+    except Exception as e:  # noqa: BLE001 - the env packages raise many types when they cannot start
+        return {}, f"no frames: lerobot:{task} could not be replayed ({type(e).__name__}: {str(e)[:100]})"
     finally:
-        env.close()
+        if env is not None:
+            env.close()
