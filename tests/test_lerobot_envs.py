@@ -253,3 +253,22 @@ def test_sensitivity_branches_in_a_lerobot_env_around_the_policys_own_cell(pusht
     assert doc["states"] == 2 and (doc["k0"], doc["c0"]) == (10, 4)  # num_inference_steps, n_action_steps
     assert {k: tuple(v) for k, v in doc["cells"].items()} == {"k_min": (1, 4), "base": (10, 4), "k_max": (20, 4),
                                                               "c_min": (10, 1), "c_max": (10, 4)}
+
+
+def test_the_fast_row_between_queries_is_the_pipelines_row():
+    """Between queries a lazy env skips LeRobot's pipeline for the state row; the values are the pipeline's."""
+    setup = LeRobotSetup("pusht", "environment_state_agent_pos", [[STATE, 2], [ENV_STATE, 16]], InputSpec(), 2, 10.0)
+    plain, lazy = LeRobotSimEnv(setup), LeRobotSimEnv(setup, lazy=True)
+    try:
+        a, b = plain.reset(HELD_OUT), lazy.reset(HELD_OUT)
+        assert np.array_equal(a, b)
+        rng = np.random.default_rng(0)
+        for t in range(30):
+            act = a[:2] + rng.normal(0, 20, 2)
+            lazy.want_frames(t % 8 == 7)
+            a, b = plain.step(act)[0], lazy.step(act)[0]
+            assert np.array_equal(a, b), t
+            assert (lazy.processed is not None) == (t % 8 == 7)  # LeRobot's pipeline ran for the query steps only
+    finally:
+        plain.close()
+        lazy.close()

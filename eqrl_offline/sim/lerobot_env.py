@@ -4,7 +4,8 @@ The env is LeRobot's: its config from ``make_env_config``, built by ``make_env``
 pre- and post-processors of ``make_env_pre_post_processors``; every observation goes through LeRobot's
 ``preprocess_observation`` (``pixels/<cam>`` -> ``observation.images.<cam>``, ``agent_pos`` -> ``observation.state``,
 ``environment_state`` -> ``observation.environment_state``) and the env pre-processor, as ``lerobot-eval``'s rollout
-does. What differs is who picks the action: ``lerobot-eval`` calls ``select_action`` every step, the elastic loop asks
+does (between queries of a lazy env only the state row is needed, and it is taken without the pipeline: the same
+values). What differs is who picks the action: ``lerobot-eval`` calls ``select_action`` every step, the elastic loop asks
 for a chunk with the (w, K, C) its scheduler picks. Success is read from the step's ``info`` as ``lerobot-eval`` reads
 it (``final_info["is_success"]`` when the vector env reports an ended episode, else ``is_success``), and the episode
 cap is the env's ``_max_episode_steps``.
@@ -28,6 +29,7 @@ from eqrl_offline.data.inputs import Inputs, InputSpec
 from eqrl_offline.errors import EqrlError, first_line
 
 STATE, ENV_STATE = "observation.state", "observation.environment_state"
+RAW_KEYS = {STATE: "agent_pos", ENV_STATE: "environment_state"}  # what preprocess_observation renames
 # the observation types of an env type, tried in order: the config's default first
 OBS_TYPES = {"pusht": ("pixels_agent_pos", "environment_state_agent_pos"), "aloha": ("pixels_agent_pos", "pixels"),
              "metaworld": ("pixels_agent_pos", "pixels"), "libero": ("pixels_agent_pos", "pixels")}
@@ -222,10 +224,14 @@ class LeRobotSimEnv:
         self.task_list: list[str] = [""]
         self.obs_dim, self.action_dim = setup.obs_dim, setup.action_dim
         self.frames = LazyFrames(self.vec.envs[0].unwrapped, cfg.type) if lazy and cfg.type in LAZY_TYPES else None
+        self._identity = not self.pre.steps and not self.post.steps  # the env processors of every env but LIBERO
+        self._fast = lazy and self._identity and all(k in RAW_KEYS for k, _ in setup.obs_parts)
+        self._query_next = True
 
     def want_frames(self, needed: bool) -> None:
         """Whether the observation of the next step is handed to the policy (a query follows it); a policy that
         takes no frames never needs them."""
+        self._query_next = needed
         if self.frames is not None:
             self.frames.needed = needed and bool(self.setup.spec.images)
 
@@ -240,9 +246,16 @@ class LeRobotSimEnv:
         return [""]
 
     def _row(self, raw: dict) -> np.ndarray:
-        """LeRobot's observation pre-processing, then the policy's observation row [state, environment state]."""
+        """LeRobot's observation pre-processing, then the policy's observation row [state, environment state].
+
+        At a step no query reads (``want_frames(False)`` before it) and with identity env processors, the row is the
+        raw arrays cast as ``preprocess_observation`` casts them (float32), the same values without the pipeline."""
         from lerobot.envs.utils import preprocess_observation
 
+        if self._fast and not self._query_next:
+            self.processed = None
+            return np.concatenate([np.asarray(raw[RAW_KEYS[k]], np.float32).reshape(-1)
+                                   for k, _ in self.setup.obs_parts]).astype(np.float64)
         obs = preprocess_observation(raw)
         obs["task"] = list(self.task_list)
         self.processed = self.pre(obs)
@@ -259,13 +272,15 @@ class LeRobotSimEnv:
     def step(self, action):
         import torch
 
-        act = self.post({"action": torch.as_tensor(np.asarray(action, dtype=np.float32))[None]})["action"]
-        raw, reward, terminated, truncated, info = self.vec.step(act.numpy())
+        act = np.asarray(action, dtype=np.float32)[None]
+        if not self._identity:
+            act = self.post({"action": torch.as_tensor(act)})["action"].numpy()
+        raw, reward, terminated, truncated, info = self.vec.step(act)
         success = _success(info)
         return self._row(raw), float(reward[0]), bool(terminated[0]), bool(truncated[0]), {"success": float(success)}
 
     def policy_inputs(self) -> Inputs:
-        if self.frames is not None and not self.frames.fresh:
+        if self.processed is None or (self.frames is not None and not self.frames.fresh):
             raise RuntimeError("this step's frames were not rendered (want_frames(False) before it)")
         images = {k: (self.processed[k] * 255).round().clamp(0, 255).to(dtype=_uint8()).numpy()
                   for k in self.setup.spec.images}
