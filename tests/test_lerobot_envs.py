@@ -272,3 +272,44 @@ def test_the_fast_row_between_queries_is_the_pipelines_row():
     finally:
         plain.close()
         lazy.close()
+
+
+@pytest.mark.slow
+def test_the_loop_renders_a_lazy_env_for_its_queries_and_hands_the_policy_real_frames():
+    import torch
+
+    from eqrl_offline.sampler.interface import FrozenSampler
+    from eqrl_offline.sim.elastic_loop import run_episodes
+    from eqrl_offline.sim.lerobot_env import env_config, env_features
+    from eqrl_offline.sim.methods import MethodSpec, build_scheduler
+
+    task, key = "metaworld/button-press-topdown-v3", "observation.image"
+    shape = env_features(env_config(task, "pixels_agent_pos"))[key]
+
+    class Still(FrozenSampler):  # holds the arm still; keeps the brightest pixel of every frame it is handed
+        horizon, action_dim, latent_shape, obs_dim, sampler_id = 8, 4, (8, 4), 4, "still"
+        device, input_spec = torch.device("cpu"), InputSpec(images={key: shape})
+
+        def __init__(self):
+            super().__init__()
+            self.seen: list[int] = []
+
+        def _generate(self, obs, w, k, inputs=None):
+            self.seen += [int(f.max()) for f in inputs.images[key]]
+            return torch.zeros(len(obs), 8, 4)
+
+    fresh: list[bool] = []
+
+    class Counted(LeRobotSimEnv):
+        def _row(self, raw):
+            out = super()._row(raw)
+            fresh.append(self.frames.fresh)
+            return out
+
+    setup = LeRobotSetup(task, "pixels_agent_pos", [[STATE, 4]], InputSpec(images={key: shape}), 4, 80.0)
+    sampler = Still()
+    res = run_episodes(lambda: Counted(setup, lazy=True), lambda e, s: e.reset(s), sampler,
+                       build_scheduler(MethodSpec("fixed:1,8", 1, 8), sampler), [[(0, HELD_OUT)]], 20, log_steps=False)
+    assert len(res[0].queries) == 3 and res[0].length == 20  # queries at steps 0, 8 and 16
+    assert sum(fresh) == 3 and len(fresh) == 21  # the reset and the steps before queries 2 and 3 rendered; 18 did not
+    assert len(sampler.seen) == 3 and min(sampler.seen) > 0  # every frame the policy read was a real render
