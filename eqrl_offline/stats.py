@@ -167,3 +167,14 @@ def seed_level_verdict(a: list[tuple[int, int]], b: list[tuple[int, int]], alpha
             "smallest_p": smallest_seed_p(len(ra), len(rb)),
             "mde_80": min_detectable_effect(len(ra), len(rb), max(spread, binomial), alpha),
             "verdict": verdict(p, diff, alpha)}
+
+
+def welch_p(a: list[float], b: list[float]) -> float:
+    """Two-sided Welch t-test of equal means, t = (ā − b̄) / sqrt(s_a²/n_a + s_b²/n_b); 1 when both samples are
+    constant and equal, 0 when constant and different."""
+    import numpy as np
+    from scipy import stats
+
+    if np.std(a) == 0 and np.std(b) == 0:
+        return 1.0 if np.mean(a) == np.mean(b) else 0.0
+    return float(stats.ttest_ind(a, b, equal_var=False).pvalue)

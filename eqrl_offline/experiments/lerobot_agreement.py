@@ -29,7 +29,7 @@ import numpy as np
 from eqrl_offline.errors import EqrlError
 from eqrl_offline.fsutil import write_json_atomic, write_text_atomic
 from eqrl_offline.sim.metaworld_env import EVAL_SEED_BASE
-from eqrl_offline.stats import wilson_interval
+from eqrl_offline.stats import welch_p, wilson_interval
 
 
 class _BestReward:
@@ -95,12 +95,15 @@ def _lerobot_parts(policy: Path, task: str, obs_type: str):
     from lerobot.envs.factory import make_env_pre_post_processors
     from lerobot.policies.factory import make_policy, make_pre_post_processors
 
+    from eqrl_offline.sampler.policy_folder import check_policy_folder, hub_offline
     from eqrl_offline.sim.lerobot_env import env_config
 
+    check_policy_folder(policy, with_processors=True)  # a folder is data: no step of it may name code
     env_cfg = env_config(task, obs_type)
-    cfg = PreTrainedConfig.from_pretrained(policy, local_files_only=True)
-    cfg.pretrained_path, cfg.device = str(policy), "cpu"
-    pol = make_policy(cfg=cfg, env_cfg=env_cfg)
+    with hub_offline():
+        cfg = PreTrainedConfig.from_pretrained(policy, local_files_only=True)
+        cfg.pretrained_path, cfg.device = str(policy), "cpu"
+        pol = make_policy(cfg=cfg, env_cfg=env_cfg)
     pol.eval()
     pre, post = make_pre_post_processors(policy_cfg=cfg, pretrained_path=str(policy),
                                          preprocessor_overrides={"device_processor": {"device": "cpu"},
@@ -183,14 +186,6 @@ def first_chunks(policy: Path, task: str, obs_type: str, seeds: list[int]) -> li
     return diffs
 
 
-def welch(a: list[float], b: list[float]) -> float:
-    from scipy import stats
-
-    if np.std(a) == 0 and np.std(b) == 0:
-        return 1.0 if np.mean(a) == np.mean(b) else 0.0
-    return float(stats.ttest_ind(a, b, equal_var=False).pvalue)
-
-
 def summarize(side: dict) -> dict:
     n, k = len(side["success"]), int(sum(side["success"]))
     r = np.asarray(side["max_reward"])
@@ -254,7 +249,7 @@ def main(argv: list[str] | None = None) -> dict:
            "per_episode": {"seed": mine["seeds"], "ours_success": mine["success"], "lerobot_success": theirs["success"],
                            "ours_max_reward": mine["max_reward"], "lerobot_max_reward": theirs["max_reward"]},
            "success_intervals_overlap": bool(o["ci"][0] <= t["ci"][1] and t["ci"][0] <= o["ci"][1]),
-           "max_reward_p": welch(mine["max_reward"], theirs["max_reward"]),
+           "max_reward_p": welch_p(mine["max_reward"], theirs["max_reward"]),
            "first_chunk_max_abs_diff": diffs, "first_chunk_identical": bool(max(diffs) <= 1e-5),
            "speed_ratio": o["episodes_per_s"] / t["episodes_per_s"],
            "caveat": ("Both loops draw their noise independently (ours from numpy's generator seeded by the episode, "

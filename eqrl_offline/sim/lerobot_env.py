@@ -282,18 +282,18 @@ class LeRobotSimEnv:
     def policy_inputs(self) -> Inputs:
         if self.processed is None or (self.frames is not None and not self.frames.fresh):
             raise RuntimeError("this step's frames were not rendered (want_frames(False) before it)")
-        images = {k: (self.processed[k] * 255).round().clamp(0, 255).to(dtype=_uint8()).numpy()
-                  for k in self.setup.spec.images}
+        images = {k: frames_uint8(self.processed[k]) for k in self.setup.spec.images}
         return Inputs(images, list(self.processed.get("task", self.task_list)) if self.setup.spec.task else None)
 
     def close(self) -> None:
         self.vec.close()
 
 
-def _uint8():
+def frames_uint8(frames) -> np.ndarray:
+    """LeRobot's frames scaled to [0, 1] (a float tensor) back to uint8: exact, since they were uint8 / 255."""
     import torch
 
-    return torch.uint8
+    return (frames * 255).round().clamp(0, 255).to(torch.uint8).numpy()
 
 
 def _success(info: dict) -> bool:

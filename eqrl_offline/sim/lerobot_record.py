@@ -42,11 +42,10 @@ def check(cfg) -> None:
     if env_type not in OBS_TYPE:
         raise EqrlError("--sim", f"lerobot:{cfg.task}: record has scripted experts for lerobot:pusht, lerobot:aloha "
                                  "and lerobot:metaworld")
-    for flag, value in (("--state-dims", cfg.state_dims), ("--action-noise", cfg.noise.action_noise or None),
-                        ("--via-offset", cfg.noise.via_offset or None)):
-        if value is not None:
-            raise EqrlError(flag, "applies to eqrl's own Meta-World env; a lerobot recording holds the features "
-                                  "LeRobot's env gives a policy")
+    from eqrl_offline.sim.metaworld_env import metaworld_only
+
+    metaworld_only(cfg, "applies to eqrl's own Meta-World env; a lerobot recording holds the features LeRobot's "
+                        "env gives a policy")
     if cfg.cameras:
         raise EqrlError("--camera", f"lerobot:{env_type} records the frames its env gives (none for pusht, which is "
                                     "recorded state-only), at the env's resolution")
@@ -75,10 +74,9 @@ class EnvFrames:
         self.cameras = tuple(shapes)
 
     def frames(self) -> dict[str, np.ndarray]:
-        import torch
+        from eqrl_offline.sim.lerobot_env import frames_uint8
 
-        return {k: (self.env.processed[k][0].permute(1, 2, 0) * 255).round().clamp(0, 255).to(torch.uint8).numpy()
-                for k in self.cameras}
+        return {k: frames_uint8(self.env.processed[k][0].permute(1, 2, 0)) for k in self.cameras}
 
     def close(self) -> None:
         pass

@@ -52,6 +52,15 @@ def make_metaworld(task: str):
     return env
 
 
+def metaworld_only(cfg, why: str) -> None:
+    """Refuse a recording's options that shape eqrl's own Meta-World data (``--state-dims``, the expert's noise) on
+    another simulator; ``why`` says what that one records instead."""
+    for flag, value in (("--state-dims", cfg.state_dims), ("--action-noise", cfg.noise.action_noise or None),
+                        ("--via-offset", cfg.noise.via_offset or None)):
+        if value is not None:
+            raise EqrlError(flag, why)
+
+
 class ActuationNoise:
     """The robot's actuation is noisy: every executed action gets N(0, std²) added per dimension (clipped to the
     action box), from a generator seeded by the episode's env seed (``reset_seeded``), so an episode repeats exactly.

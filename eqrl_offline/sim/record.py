@@ -17,6 +17,7 @@ from eqrl_offline.sim.metaworld_env import (
     ExpertNoise,
     NoisyExpert,
     make_metaworld,
+    metaworld_only,
     reset_seeded,
 )
 from eqrl_offline.sim.tasks import task_text
@@ -139,17 +140,11 @@ def validate_aloha(cfg: RecordConfig) -> None:
 
     check_task(cfg.task)
     check_modes(cfg.task, cfg.strategy)
-    _not_for(cfg, "an aloha", "state is its 14 joints and its environment_state the objects' poses")
+    metaworld_only(cfg, "applies to Meta-World only; an aloha recording's state is its 14 joints and its "
+                        "environment_state the objects' poses")
     if not 1 <= cfg.max_steps <= ALOHA_MAX_STEPS:
         raise EqrlError("--max-steps", f"{cfg.max_steps} is not in 1..{ALOHA_MAX_STEPS} (an ALOHA episode)")
     check_aloha()
-
-
-def _not_for(cfg: RecordConfig, sim: str, what: str) -> None:
-    for flag, value in (("--state-dims", cfg.state_dims), ("--action-noise", cfg.noise.action_noise or None),
-                        ("--via-offset", cfg.noise.via_offset or None)):
-        if value is not None:
-            raise EqrlError(flag, f"applies to Meta-World only; {sim} recording's {what}")
 
 
 def _source(cfg: RecordConfig):

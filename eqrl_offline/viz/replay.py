@@ -39,21 +39,8 @@ def replay_frames(task: str, seed: int, states: np.ndarray, actions: np.ndarray,
     rig = None
     try:
         rig = CameraRig(env, (camera,), size, flag="--camera")
-        obs = reset_seeded(env, seed)
-        frames: dict[int, np.ndarray] = {}
-        for t in range(len(states)):
-            gap = float(np.max(np.abs(obs[: states.shape[1]] - states[t])))
-            if gap > STATE_ATOL:
-                return frames, (f"frames stop at step {t} of {len(states)}: the replay of env seed {seed} leaves the "
-                                f"logged states there (max |difference| {gap:.2g})")
-            if t % every == 0:
-                frames[t] = rig.render(camera)
-            if on_step is not None:
-                on_step(t)
-            if t + 1 < len(states):
-                obs, *_ = env.step(np.asarray(actions[t], dtype=np.float64))
-                obs = np.asarray(obs, dtype=np.float64)
-        return frames, None
+        return _walk(reset_seeded(env, seed), lambda a: np.asarray(env.step(a)[0], dtype=np.float64),
+                     lambda: rig.render(camera), seed, states, actions, every, on_step)
     finally:
         if rig is not None:
             rig.close()
@@ -76,21 +63,9 @@ def replay_lerobot_frames(task: str, env_info: dict, seed: int, states: np.ndarr
     env = None
     try:
         env = LeRobotSimEnv(LeRobotSetup(task, env_info["obs_type"], parts, InputSpec(), int(actions.shape[1])))
-        obs = env.reset(seed)
         inner = env.vec.envs[0]
-        frames: dict[int, np.ndarray] = {}
-        for t in range(len(states)):
-            gap = float(np.max(np.abs(obs.astype(np.float32) - states[t])))
-            if gap > STATE_ATOL:
-                return frames, (f"frames stop at step {t} of {len(states)}: the replay of env seed {seed} leaves the "
-                                f"logged states there (max |difference| {gap:.2g})")
-            if t % every == 0:
-                frames[t] = np.ascontiguousarray(inner.render())
-            if on_step is not None:
-                on_step(t)
-            if t + 1 < len(states):
-                obs = env.step(np.asarray(actions[t], dtype=np.float64))[0]
-        return frames, None
+        return _walk(env.reset(seed), lambda a: env.step(a)[0], lambda: np.ascontiguousarray(inner.render()), seed,
+                     states, actions, every, on_step)
     except EqrlError:
         raise
     except Exception as e:  # noqa: BLE001 - the env packages raise many types when they cannot start
@@ -98,3 +73,22 @@ def replay_lerobot_frames(task: str, env_info: dict, seed: int, states: np.ndarr
     finally:
         if env is not None:
             env.close()
+
+
+def _walk(obs: np.ndarray, step: Callable, render: Callable, seed: int, states: np.ndarray, actions: np.ndarray,
+          every: int, on_step: Callable[[int], None] | None) -> tuple[dict[int, np.ndarray], str | None]:
+    """Step the logged actions from the reset observation ``obs``, rendering every ``every``-th step, until the
+    replayed state leaves the logged one (then the frames stop and the reason is returned)."""
+    frames: dict[int, np.ndarray] = {}
+    for t in range(len(states)):
+        gap = float(np.max(np.abs(obs[: states.shape[1]] - states[t])))
+        if gap > STATE_ATOL:
+            return frames, (f"frames stop at step {t} of {len(states)}: the replay of env seed {seed} leaves the "
+                            f"logged states there (max |difference| {gap:.2g})")
+        if t % every == 0:
+            frames[t] = render()
+        if on_step is not None:
+            on_step(t)
+        if t + 1 < len(states):
+            obs = step(np.asarray(actions[t], dtype=np.float64))
+    return frames, None
