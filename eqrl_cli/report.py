@@ -83,16 +83,17 @@ def testbed_cmd(
     headroom: Annotated[list[Path], typer.Option("--headroom", help="headroom-<name>.json ('eqrl report headroom'): "
                                         "criterion (e) of its task and sampler (repeatable)")] = [],  # noqa: B006
     dsrl: Annotated[list[Path], typer.Option("--dsrl", help="an eval folder of DSRL adaptors at (K0, C0), methods dsrl*, one "
-                                    "per training seed: is the task below the ceiling? (repeatable)")] = [],  # noqa: B006
+                                    "per training seed, or the dsrl-check-*.json the report keeps of one: is the task "
+                                    "below the ceiling? (repeatable)")] = [],  # noqa: B006
     task_preset: Annotated[list[str], typer.Option("--task-preset", help="TASK=PRESET: judge TASK's tables at that "
                                                    "preset's (K0, C0), e.g. insertion=paper-aloha (repeatable)")] = [],  # noqa: B006
 ) -> None:
     """The testbed criteria (a)-(e) of each table: is cutting compute costly on this task and sampler, and can a
     non-uniform schedule beat every uniform cell? Into --report-dir/testbed.md/.json; --preset names the EQRL preset
     whose base schedule (K0, C0) is judged, and --task-preset another for a task of another benchmark."""
-    from eqrl_offline.analysis.testbed import judge_tables, passing_tasks
+    from eqrl_offline.analysis.testbed import dsrl_record, judge_tables, passing_tasks
     from eqrl_offline.eqrl.config import build_config
-    from eqrl_offline.report.testbed_report import write_testbed_report
+    from eqrl_offline.report.testbed_report import write_dsrl_records, write_testbed_report
 
     for h in headroom:
         existing(h, "--headroom", "headroom report")
@@ -116,6 +117,7 @@ def testbed_cmd(
         bases[task] = (b.k0, b.c0)
     doc = judge_tables(tables, cfg.k0, cfg.c0, headroom, dsrl, bases)
     path = write_testbed_report(out_dir, doc)
+    write_dsrl_records(out_dir, [dsrl_record(d, cfg.k0, cfg.c0, bases) for d in dsrl if Path(d).is_dir()])
     for task, rows in doc["tasks"].items():
         for sampler, r in rows.items():
             marks = " ".join(f"({k}) {v['value']:.2f}{'' if v['pass'] else '✗'}" if "value" in v else f"({k}) -"

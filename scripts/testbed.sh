@@ -20,6 +20,9 @@ else
   W=runs/testbed; R=${TESTBED_REPORTS:-reports}; EP=50; DRAWS=8; STRIDE=10
 fi
 GRID="--base 10,20"
+# TESTBED_REPORT_ONLY=1: no runs, only the report, re-judged from the tables and records already in the report folder
+ONLY=${TESTBED_REPORT_ONLY:-0}
+[ "$ONLY" = 1 ] && TASKS=""
 [ "${TESTBED_GRID:-cross}" = full ] && GRID=
 mkdir -p "$W" "$R"
 for t in $TASKS; do
@@ -49,6 +52,7 @@ done
 # per task on the full-latent sampler, then every query of 20 held-out base episodes (eval seed 3) branched at
 # (2, 20), (10, 20), (15, 20), (10, 5), (10, 40), 8 rollouts each; about 6 min per task here
 SENS=${TESTBED_SENS_TASKS:-"reach-wall push-wall pick-place-wall"}
+[ "$ONLY" = 1 ] && SENS=""
 if [ "$MODE" = quick ]; then SEP=3; SRO=2; SSTEPS=200; else SEP=20; SRO=8; SSTEPS=3000; fi
 for t in $SENS; do
   task=$t-strict; store=$W/store-$task; model=models/$task-v3-full
@@ -67,6 +71,7 @@ done
 # the training-free peers (BID, AAC, DVAC, classifier-steps), the EQRL adaptor above (mode schedule, and sampled), EQRL of two more training
 # seeds, and DSRL at (10, 20) and at the two cheaper cells on the K path, (5, 20) and (3, 20); about 22 min per task
 FRONT=${TESTBED_FRONTIER_TASKS:-"reach-wall"}
+[ "$ONLY" = 1 ] && FRONT=""
 for t in $FRONT; do
   task=$t-strict; store=$W/store-$task; model=models/$task-v3-full; A=$W/eqrl-$task-full
   [ -d "$A" ] || continue
@@ -124,4 +129,6 @@ HEAD=()
 for f in "$R"/headroom-*.json; do [ -f "$f" ] && HEAD+=(--headroom "$f"); done
 # DSRL at (K0, C0) over training seeds, where scripts/variants.sh measured it: is the task below the ceiling?
 for d in runs/variants/dsrl-check-*/ runs/aloha/dsrl-check-*/; do [ -f "$d/summary.json" ] && HEAD+=(--dsrl "${d%/}"); done
+# and the records the report kept of earlier ones (dsrl-check-<task>-<sampler>.json; a folder given too wins)
+for f in "$R"/dsrl-check-*.json; do [ -f "$f" ] && HEAD+=(--dsrl "$f"); done
 $E report testbed "${OLD[@]}" "${TABLES[@]}" "${HEAD[@]}" "${BASES[@]}" --report-dir "$R"

@@ -8,12 +8,13 @@ import pytest
 import torch
 
 from eqrl_offline.data import Store, ingest
-from eqrl_offline.eqrl.agent import EQRLAgent
+from eqrl_offline.eqrl.agent import EQRLAgent, as_floats
 from eqrl_offline.eqrl.config import build_config
 from eqrl_offline.eqrl.networks import CriticEnsemble, LoopCriticEnsemble
 from eqrl_offline.eqrl.policy_io import load_agent
 from eqrl_offline.eqrl.resume import resume_run
 from eqrl_offline.eqrl.train import new_run, silent_success, train
+from eqrl_offline.errors import EqrlError
 from synthetic import EasyHardSampler, write_easy_hard_dataset
 
 
@@ -231,3 +232,80 @@ def test_the_train_bench_speedup_is_the_median_of_interleaved_round_ratios():
     assert r["rounds"] == 3 and r["current"] > 0 and r["reference"] > 0
     lo, hi = r["speedup_range"]
     assert lo <= r["speedup"] <= hi
+
+
+def test_compile_rule_auto_on_off(monkeypatch):
+    from eqrl_offline.eqrl.compiled import COMPILE_MIN_STEPS, wants_compile
+
+    monkeypatch.delenv("MKL_CBWR", raising=False)
+    assert wants_compile("auto", COMPILE_MIN_STEPS, "cpu") and not wants_compile("auto", COMPILE_MIN_STEPS - 1, "cpu")
+    assert not wants_compile("auto", 10**6, "cuda")  # auto is measured on the CPU only; "on" compiles anywhere
+    assert wants_compile("on", 1, "cuda") and not wants_compile("off", 10**6, "cpu")
+    monkeypatch.setenv("MKL_CBWR", "COMPATIBLE")  # --numerics reproducible: the pinned oneMKL branch stays in charge
+    assert not wants_compile("auto", 10**6, "cpu") and wants_compile("on", 1, "cpu")
+    with pytest.raises(EqrlError, match="compile_update 'yes'; expected auto, on or off"):
+        small_cfg(compile_update="yes")
+
+
+def test_a_failed_compile_stays_eager_with_one_warning_unless_strict(monkeypatch):
+    from eqrl_offline.eqrl import compiled as C
+
+    def broken_compile(fn, **kw):
+        def boom(*a, **k):
+            raise RuntimeError("no C++ compiler")
+        return boom
+
+    monkeypatch.setattr(torch, "compile", broken_compile)
+    f = C.compiled(lambda x: x * 2, strict=False)
+    with pytest.warns(RuntimeWarning, match="stays eager"):
+        assert f(torch.tensor(3.0)) == 6.0
+    assert f(torch.tensor(4.0)) == 8.0 and f.state["fell_back"]
+    with pytest.raises(RuntimeError, match="no C\\+\\+ compiler"):
+        C.compiled(lambda x: x, strict=True)(torch.tensor(1.0))
+
+
+@pytest.mark.slow
+def test_the_compiled_update_gives_the_eager_numbers():
+    """compile_update: the same losses, metrics and parameters after three updates from one state as the eager
+    update (float tolerance), and the same again from the same seed (the compiled run repeats)."""
+    import copy
+
+    from eqrl_offline.eqrl.train import sac_update
+
+    cfg = small_cfg(num_qs=4, hidden=32)
+    torch.manual_seed(0)
+    eager = EQRLAgent(cfg, 3, 12, np.zeros(3), np.ones(3))
+    fast, again = copy.deepcopy(eager), copy.deepcopy(eager)
+    fast.compile_losses(strict=True)
+    again.compile_losses(strict=True)
+    g = torch.Generator().manual_seed(3)
+    b = {"obs": torch.randn(64, 3, generator=g), "u": torch.rand(64, 14, generator=g) * 2 - 1,
+         "reward": torch.randn(64, generator=g), "next_obs": torch.randn(64, 3, generator=g),
+         "length": torch.randint(1, 20, (64,), generator=g).float(), "done": (torch.rand(64, generator=g) < 0.1).float()}
+    for step in range(3):
+        infos = []
+        for a in (eager, fast, again):
+            torch.manual_seed(10 + step)
+            infos.append(as_floats(sac_update(a, b)))
+        for k in infos[0]:
+            assert infos[1][k] == pytest.approx(infos[0][k], rel=1e-4, abs=1e-5), (step, k)
+            assert infos[2][k] == infos[1][k], (step, k)
+    assert fast.compiled_update and not eager.compiled_update
+    for m in ("actor", "critic", "critic_targ"):
+        for (n, p), (_, q), (_, r) in zip(getattr(fast, m).named_parameters(), getattr(eager, m).named_parameters(),
+                                          getattr(again, m).named_parameters(), strict=True):
+            torch.testing.assert_close(p, q, rtol=1e-4, atol=1e-5, msg=f"{m}.{n}")
+            assert torch.equal(p, r), f"{m}.{n}"
+
+
+@pytest.mark.slow
+def test_a_run_with_compile_update_on_trains_compiled_and_records_it(easy_hard_store, tmp_path):
+    import json
+
+    _train(easy_hard_store, small_cfg(train_steps=60, compile_update="on"), tmp_path / "on")
+    _train(easy_hard_store, small_cfg(train_steps=60), tmp_path / "auto")  # auto: a short run stays eager
+    on, auto = (json.loads((tmp_path / d / "config.json").read_text()) for d in ("on", "auto"))
+    assert on["compiled_update"] is True and on["eqrl"]["compile_update"] == "on"
+    assert auto["compiled_update"] is False and auto["eqrl"]["compile_update"] == "auto"
+    m = pl.read_parquet(tmp_path / "on" / "metrics.parquet")
+    assert m.height == 3 and m["critic_loss"].is_finite().all()

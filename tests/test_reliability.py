@@ -150,6 +150,7 @@ def test_killed_force_run_leaves_the_old_adaptor_whole(store3, smp, adaptor, tmp
     (["--set", "episodes_per_collection=0"], "episodes_per_collection"),
     (["--set", "checkpoint_every=0"], "checkpoint_every"),
     (["--set", "target_entropy=abc"], "target_entropy='abc': expected auto or a number"),
+    (["--set", "compile_update=maybe"], "compile_update 'maybe'; expected auto, on or off"),
     (["--steps", "0"], "--steps"),
     (["--steps", "-5"], "--steps"),
     (["--resume", "--force"], "--resume"),

@@ -131,6 +131,22 @@ def test_dsrl_at_the_base_cell_tells_whether_a_task_is_below_the_ceiling(tmp_pat
     r = CliRunner().invoke(app, ["report", "testbed", str(t), "--dsrl", str(low), "--report-dir", str(tmp_path / "r")])
     assert r.exit_code == 0, r.output
     assert "0.70 (0.50 / 0.70 / 0.90) ✓" in (tmp_path / "r" / "testbed.md").read_text()
+    # the report keeps the folder's figures beside it; that record alone gives the same verdict, and a bad one is refused
+    rec = tmp_path / "r" / "dsrl-check-a-v3-full.json"
+    assert json.loads(rec.read_text())["per_seed"] == {"dsrl-s0": 0.5, "dsrl-s1": 0.7, "dsrl-s2": 0.9}
+    again = judge_tables([t], 10, 20, dsrl=[rec])["tasks"]["a-v3"]["full"]["criteria"]["dsrl"]
+    assert again == {**c, "report": str(low)}
+    both = judge_tables([t], 10, 20, dsrl=[rec, low])["tasks"]["a-v3"]["full"]["criteria"]["dsrl"]  # the same eval twice
+    assert both == c
+    (tmp_path / "bad.json").write_text(json.dumps({"task": "a-v3", "per_seed": {}}))
+    r = CliRunner().invoke(app, ["report", "testbed", str(t), "--dsrl", str(tmp_path / "bad.json"), "--report-dir",
+                                 str(tmp_path / "r2")])
+    assert r.exit_code == 2 and "not a DSRL record: no sampler, k0, c0, episodes, report" in r.output
+    assert len(r.output.strip().splitlines()) == 1
+    moved = {**json.loads(rec.read_text()), "c0": 40}
+    (tmp_path / "moved.json").write_text(json.dumps(moved))
+    with pytest.raises(EqrlError, match="DSRL ran at \\(K0, C0\\) = \\(10, 40\\); expected \\(10, 20\\)"):
+        judge_tables([t], 10, 20, dsrl=[tmp_path / "moved.json"])
 
 
 def test_judge_tables_names_samplers_by_label_or_folder(tmp_path):

@@ -102,10 +102,26 @@ def criterion_e(headroom: dict | None, path: str | None = None) -> dict:
             "latents": latents}
 
 
+DSRL_RECORD = "dsrl-check"  # <report dir>/dsrl-check-<task>-<sampler>.json: a DSRL eval's per-seed figures, kept
+
+
 def read_dsrl(path: Path, k0: int, c0: int, bases: dict[str, tuple[int, int]] | None = None) -> tuple[str, str, dict]:
     """(task, sampler folder name, entry) of an eval folder of DSRL adaptors at (K0, C0) (its task's own base in
-    ``bases``): its methods named ``dsrl*``, one per training seed; a DSRL method at another cell is refused by name."""
-    summary = read_json_object(Path(path) / "summary.json", "an eval summary ('eqrl eval --out')")
+    ``bases``): its methods named ``dsrl*``, one per training seed; a DSRL method at another cell is refused by name.
+    A ``dsrl-check-*.json`` record (:func:`dsrl_record`, what ``eqrl report testbed`` keeps of each folder it read)
+    stands for its folder."""
+    path = Path(path)
+    if path.is_file():
+        rec = read_json_object(path, "a DSRL record (dsrl-check-*.json, from 'eqrl report testbed')")
+        missing = [k for k in ("task", "sampler", "k0", "c0", "per_seed", "episodes", "report") if k not in rec]
+        if missing:
+            raise EqrlError(path, f"not a DSRL record: no {', '.join(missing)}")
+        k0, c0 = (bases or {}).get(str(rec["task"]), (k0, c0))
+        if (rec["k0"], rec["c0"]) != (k0, c0):
+            raise EqrlError(path, f"DSRL ran at (K0, C0) = ({rec['k0']}, {rec['c0']}); expected ({k0}, {c0})")
+        return str(rec["task"]), str(rec["sampler"]), {"per_seed": {str(m): float(v) for m, v in rec["per_seed"].items()},
+                                                       "episodes": int(rec["episodes"]), "report": str(rec["report"])}
+    summary = read_json_object(path / "summary.json", "an eval summary ('eqrl eval --out')")
     k0, c0 = (bases or {}).get(str(summary.get("task")), (k0, c0))
     if (summary.get("info") or {}).get("interrupted") or summary.get("episodes_finished", summary.get("episodes")) != \
             summary.get("episodes"):
@@ -121,6 +137,15 @@ def read_dsrl(path: Path, k0: int, c0: int, bases: dict[str, tuple[int, int]] | 
     per_seed = {m: float(v["success"]) for m, v in ms.items()}
     return str(summary["task"]), Path(str(summary["sampler"])).name, {
         "per_seed": per_seed, "episodes": int(summary["episodes"]), "report": str(path)}
+
+
+def dsrl_record(path: Path, k0: int, c0: int, bases: dict[str, tuple[int, int]] | None = None) -> tuple[str, dict]:
+    """(file name, record) of a DSRL eval that :func:`read_dsrl` reads back: its task, sampler, base, per-seed success
+    and episodes, and the folder it came from, so that the testbed report recomputes from the report folder alone."""
+    task, sampler, entry = read_dsrl(path, k0, c0, bases)
+    base = (bases or {}).get(task, (k0, c0))
+    short = sampler.rsplit(f"{task}-", 1)[-1]  # reach-wall-...-v3-full -> full (the table's label)
+    return f"{DSRL_RECORD}-{task}-{short}.json", {"task": task, "sampler": sampler, "k0": base[0], "c0": base[1], **entry}
 
 
 def criterion_ceiling(entry: dict | None) -> dict:
@@ -161,9 +186,11 @@ def judge_tables(tables: list[Path], k0: int, c0: int, headroom: list[Path] = ()
     for task in judged:
         bases.setdefault(task, (k0, c0))
     ceilings = {}
-    for d in dsrl:
+    for d in sorted(dsrl, key=lambda p: Path(p).is_file()):  # folders first: a record of a folder also given is it
         task, folder, entry = read_dsrl(d, k0, c0, bases)
         if (task, folder) in ceilings:
+            if Path(d).is_file() and ceilings[(task, folder)]["report"] == entry["report"]:
+                continue
             raise EqrlError(d, f"is a second DSRL eval of {task} / {folder} (the first: {ceilings[(task, folder)]['report']})")
         ceilings[(task, folder.removeprefix(task).removeprefix("-"))] = entry
         ceilings[(task, folder)] = entry

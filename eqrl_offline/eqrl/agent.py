@@ -182,6 +182,22 @@ class EQRLAgent:
         torch._foreach_mul_(targ, 1 - tau)
         torch._foreach_add_(targ, list(self.critic.parameters()), alpha=tau)
 
+    def compile_losses(self, strict: bool = False) -> None:
+        """The critic and actor losses through ``torch.compile`` (``eqrl/compiled.py``; ``strict``: a failed compile
+        raises instead of leaving them eager). The update's steps and every loss stay as written above."""
+        from eqrl_offline.eqrl.compiled import compiled
+
+        for net in (self.actor, self.critic, self.critic_targ):
+            net.for_compile = True  # the forms inductor compiles well (networks.py): the same values, other rounding
+        self.critic_loss = compiled(self.critic_loss, strict)
+        self.actor_loss = compiled(self.actor_loss, strict)
+
+    @property
+    def compiled_update(self) -> bool:
+        """Whether the updates so far ran the compiled losses (False if eager, or if the compile fell back)."""
+        state = getattr(self.critic_loss, "state", None)
+        return state is not None and not state["fell_back"]
+
     # ---- state for checkpoints ----------------------------------------------------------------------
     def modules(self) -> dict[str, torch.nn.Module]:
         return {"actor": self.actor, "critic": self.critic, "critic_targ": self.critic_targ}

@@ -82,6 +82,7 @@ class EQRLConfig:
     checkpoint_every: int = 1000
     log_every: int = 50
     seed: int = 0
+    compile_update: str = "auto"  # torch.compile of the SAC losses: auto | on | off (eqrl/compiled.py)
     # bookkeeping
     preset: str = "custom"
     matched_nfe: float | None = None  # matched-nfe-dsrl: the NFE EQRL reached; sets a fixed (K0, C0)
@@ -134,6 +135,8 @@ class EQRLConfig:
                 raise EqrlError("config", f"{name} must be > 0, got {getattr(self, name)!r}")
         if not (0 < self.discount <= 1) or not (0 < self.tau_polyak <= 1):
             raise EqrlError("config", "need 0 < discount <= 1 and 0 < tau_polyak <= 1")
+        if self.compile_update not in ("auto", "on", "off"):
+            raise EqrlError("config", f"compile_update {self.compile_update!r}; expected auto, on or off")
         if self.target_entropy != "auto" and not isinstance(self.target_entropy, int | float):
             raise EqrlError("config", f"target_entropy {self.target_entropy!r}; expected auto or a number")
         return self

@@ -36,6 +36,8 @@ def squashed_gaussian(mean: torch.Tensor, log_std: torch.Tensor, eps: torch.Tens
 class Actor(nn.Module):
     """u = (w, z^K, z^C) ~ π(·|o): w = m·tanh(·) (m the action magnitude), z^K, z^C = tanh(·) ∈ [−1, 1]."""
 
+    for_compile = False  # log π summed by a mask (EQRLAgent.compile_losses sets it): the same value, other rounding
+
     def __init__(self, obs_dim: int, w_dim: int, hidden: int, magnitude: float):
         super().__init__()
         self.w_dim = w_dim
@@ -66,6 +68,10 @@ class Actor(nn.Module):
         noise = [(wd, deterministic), (1, det_z), (1, det_z)]
         eps = torch.cat([h.new_zeros(n, d) if det else torch.randn(n, d, dtype=h.dtype, device=h.device) for d, det in noise], -1)
         y, lp = squashed_gaussian(mean, torch.clamp(log_std, LOG_STD_MIN, LOG_STD_MAX), eps)
+        if self.for_compile:  # the same sum by a mask: inductor's CPU code generator miscompiles the column selects
+            active = torch.ones(wd + 2, dtype=lp.dtype, device=lp.device)
+            active[wd], active[wd + 1] = float(use_k), float(use_c)
+            return y[:, :wd] * self.magnitude, y[:, wd], y[:, wd + 1], (lp * active).sum(-1) - wd * math.log(self.magnitude)
         logp = lp[:, :wd].sum(-1) - wd * math.log(self.magnitude)
         if use_k:
             logp = logp + lp[:, wd]
@@ -101,6 +107,8 @@ class CriticEnsemble(nn.Module):
     no layer needs a transpose. (The update's first version ran the first layer as one (B, in) @ (in, M·hidden) matmul
     and transposed its output; ``experiments/reference_update.py`` keeps it, to time and test against.)"""
 
+    for_compile = False  # the last layer as a product and a sum (EQRLAgent.compile_losses sets it): other rounding
+
     def __init__(self, obs_dim: int, u_dim: int, hidden: int, members: int):
         super().__init__()
         self.members = members
@@ -117,6 +125,8 @@ class CriticEnsemble(nn.Module):
         inplace = not torch.is_grad_enabled()  # no backward pass will read the LayerNorm outputs
         h = torch.nn.functional.silu(self.norm1(self.l1(x.expand(self.members, *x.shape))), inplace=inplace)
         h = torch.nn.functional.silu(self.norm2(self.l2(h)), inplace=inplace)
+        if self.for_compile:  # the last layer (one output) as a product and a sum that inductor fuses into the one above
+            return (h * self.l3.weight.transpose(1, 2)).sum(-1) + self.l3.bias[..., 0]
         return self.l3(h).squeeze(-1)
 
 

@@ -49,7 +49,8 @@ def load_agent_tensors(agent: EQRLAgent, tensors: dict[str, torch.Tensor], where
 
 def save_adaptor(out: Path, agent: EQRLAgent, meta: dict) -> None:
     out = Path(out)
-    doc = {"eqrl": config_dict(agent.cfg), **meta, "numerics": numerics()}  # numerics: why numbers may not repeat
+    doc = {"eqrl": config_dict(agent.cfg), **meta, "numerics": numerics(),  # numerics: why numbers may not repeat
+           "compiled_update": agent.compiled_update}
     (out / CONFIG).write_text(json.dumps(doc, indent=2) + "\n")
     save_file(agent_tensors(agent), out / WEIGHTS)
 

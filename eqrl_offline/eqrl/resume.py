@@ -112,6 +112,10 @@ def save_run(run: Run, out: Path, checkpoint: bool) -> None:
     run.replace_out = True  # from now on the folder is this run's own
 
 
+# config keys added after runs were saved without them, and the value those runs had in effect
+BEFORE_THE_KEY = {"compile_update": "off"}
+
+
 def check_numerics(meta: dict, where: Path) -> None:
     """A run resumes exactly only under the oneMKL branch it started under (``eqrl_offline/numerics.py``: the
     ``--numerics`` mode, or an ``MKL_CBWR`` the user set); a checkpoint from before the branch was recorded is let
@@ -131,6 +135,7 @@ def check_resumable(run: Run, out: Path) -> None:
     """Refuse, before any work, to resume with another config, sampler or store, or from nothing."""
     out = Path(out)
     cfg_d, meta = read_adaptor_config(out)
+    cfg_d = {**BEFORE_THE_KEY, **cfg_d}  # a run saved before a key existed ran as that key's value then
     mine = config_dict(run.cfg)
     if cfg_d != mine:
         diff = sorted(k for k in set(cfg_d) | set(mine) if cfg_d.get(k) != mine.get(k))

@@ -18,6 +18,7 @@ import torch
 
 from eqrl_offline.data.store import Store
 from eqrl_offline.eqrl.agent import EQRLAgent, as_floats
+from eqrl_offline.eqrl.compiled import wants_compile
 from eqrl_offline.eqrl.config import EQRLConfig
 from eqrl_offline.eqrl.offline_mdp import OfflineMDP
 from eqrl_offline.eqrl.replay import Replay
@@ -38,6 +39,8 @@ def new_run(cfg: EQRLConfig, store: Store, sampler) -> Run:
     st = store.stats("observation.state")
     w_dim = int(np.prod(sampler.latent_shape))
     agent = EQRLAgent(cfg, store.state_dim, w_dim, st["mean"], st["std"], getattr(sampler, "device", "cpu"))
+    if wants_compile(cfg.compile_update, cfg.train_steps, agent.device):
+        agent.compile_losses(strict=cfg.compile_update == "on")
     replay = Replay(cfg.replay_size, store.state_dim, agent.u_dim)
     mdp = OfflineMDP(store, sampler, cfg, rng, cfg.episodes_per_collection)
     return Run(cfg, store, sampler, agent, replay, mdp, rng)

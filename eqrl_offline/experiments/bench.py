@@ -149,10 +149,17 @@ def bench_train(quick: bool, out_dir: Path) -> None:
 
     lat = {latent: measure(latent, quick) for latent in ("full", "tiled")}
     full = lat["full"]
-    doc = {"steps_per_s": v, "loop_steps_per_s": lp, "ratio": v / lp, "projected_hours_500k": 500_000 / v / 3600,
+    from eqrl_offline.eqrl.compiled import COMPILE_MIN_STEPS
+
+    # a 500k-step run compiles its losses (compile_update=auto); fraction_of_bmm is that update's, beside the eager one's
+    doc = {"steps_per_s": v, "loop_steps_per_s": lp, "ratio": v / lp,
+           "projected_hours_500k": 500_000 / full["compiled_updates_per_s"] / 3600, "compile_min_steps": COMPILE_MIN_STEPS,
            "batch": 256, "num_qs": 10, "threads": torch.get_num_threads(), "w_dim": w_dim,
-           **{k: full[k] for k in ("gflop_per_update", "update_gflop_per_s", "bmm_gflop_per_s", "fraction_of_bmm",
-                                   "speedup_vs_reference", "speedup_range")}, "latents": lat}
+           "fraction_of_bmm": full["fraction_of_bmm_compiled"],
+           **{k: full[k] for k in ("gflop_per_update", "update_gflop_per_s", "compiled_gflop_per_s", "bmm_gflop_per_s",
+                                   "fraction_of_bmm_eager", "fraction_of_bmm_compiled", "speedup_vs_reference",
+                                   "speedup_range", "compiled_speedup", "compiled_speedup_range", "compile_s_cold",
+                                   "compile_s_warm", "break_even_steps_cold", "break_even_steps_warm")}, "latents": lat}
     _write(out_dir, "train-bench", doc)
 
 

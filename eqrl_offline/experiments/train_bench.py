@@ -66,14 +66,47 @@ def bmm_gflop_per_s(members: int, n: int, d_in: int, hidden: int, seconds: float
     return 2 * members * n * d_in * hidden * k / (time.perf_counter() - t0) / 1e9
 
 
-def rates(agent, b, steps: int, rounds: int) -> dict[str, float]:
-    """Updates/s of the current and the reference update, each on its own copy of ``agent``, interleaved over
-    ``rounds`` (the order alternates from round to round, so a drift of the machine's speed hits both alike); medians,
-    and the speed-up as the median of the per-round ratios with their range."""
+def compiled_copy(agent):
+    """A copy of ``agent`` whose losses go through ``torch.compile`` (``compile_update``, eqrl/compiled.py)."""
+    a = copy.deepcopy(agent)
+    a.compile_losses(strict=True)
+    return a
+
+
+def first_call_s(agent, b) -> float:
+    """Seconds of an agent's first update: for a compiled agent, the compile (dynamo, AOT autograd, inductor)."""
+    from eqrl_offline.eqrl.train import sac_update
+
+    t0 = time.perf_counter()
+    sac_update(agent, b)
+    return time.perf_counter() - t0
+
+
+def compile_seconds(latent: str, cache: str) -> float:
+    """The compile as a new run pays it: a fresh process, inductor's cache at ``cache`` (``python -m
+    eqrl_offline.experiments.train_bench LATENT``); its first compiled update, less the eager update's time."""
+    import os
+    import subprocess
+    import sys
+
+    env = {**os.environ, "TORCHINDUCTOR_CACHE_DIR": cache}
+    r = subprocess.run([sys.executable, "-m", "eqrl_offline.experiments.train_bench", latent], env=env, check=True,
+                       capture_output=True, text=True)
+    return float(r.stdout.strip().splitlines()[-1])
+
+
+def rates(agent, b, steps: int, rounds: int, compiled=None) -> dict[str, float]:
+    """Updates/s of the current and the reference update (and of ``compiled``, an agent already compiled and warm),
+    each on its own copy of ``agent``, interleaved over ``rounds`` (the order alternates from round to round, so a
+    drift of the machine's speed hits all alike); medians, and each speed-up as the median of the per-round ratios
+    with their range."""
+    from eqrl_offline.eqrl.train import sac_update
     from eqrl_offline.experiments.reference_update import reference_agent
 
     fns = updates()
     agents = {"current": copy.deepcopy(agent), "reference": reference_agent(agent)}
+    if compiled is not None:
+        fns["compiled"], agents["compiled"] = sac_update, compiled
     out: dict[str, list[float]] = {k: [] for k in fns}
     for k, f in fns.items():
         f(agents[k], b)
@@ -83,9 +116,16 @@ def rates(agent, b, steps: int, rounds: int) -> dict[str, float]:
             for _ in range(steps):
                 fns[k](agents[k], b)
             out[k].append(steps / (time.perf_counter() - t0))
-    ratios = [c / r for c, r in zip(out["current"], out["reference"], strict=True)]
-    return {**{k: statistics.median(v) for k, v in out.items()}, "speedup": statistics.median(ratios),
-            "speedup_range": [min(ratios), max(ratios)], "rounds": rounds}
+
+    def ratio(num: str, den: str) -> tuple[float, list[float]]:
+        rs = [n / d for n, d in zip(out[num], out[den], strict=True)]
+        return statistics.median(rs), [min(rs), max(rs)]
+
+    res = {**{k: statistics.median(v) for k, v in out.items()}, "rounds": rounds}
+    res["speedup"], res["speedup_range"] = ratio("current", "reference")
+    if compiled is not None:
+        res["compiled_speedup"], res["compiled_speedup_range"] = ratio("compiled", "current")
+    return res
 
 
 def breakdown(agent, b, steps: int) -> dict[str, float]:
@@ -115,14 +155,40 @@ def breakdown(agent, b, steps: int) -> dict[str, float]:
 
 
 def measure(latent: str, quick: bool) -> dict:
+    """Every figure for one latent. The compile is timed twice, each in a new process: first into an empty inductor
+    cache (``cold``: what a fresh machine pays once), then from that cache (``warm``: what each later run pays)."""
+    import tempfile
+
     w_dim = {"full": 200, "tiled": 4}[latent]
     cfg, agent = make_agent(w_dim)
     b = fixed_batch(w_dim)
-    r = rates(agent, b, steps=5 if quick else 15, rounds=2 if quick else 24)
+    with tempfile.TemporaryDirectory() as cache:
+        cold, warm = compile_seconds(latent, cache), compile_seconds(latent, cache)
+    fast = compiled_copy(agent)
+    r = rates(agent, b, steps=5 if quick else 15, rounds=2 if quick else 24, compiled=fast)
     flop, flop_ref = update_gflop(agent, b, "current"), update_gflop(agent, b, "reference")
     bmm = bmm_gflop_per_s(cfg.num_qs, cfg.batch, OBS_DIM + w_dim + 2, cfg.hidden, 0.5 if quick else 2.0)
+    saved_per_step = 1 / r["current"] - 1 / r["compiled"]
     return {"w_dim": w_dim, "updates_per_s": r["current"], "reference_updates_per_s": r["reference"],
+            "compiled_updates_per_s": r["compiled"],
             "speedup_vs_reference": r["speedup"], "speedup_range": r["speedup_range"], "rounds": r["rounds"],
+            "compiled_speedup": r["compiled_speedup"], "compiled_speedup_range": r["compiled_speedup_range"],
+            "compile_s_cold": cold, "compile_s_warm": warm,
+            "break_even_steps_cold": cold / saved_per_step if saved_per_step > 0 else None,
+            "break_even_steps_warm": warm / saved_per_step if saved_per_step > 0 else None,
             "gflop_per_update": flop, "reference_gflop_per_update": flop_ref,
-            "update_gflop_per_s": flop * r["current"], "bmm_gflop_per_s": bmm, "fraction_of_bmm": flop * r["current"] / bmm,
+            "update_gflop_per_s": flop * r["current"], "compiled_gflop_per_s": flop * r["compiled"],
+            "bmm_gflop_per_s": bmm, "fraction_of_bmm_eager": flop * r["current"] / bmm,
+            "fraction_of_bmm_compiled": flop * r["compiled"] / bmm,
             "breakdown": breakdown(agent, b, 3 if quick else 8)}
+
+
+if __name__ == "__main__":  # compile_seconds' child: one latent's compile, in seconds, on stdout
+    import os
+    import sys
+
+    torch.set_num_threads(int(os.environ.get("EQRL_THREADS", "2")))
+    _, _agent = make_agent({"full": 200, "tiled": 4}[sys.argv[1]])
+    _b = fixed_batch(_agent.w_dim)
+    eager_s = min(first_call_s(copy.deepcopy(_agent), _b) for _ in range(3))
+    print(first_call_s(compiled_copy(_agent), _b) - eager_s)

@@ -32,6 +32,7 @@ import torch
 
 from eqrl_offline.eqrl.agent import EQRLAgent
 from eqrl_offline.eqrl.budget import budget_rewards
+from eqrl_offline.eqrl.compiled import wants_compile
 from eqrl_offline.eqrl.config import EQRLConfig
 from eqrl_offline.eqrl.policy import AdaptorScheduler
 from eqrl_offline.eqrl.replay import Replay
@@ -211,6 +212,8 @@ def train_online(spec: OnlineSpec, on_point: Callable[[dict], None] | None = Non
     torch.manual_seed(cfg.seed)
     rng = np.random.default_rng(cfg.seed)
     agent, start = _start_agent(spec, sampler, sampler.obs_dim)
+    if wants_compile(cfg.compile_update, int(spec.env_steps * spec.utd / cfg.c0), agent.device):  # about its updates
+        agent.compile_losses(strict=cfg.compile_update == "on")
     offline = _offline_replay(spec, sampler, agent, rng) if spec.offline_store is not None and restore is None else None
     if spec.offline_store is not None and restore is not None:
         offline = Replay(spec.offline_transitions, sampler.obs_dim, agent.u_dim)  # filled by restore

@@ -40,10 +40,18 @@ def score_md(d: dict) -> list[str]:
 
 def train_md(d: dict) -> list[str]:
     lat, full = d["latents"], d["latents"]["full"]
-    rows = [f"| {name} ({m['w_dim']}) | {m['updates_per_s']:.1f} | {m['reference_updates_per_s']:.1f} | "
+
+    def steps(x):
+        return "never" if x is None else f"{x:,.0f}"
+
+    rows = [f"| {name} ({m['w_dim']}) | {m['reference_updates_per_s']:.1f} | {m['updates_per_s']:.1f} | "
             f"**{m['speedup_vs_reference']:.2f}x** [{m['speedup_range'][0]:.2f}, {m['speedup_range'][1]:.2f}] | "
-            f"{m['gflop_per_update']:.2f} ({m['reference_gflop_per_update']:.2f}) | "
-            f"{m['update_gflop_per_s']:.0f} | {m['bmm_gflop_per_s']:.0f} | {m['fraction_of_bmm']:.2f} |" for name, m in lat.items()]
+            f"{m['compiled_updates_per_s']:.1f} | **{m['compiled_speedup']:.2f}x** [{m['compiled_speedup_range'][0]:.2f}, "
+            f"{m['compiled_speedup_range'][1]:.2f}] | {m['gflop_per_update']:.2f} ({m['reference_gflop_per_update']:.2f}) | "
+            f"{m['bmm_gflop_per_s']:.0f} | {m['fraction_of_bmm_eager']:.2f} | **{m['fraction_of_bmm_compiled']:.2f}** |"
+            for name, m in lat.items()]
+    compile_rows = [f"| {name} | {m['compile_s_cold']:.1f} | {m['compile_s_warm']:.1f} | {steps(m['break_even_steps_cold'])} | "
+                    f"{steps(m['break_even_steps_warm'])} |" for name, m in lat.items()]
     parts = ", ".join(f"{k} {100 * f:.0f} %" for k, f in sorted(full["breakdown"].items(), key=lambda kv: -kv[1]))
     v, lp = d["steps_per_s"], d["loop_steps_per_s"]
     return ["# Train-offline update throughput", "",
@@ -52,23 +60,35 @@ def train_md(d: dict) -> list[str]:
             "| critic ensemble | grad steps/s |", "|---|---|",
             f"| vectorized (stacked weights, batched matmul) | {v:.1f} |",
             f"| loop of 10 modules | {lp:.1f} |", "",
-            f"Ratio **{v / lp:.2f}x**; 500k steps (the paper's budget) would take "
-            f"**{d['projected_hours_500k']:.1f} h** here (collection excluded).", "",
+            f"Ratio **{v / lp:.2f}x** (both eager). 500k steps (the paper's budget) would take "
+            f"**{d['projected_hours_500k']:.1f} h** here with the compiled update (collection excluded).", "",
             f"## Against its limit (paper-table settings: batch 256, M = 10, hidden 128, {d['threads']} threads)", "",
             "The reference is the update's first version (experiments/reference_update.py); the "
-            "current one keeps the critic in the (M, B, ·) layout throughout (no transposed "
+            "eager one keeps the critic in the (M, B, ·) layout throughout (no transposed "
             "LayerNorm input), runs the actor's encoder once per batch for q_std and the schedule, "
             "takes Q̄ in the actor loss through the critic's detached weights (no critic weight "
             "gradients that the optimizer would discard), runs the actor's three heads as one matmul "
-            "and one squashed Gaussian, SiLU in place where no gradient is taken, fused Adam, and "
-            "updates the targets in two multi-tensor ops. The same losses, gradients and parameters "
-            "to float tolerance (tests/test_eqrl_agent.py); timed "
+            "and one squashed Gaussian, "
+            "SiLU in place where no gradient is taken, fused Adam, and "
+            "updates the targets in two multi-tensor ops. The compiled one is the eager one with its critic and actor "
+            "losses through `torch.compile` (inductor, `fallback_random`: torch's own random draws; the critic's last "
+            "layer as a product and a sum, log π summed by a mask), "
+            "what `compile_update=auto` runs for a CPU run of "
+            f"≥ {d['compile_min_steps']:,} gradient steps under fast numerics; shorter runs stay eager. All three give the "
+            "same losses, gradients and parameters to float tolerance (tests/test_eqrl_agent.py); timed "
             "interleaved in one run, each on its own copy of one agent.", "",
-            f"The speed-up is the median of {full['rounds']} interleaved rounds' ratios (the order "
-            "alternates), with their range in brackets.", "",
-            "| latent (w dim) | updates/s | reference updates/s | speed-up | GFLOP/update (reference) | "
-            "update GFLOP/s | bmm GFLOP/s (critic shapes) | fraction of bmm |", "|---|---|---|---|---|---|---|---|",
-            *rows, "", f"Where the full-latent update's time goes (torch.profiler, self CPU time): {parts}."]
+            f"Each speed-up is the median of {full['rounds']} interleaved rounds' ratios (the order "
+            "alternates), with their range in brackets; the compiled one is against the eager one.", "",
+            "| latent (w dim) | reference updates/s | eager updates/s | vs reference | compiled updates/s | vs eager | "
+            "GFLOP/update (reference) | bmm GFLOP/s (critic shapes) | fraction of bmm, eager | fraction of bmm, compiled |",
+            "|---|---|---|---|---|---|---|---|---|---|",
+            *rows, "",
+            "The compile is paid once per process: into an empty inductor cache (cold, a fresh machine's first run) and "
+            "from inductor's on-disk cache (warm, every later run here). Break-even: the gradient steps after which "
+            "the compiled run is ahead, compile included.", "",
+            "| latent | compile s, cold | compile s, warm | break-even steps, cold | break-even steps, warm |",
+            "|---|---|---|---|---|", *compile_rows, "",
+            f"Where the eager full-latent update's time goes (torch.profiler, self CPU time): {parts}."]
 
 
 def eval_md(d: dict) -> list[str]:

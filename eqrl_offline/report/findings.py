@@ -224,6 +224,27 @@ def numerics(d: Path) -> list[str]:
             f"{r['nfe_per_s_batch25']:.2f}× (batch 25) of the CPU's own kernels, which stay the default.", ""]
 
 
+def _steps(x: float | None) -> str:
+    return "never (no faster)" if x is None else f"{x:,.0f}"
+
+
+def train_speed(d: Path) -> list[str]:
+    """The SAC update against its matmul bound, eager and compiled (``train-bench.json``)."""
+    doc = _load(d, "train-bench.json")
+    if doc is None or "fraction_of_bmm_compiled" not in doc:
+        return []
+    full = doc["latents"]["full"]
+    lo, hi = full["compiled_speedup_range"]
+    return ["## Training speed ([train-bench.md](train-bench.md))", "",
+            f"At the metaworld preset (M = 10, batch 256, 200-d latent, {doc['threads']} threads) the SAC update runs at "
+            f"{doc['fraction_of_bmm_eager']:.2f} of the batched-matmul rate at its own shapes eager and "
+            f"{doc['fraction_of_bmm_compiled']:.2f} compiled ({full['compiled_speedup']:.2f}× [{lo:.2f}, {hi:.2f}] over "
+            f"eager). A run of ≥ {doc['compile_min_steps']:,} steps compiles (`compile_update=auto`): the compile costs "
+            f"{doc['compile_s_cold']:.0f} s on a fresh machine and {doc['compile_s_warm']:.0f} s from inductor's cache, "
+            f"earned back after about {_steps(doc['break_even_steps_cold'])} and {_steps(doc['break_even_steps_warm'])} steps.",
+            ""]
+
+
 def aloha_experts(d: Path) -> list[str]:
     """The ALOHA experts per mode, and the average of the two modes' actions (``aloha-experts.json``)."""
     doc = _load(d, "aloha-experts.json")
@@ -264,7 +285,8 @@ def lerobot_envs(d: Path) -> list[str]:
     return out + [""]
 
 
-SECTIONS = (headline_table, testbed, aloha_experts, lerobot_envs, headroom, wall_table, sensitivity, online, finetune, numerics)
+SECTIONS = (headline_table, testbed, aloha_experts, lerobot_envs, headroom, wall_table, sensitivity, online, finetune,
+            train_speed, numerics)
 
 
 def render(d: Path) -> str:

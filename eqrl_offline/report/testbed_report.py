@@ -37,6 +37,15 @@ def _other_bases(doc: dict) -> dict[str, tuple[int, int]]:
             if (r["k0"], r["c0"]) != (doc["k0"], doc["c0"])}
 
 
+def write_dsrl_records(out_dir: Path, records: list[tuple[str, dict]]) -> None:
+    """Each DSRL eval folder's figures (``analysis/testbed.dsrl_record``: file name, record) into ``out_dir``, where
+    ``--dsrl`` reads them back, so the report recomputes from its folder alone."""
+    from eqrl_offline.fsutil import write_json_atomic
+
+    for name, record in records:
+        write_json_atomic(Path(out_dir) / name, record)
+
+
 def write_testbed_report(out_dir: Path, doc: dict, notes: list[str] | None = None) -> Path:
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
