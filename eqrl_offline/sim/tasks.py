@@ -28,7 +28,7 @@ STRICT_SUFFIX = "-strict-v3"
 # executed action (``sim/metaworld_env.ActuationNoise``), which an open-loop chunk cannot correct.
 WALL_VARIANTS = {"tight": {"branch_back": 0.045}, "far": {"hand_init_y": 0.45},
                  "far-tight": {"branch_back": 0.045, "hand_init_y": 0.45},
-                 "noisy": {"act_noise": 0.1},
+                 "noisy": {"act_noise": 0.1}, "mild-noisy": {"act_noise": 0.05},
                  "far-tight-noisy": {"branch_back": 0.045, "hand_init_y": 0.45, "act_noise": 0.1}}
 
 
