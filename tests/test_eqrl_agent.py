@@ -259,20 +259,48 @@ def test_a_failed_compile_stays_eager_with_one_warning_unless_strict(monkeypatch
     f = C.compiled(lambda x: x * 2, strict=False)
     with pytest.warns(RuntimeWarning, match="stays eager"):
         assert f(torch.tensor(3.0)) == 6.0
-    assert f(torch.tensor(4.0)) == 8.0 and f.state["fell_back"]
+    import warnings
+
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")  # once: the second call warns no more
+        assert f(torch.tensor(4.0)) == 8.0 and f.state["fell_back"]
+    # an agent whose compile fails runs the eager update, bit for bit, and says it did not compile
+    import copy
+
+    from eqrl_offline.eqrl.train import sac_update
+
+    torch.manual_seed(0)
+    eager = EQRLAgent(small_cfg(num_qs=4, hidden=32), 3, 12, np.zeros(3), np.ones(3))
+    failed = copy.deepcopy(eager)
+    failed.compile_losses(strict=False)
+    g = torch.Generator().manual_seed(3)
+    b = {"obs": torch.randn(32, 3, generator=g), "u": torch.rand(32, 14, generator=g) * 2 - 1,
+         "reward": torch.randn(32, generator=g), "next_obs": torch.randn(32, 3, generator=g),
+         "length": torch.full((32,), 5.0), "done": torch.zeros(32)}
+    for a in (eager, failed):
+        torch.manual_seed(1)
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore")
+            sac_update(a, b)
+            sac_update(a, b)
+    assert failed.compile_requested and not failed.compiled_update
+    for (n, p), (_, q) in zip(failed.actor.named_parameters(), eager.actor.named_parameters(), strict=True):
+        assert torch.equal(p, q), n
     with pytest.raises(RuntimeError, match="no C\\+\\+ compiler"):
         C.compiled(lambda x: x, strict=True)(torch.tensor(1.0))
 
 
 @pytest.mark.slow
-def test_the_compiled_update_gives_the_eager_numbers():
+@pytest.mark.parametrize("preset", ["metaworld", "dsrl", "steps-only", "chunks-only"])  # both heads, none, one each
+def test_the_compiled_update_gives_the_eager_numbers(preset):
     """compile_update: the same losses, metrics and parameters after three updates from one state as the eager
-    update (float tolerance), and the same again from the same seed (the compiled run repeats)."""
+    update (float tolerance), and the same again from the same seed (the compiled run repeats); acting between
+    updates keeps the eager forms, bit for bit."""
     import copy
 
     from eqrl_offline.eqrl.train import sac_update
 
-    cfg = small_cfg(num_qs=4, hidden=32)
+    cfg = small_cfg(preset, num_qs=4, hidden=32)
     torch.manual_seed(0)
     eager = EQRLAgent(cfg, 3, 12, np.zeros(3), np.ones(3))
     fast, again = copy.deepcopy(eager), copy.deepcopy(eager)
@@ -291,6 +319,14 @@ def test_the_compiled_update_gives_the_eager_numbers():
             assert infos[1][k] == pytest.approx(infos[0][k], rel=1e-4, abs=1e-5), (step, k)
             assert infos[2][k] == infos[1][k], (step, k)
     assert fast.compiled_update and not eager.compiled_update
+    obs = b["obs"].numpy()
+    torch.manual_seed(3)
+    d_fast = fast.act(obs, update_stats=False)
+    torch.manual_seed(3)
+    d_again = again.act(obs, update_stats=False)
+    assert torch.equal(d_fast.logp, d_again.logp) and not fast.actor.for_compile and not fast.critic.for_compile
+    with pytest.raises(TypeError, match="copy it before compile_losses"):
+        copy.deepcopy(fast)
     for m in ("actor", "critic", "critic_targ"):
         for (n, p), (_, q), (_, r) in zip(getattr(fast, m).named_parameters(), getattr(eager, m).named_parameters(),
                                           getattr(again, m).named_parameters(), strict=True):
@@ -299,13 +335,39 @@ def test_the_compiled_update_gives_the_eager_numbers():
 
 
 @pytest.mark.slow
-def test_a_run_with_compile_update_on_trains_compiled_and_records_it(easy_hard_store, tmp_path):
+def test_a_run_with_compile_update_on_trains_compiled_and_records_it(easy_hard_store, tmp_path, monkeypatch):
     import json
 
+    from eqrl_offline.eqrl import compiled
+
+    monkeypatch.delenv("MKL_CBWR", raising=False)  # fast numerics, where auto decides by the run's length
+    monkeypatch.setattr(compiled, "COMPILE_MIN_STEPS", 60)
     _train(easy_hard_store, small_cfg(train_steps=60, compile_update="on"), tmp_path / "on")
-    _train(easy_hard_store, small_cfg(train_steps=60), tmp_path / "auto")  # auto: a short run stays eager
-    on, auto = (json.loads((tmp_path / d / "config.json").read_text()) for d in ("on", "auto"))
+    _train(easy_hard_store, small_cfg(train_steps=60), tmp_path / "auto-long")  # auto at the threshold: compiled
+    _train(easy_hard_store, small_cfg(train_steps=59), tmp_path / "auto-short")  # below it: eager
+    on, long, short = (json.loads((tmp_path / d / "config.json").read_text()) for d in ("on", "auto-long", "auto-short"))
     assert on["compiled_update"] is True and on["eqrl"]["compile_update"] == "on"
-    assert auto["compiled_update"] is False and auto["eqrl"]["compile_update"] == "auto"
+    assert long["compiled_update"] is True and short["compiled_update"] is False
     m = pl.read_parquet(tmp_path / "on" / "metrics.parquet")
     assert m.height == 3 and m["critic_loss"].is_finite().all()
+
+
+def test_resume_needs_the_update_the_run_ran(easy_hard_store, tmp_path):
+    """A run saved before compile_update existed (no key, no compiled_update) resumes eager; asking it to resume
+    compiled, or an eager run to resume compiled, is refused by name before any work."""
+    import json
+
+    cfg = small_cfg(train_steps=120, checkpoint_every=40)
+    part = new_run(cfg, easy_hard_store, EasyHardSampler())
+    train(part, tmp_path / "part", stop_at=40)
+    doc = json.loads((tmp_path / "part" / "config.json").read_text())
+    assert doc["compiled_update"] is False
+    del doc["eqrl"]["compile_update"], doc["compiled_update"]  # as saved before the key existed
+    (tmp_path / "part" / "config.json").write_text(json.dumps(doc))
+    again = new_run(cfg, easy_hard_store, EasyHardSampler())
+    resume_run(again, tmp_path / "part")
+    assert again.step == 40
+    on = new_run(small_cfg(train_steps=120, checkpoint_every=40, compile_update="on"), easy_hard_store, EasyHardSampler())
+    with pytest.raises(EqrlError, match="trained with the eager update, this run would compile it; resume with --set "
+                                        "compile_update=off"):
+        resume_run(on, tmp_path / "part")

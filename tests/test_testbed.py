@@ -138,6 +138,15 @@ def test_dsrl_at_the_base_cell_tells_whether_a_task_is_below_the_ceiling(tmp_pat
     assert again == {**c, "report": str(low)}
     both = judge_tables([t], 10, 20, dsrl=[rec, low])["tasks"]["a-v3"]["full"]["criteria"]["dsrl"]  # the same eval twice
     assert both == c
+    newer = judge_tables([t], 10, 20, dsrl=[rec, high])["tasks"]["a-v3"]["full"]["criteria"]["dsrl"]  # a folder wins
+    assert newer["value"] == pytest.approx(0.9867, abs=1e-4) and newer["report"] == str(high)
+    with pytest.raises(EqrlError, match="second DSRL eval"):  # two records of one task and sampler: which one?
+        judge_tables([t], 10, 20, dsrl=[rec, rec])
+    for bad, needle in (({"per_seed": []}, "per_seed: expected an object"), ({"per_seed": {}}, "per_seed: expected"),
+                        ({"per_seed": {"s0": "x"}}, "per_seed: expected"), ({"episodes": "x"}, "episodes: expected")):
+        (tmp_path / "bad2.json").write_text(json.dumps({**json.loads(rec.read_text()), **bad}))
+        with pytest.raises(EqrlError, match=needle):
+            judge_tables([t], 10, 20, dsrl=[tmp_path / "bad2.json"])
     (tmp_path / "bad.json").write_text(json.dumps({"task": "a-v3", "per_seed": {}}))
     r = CliRunner().invoke(app, ["report", "testbed", str(t), "--dsrl", str(tmp_path / "bad.json"), "--report-dir",
                                  str(tmp_path / "r2")])

@@ -116,11 +116,17 @@ def read_dsrl(path: Path, k0: int, c0: int, bases: dict[str, tuple[int, int]] | 
         missing = [k for k in ("task", "sampler", "k0", "c0", "per_seed", "episodes", "report") if k not in rec]
         if missing:
             raise EqrlError(path, f"not a DSRL record: no {', '.join(missing)}")
+        seeds = rec["per_seed"]
+        if not (isinstance(seeds, dict) and seeds and all(isinstance(v, int | float) and not isinstance(v, bool)
+                                                          and 0 <= v <= 1 for v in seeds.values())):
+            raise EqrlError(path, "per_seed: expected an object of training seed -> success in [0, 1], not empty")
+        if not (isinstance(rec["episodes"], int) and rec["episodes"] >= 1):
+            raise EqrlError(path, f"episodes: expected an integer >= 1, got {rec['episodes']!r}")
         k0, c0 = (bases or {}).get(str(rec["task"]), (k0, c0))
         if (rec["k0"], rec["c0"]) != (k0, c0):
             raise EqrlError(path, f"DSRL ran at (K0, C0) = ({rec['k0']}, {rec['c0']}); expected ({k0}, {c0})")
-        return str(rec["task"]), str(rec["sampler"]), {"per_seed": {str(m): float(v) for m, v in rec["per_seed"].items()},
-                                                       "episodes": int(rec["episodes"]), "report": str(rec["report"])}
+        return str(rec["task"]), str(rec["sampler"]), {"per_seed": {str(m): float(v) for m, v in seeds.items()},
+                                                       "episodes": rec["episodes"], "report": str(rec["report"])}
     summary = read_json_object(path / "summary.json", "an eval summary ('eqrl eval --out')")
     k0, c0 = (bases or {}).get(str(summary.get("task")), (k0, c0))
     if (summary.get("info") or {}).get("interrupted") or summary.get("episodes_finished", summary.get("episodes")) != \
@@ -186,11 +192,14 @@ def judge_tables(tables: list[Path], k0: int, c0: int, headroom: list[Path] = ()
     for task in judged:
         bases.setdefault(task, (k0, c0))
     ceilings = {}
-    for d in sorted(dsrl, key=lambda p: Path(p).is_file()):  # folders first: a record of a folder also given is it
+    from_folder = set()
+    for d in sorted(dsrl, key=lambda p: Path(p).is_file()):  # folders first: a folder replaces a record of its task
         task, folder, entry = read_dsrl(d, k0, c0, bases)
+        if Path(d).is_dir():
+            from_folder.add((task, folder))
+        elif (task, folder) in from_folder:
+            continue
         if (task, folder) in ceilings:
-            if Path(d).is_file() and ceilings[(task, folder)]["report"] == entry["report"]:
-                continue
             raise EqrlError(d, f"is a second DSRL eval of {task} / {folder} (the first: {ceilings[(task, folder)]['report']})")
         ceilings[(task, folder.removeprefix(task).removeprefix("-"))] = entry
         ceilings[(task, folder)] = entry

@@ -187,16 +187,29 @@ class EQRLAgent:
         raises instead of leaving them eager). The update's steps and every loss stay as written above."""
         from eqrl_offline.eqrl.compiled import compiled
 
-        for net in (self.actor, self.critic, self.critic_targ):
-            net.for_compile = True  # the forms inductor compiles well (networks.py): the same values, other rounding
-        self.critic_loss = compiled(self.critic_loss, strict)
-        self.actor_loss = compiled(self.actor_loss, strict)
+        nets = (self.actor, self.critic, self.critic_targ)
+        self.critic_loss = compiled(self.critic_loss, strict, nets)
+        self.actor_loss = compiled(self.actor_loss, strict, nets)
+        self.compile_requested = True
+
+    compile_requested = False  # compile_losses was called
 
     @property
     def compiled_update(self) -> bool:
-        """Whether the updates so far ran the compiled losses (False if eager, or if the compile fell back)."""
-        state = getattr(self.critic_loss, "state", None)
-        return state is not None and not state["fell_back"]
+        """Whether the updates so far ran compiled losses: both past their first call, neither fallen back."""
+        states = [getattr(f, "state", None) for f in (self.critic_loss, self.actor_loss)]
+        return all(st is not None and not st["first"] and not st["fell_back"] for st in states)
+
+    def __deepcopy__(self, memo: dict) -> EQRLAgent:
+        """A copy of an eager agent; a compiled one is refused (its compiled losses would still run the original's
+        networks): copy before :meth:`compile_losses`."""
+        if self.compile_requested:
+            raise TypeError("a compiled EQRLAgent cannot be copied; copy it before compile_losses()")
+        new = type(self).__new__(type(self))
+        memo[id(self)] = new
+        for k, v in self.__dict__.items():
+            setattr(new, k, copy.deepcopy(v, memo))
+        return new
 
     # ---- state for checkpoints ----------------------------------------------------------------------
     def modules(self) -> dict[str, torch.nn.Module]:

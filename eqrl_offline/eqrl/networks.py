@@ -68,10 +68,11 @@ class Actor(nn.Module):
         noise = [(wd, deterministic), (1, det_z), (1, det_z)]
         eps = torch.cat([h.new_zeros(n, d) if det else torch.randn(n, d, dtype=h.dtype, device=h.device) for d, det in noise], -1)
         y, lp = squashed_gaussian(mean, torch.clamp(log_std, LOG_STD_MIN, LOG_STD_MAX), eps)
-        if self.for_compile:  # the same sum by a mask: inductor's CPU code generator miscompiles the column selects
-            active = torch.ones(wd + 2, dtype=lp.dtype, device=lp.device)
-            active[wd], active[wd + 1] = float(use_k), float(use_c)
-            return y[:, :wd] * self.magnitude, y[:, wd], y[:, wd + 1], (lp * active).sum(-1) - wd * math.log(self.magnitude)
+        if self.for_compile:  # the same sum over slices: inductor's CPU code generator miscompiles the column selects
+            logp = lp[:, :wd + int(use_k)].sum(-1) - wd * math.log(self.magnitude)
+            if use_c:
+                logp = logp + lp[:, wd + 1:].sum(-1)
+            return y[:, :wd] * self.magnitude, y[:, wd], y[:, wd + 1], logp
         logp = lp[:, :wd].sum(-1) - wd * math.log(self.magnitude)
         if use_k:
             logp = logp + lp[:, wd]

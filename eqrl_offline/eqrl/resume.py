@@ -112,8 +112,20 @@ def save_run(run: Run, out: Path, checkpoint: bool) -> None:
     run.replace_out = True  # from now on the folder is this run's own
 
 
-# config keys added after runs were saved without them, and the value those runs had in effect
-BEFORE_THE_KEY = {"compile_update": "off"}
+def config_diff(saved: dict, mine: dict) -> list[str]:
+    """The config keys whose values differ, ``compile_update`` aside: it says how the update runs, not what it
+    computes (:func:`check_compile` compares what the run did, so a run saved before the key existed compares too)."""
+    return sorted(k for k in (set(saved) | set(mine)) - {"compile_update"} if saved.get(k) != mine.get(k))
+
+
+def check_compile(meta: dict, agent, where: Path) -> None:
+    """A run resumes exactly only with the update it ran (``compiled_update`` in its config.json: compiled losses, or
+    eager; a run saved before it was recorded ran eager)."""
+    then, now = bool(meta.get("compiled_update", False)), agent.compile_requested
+    if then != now:
+        raise EqrlError(where, f"was trained with the {'compiled' if then else 'eager'} update, this run would "
+                               f"{'compile it' if now else 'run it eager'}; resume with --set compile_update="
+                               f"{'on' if then else 'off'} to continue exactly")
 
 
 def check_numerics(meta: dict, where: Path) -> None:
@@ -135,10 +147,8 @@ def check_resumable(run: Run, out: Path) -> None:
     """Refuse, before any work, to resume with another config, sampler or store, or from nothing."""
     out = Path(out)
     cfg_d, meta = read_adaptor_config(out)
-    cfg_d = {**BEFORE_THE_KEY, **cfg_d}  # a run saved before a key existed ran as that key's value then
-    mine = config_dict(run.cfg)
-    if cfg_d != mine:
-        diff = sorted(k for k in set(cfg_d) | set(mine) if cfg_d.get(k) != mine.get(k))
+    diff = config_diff(cfg_d, config_dict(run.cfg))
+    if diff:
         raise EqrlError(out / CONFIG, f"--resume with a different config (keys {', '.join(diff[:4])}); use the saved one")
     if meta.get("sampler_id") != run.sampler.sampler_id:
         raise EqrlError(out / CONFIG, f"checkpoint was trained with sampler {meta.get('sampler_id')}, not {run.sampler.sampler_id}")
@@ -146,6 +156,7 @@ def check_resumable(run: Run, out: Path) -> None:
         raise EqrlError(out / CONFIG, f"checkpoint was trained on store {meta.get('store')} (fingerprint "
                                       f"{meta.get('store_fingerprint')}), not on {run.store.path} ({run.store.fingerprint})")
     check_numerics(meta, out / CONFIG)
+    check_compile(meta, run.agent, out / CONFIG)
     check_device(meta, run.agent, out / CONFIG)
     for f in (STATE_T, STATE_J, WEIGHTS):
         if not (out / f).is_file():

@@ -21,7 +21,14 @@ from safetensors.torch import load_file, save_file
 
 from eqrl_offline.eqrl.config import config_dict
 from eqrl_offline.eqrl.policy_io import CONFIG, WEIGHTS, load_agent_tensors, read_adaptor_config, save_adaptor
-from eqrl_offline.eqrl.resume import check_numerics, link_tree, load_state_tensors, state_tensors
+from eqrl_offline.eqrl.resume import (
+    check_compile,
+    check_numerics,
+    config_diff,
+    link_tree,
+    load_state_tensors,
+    state_tensors,
+)
 from eqrl_offline.errors import EqrlError
 from eqrl_offline.fsutil import atomic_dir, check_run_out, existing, signals_deferred
 from eqrl_offline.online.loop import OnlineRun, OnlineSpec, auc, train_online, validate
@@ -109,7 +116,7 @@ def restorer(spec: OnlineSpec, out: Path) -> Callable[[OnlineRun], None]:
         raise EqrlError(out, "is not an online run's folder; nothing to --resume")
     if meta.get("final"):
         raise EqrlError(out, f"finished its {meta.get('env_steps')} env steps; nothing to --resume")
-    if cfg_d != config_dict(spec.cfg) or meta.get("online_settings") != _settings(spec):
+    if config_diff(cfg_d, config_dict(spec.cfg)) or meta.get("online_settings") != _settings(spec):
         raise EqrlError(out / CONFIG, "--resume with other settings than the run's; pass the same options")
     check_numerics(meta, out / CONFIG)
     for f in (STATE_T, STATE_J, WEIGHTS):
@@ -117,6 +124,7 @@ def restorer(spec: OnlineSpec, out: Path) -> Callable[[OnlineRun], None]:
             raise EqrlError(out / f, "missing; nothing to resume from")
 
     def restore(run: OnlineRun) -> None:
+        check_compile(meta, run.agent, out / CONFIG)
         if meta.get("sampler_id") != run.meta["sampler_id"]:
             raise EqrlError(out / CONFIG, f"the run used sampler {meta.get('sampler_id')}, not {run.meta['sampler_id']}")
         try:
