@@ -157,7 +157,8 @@ def bench_train(quick: bool, out_dir: Path) -> None:
            "batch": 256, "num_qs": 10, "threads": torch.get_num_threads(), "w_dim": w_dim,
            "fraction_of_bmm": full["fraction_of_bmm_compiled"],
            **{k: full[k] for k in ("gflop_per_update", "update_gflop_per_s", "compiled_gflop_per_s", "bmm_gflop_per_s",
-                                   "fraction_of_bmm_eager", "fraction_of_bmm_compiled", "speedup_vs_reference",
+                                   "fraction_of_bmm_eager", "fraction_of_bmm_compiled", "fraction_of_bmm_compiled_range",
+                                   "speedup_vs_reference",
                                    "speedup_range", "compiled_speedup", "compiled_speedup_range", "compile_s_cold",
                                    "compile_s_warm", "break_even_steps_cold", "break_even_steps_warm")}, "latents": lat}
     _write(out_dir, "train-bench", doc)

@@ -95,11 +95,11 @@ def compile_seconds(latent: str, cache: str) -> float:
     return float(r.stdout.strip().splitlines()[-1])
 
 
-def rates(agent, b, steps: int, rounds: int, compiled=None) -> dict[str, float]:
+def rates(agent, b, steps: int, rounds: int, compiled=None, bmm=None) -> dict[str, float]:
     """Updates/s of the current and the reference update (and of ``compiled``, an agent already compiled and warm),
     each on its own copy of ``agent``, interleaved over ``rounds`` (the order alternates from round to round, so a
-    drift of the machine's speed hits all alike); medians, and each speed-up as the median of the per-round ratios
-    with their range."""
+    drift of the machine's speed hits all alike), with ``bmm()`` (GFLOP/s of the matmul bound) measured in each round
+    too; medians, each speed-up as the median of the per-round ratios with their range, and ``per_round``."""
     from eqrl_offline.eqrl.train import sac_update
     from eqrl_offline.experiments.reference_update import reference_agent
 
@@ -110,8 +110,13 @@ def rates(agent, b, steps: int, rounds: int, compiled=None) -> dict[str, float]:
     out: dict[str, list[float]] = {k: [] for k in fns}
     for k, f in fns.items():
         f(agents[k], b)
+    if bmm is not None:
+        out["bmm"] = []
     for r in range(rounds):
-        for k in (list(fns) if r % 2 == 0 else list(fns)[::-1]):
+        for k in (list(out) if r % 2 == 0 else list(out)[::-1]):
+            if k == "bmm":
+                out[k].append(bmm())
+                continue
             t0 = time.perf_counter()
             for _ in range(steps):
                 fns[k](agents[k], b)
@@ -121,7 +126,7 @@ def rates(agent, b, steps: int, rounds: int, compiled=None) -> dict[str, float]:
         rs = [n / d for n, d in zip(out[num], out[den], strict=True)]
         return statistics.median(rs), [min(rs), max(rs)]
 
-    res = {**{k: statistics.median(v) for k, v in out.items()}, "rounds": rounds}
+    res = {**{k: statistics.median(v) for k, v in out.items()}, "rounds": rounds, "per_round": out}
     res["speedup"], res["speedup_range"] = ratio("current", "reference")
     if compiled is not None:
         res["compiled_speedup"], res["compiled_speedup_range"] = ratio("compiled", "current")
@@ -165,9 +170,21 @@ def measure(latent: str, quick: bool) -> dict:
     with tempfile.TemporaryDirectory() as cache:
         cold, warm = compile_seconds(latent, cache), compile_seconds(latent, cache)
     fast = compiled_copy(agent)
-    r = rates(agent, b, steps=5 if quick else 15, rounds=2 if quick else 24, compiled=fast)
     flop, flop_ref = update_gflop(agent, b, "current"), update_gflop(agent, b, "reference")
-    bmm = bmm_gflop_per_s(cfg.num_qs, cfg.batch, OBS_DIM + w_dim + 2, cfg.hidden, 0.5 if quick else 2.0)
+
+    def bmm():
+        return bmm_gflop_per_s(cfg.num_qs, cfg.batch, OBS_DIM + w_dim + 2, cfg.hidden, 0.1 if quick else 0.25)
+
+    r = rates(agent, b, steps=5 if quick else 15, rounds=2 if quick else 24, compiled=fast, bmm=bmm)
+    per = r["per_round"]
+
+    def fraction(which: str) -> tuple[float, list[float]]:
+        """FLOP/s of the update over the bmm's, each round's pair measured side by side: the median, and the range."""
+        fs = [flop * u / m for u, m in zip(per[which], per["bmm"], strict=True)]
+        return statistics.median(fs), [min(fs), max(fs)]
+
+    (f_eager, f_eager_range), (f_comp, f_comp_range) = fraction("current"), fraction("compiled")
+    bmm = r["bmm"]
     saved_per_step = 1 / r["current"] - 1 / r["compiled"]
     return {"w_dim": w_dim, "updates_per_s": r["current"], "reference_updates_per_s": r["reference"],
             "compiled_updates_per_s": r["compiled"],
@@ -178,8 +195,8 @@ def measure(latent: str, quick: bool) -> dict:
             "break_even_steps_warm": warm / saved_per_step if saved_per_step > 0 else None,
             "gflop_per_update": flop, "reference_gflop_per_update": flop_ref,
             "update_gflop_per_s": flop * r["current"], "compiled_gflop_per_s": flop * r["compiled"],
-            "bmm_gflop_per_s": bmm, "fraction_of_bmm_eager": flop * r["current"] / bmm,
-            "fraction_of_bmm_compiled": flop * r["compiled"] / bmm,
+            "bmm_gflop_per_s": bmm, "fraction_of_bmm_eager": f_eager, "fraction_of_bmm_eager_range": f_eager_range,
+            "fraction_of_bmm_compiled": f_comp, "fraction_of_bmm_compiled_range": f_comp_range,
             "breakdown": breakdown(agent, b, 3 if quick else 8)}
 
 

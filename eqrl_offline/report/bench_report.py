@@ -48,7 +48,9 @@ def train_md(d: dict) -> list[str]:
             f"**{m['speedup_vs_reference']:.2f}x** [{m['speedup_range'][0]:.2f}, {m['speedup_range'][1]:.2f}] | "
             f"{m['compiled_updates_per_s']:.1f} | **{m['compiled_speedup']:.2f}x** [{m['compiled_speedup_range'][0]:.2f}, "
             f"{m['compiled_speedup_range'][1]:.2f}] | {m['gflop_per_update']:.2f} ({m['reference_gflop_per_update']:.2f}) | "
-            f"{m['bmm_gflop_per_s']:.0f} | {m['fraction_of_bmm_eager']:.2f} | **{m['fraction_of_bmm_compiled']:.2f}** |"
+            f"{m['bmm_gflop_per_s']:.0f} | {m['fraction_of_bmm_eager']:.2f} [{m['fraction_of_bmm_eager_range'][0]:.2f}, "
+            f"{m['fraction_of_bmm_eager_range'][1]:.2f}] | **{m['fraction_of_bmm_compiled']:.2f}** "
+            f"[{m['fraction_of_bmm_compiled_range'][0]:.2f}, {m['fraction_of_bmm_compiled_range'][1]:.2f}] |"
             for name, m in lat.items()]
     compile_rows = [f"| {name} | {m['compile_s_cold']:.1f} | {m['compile_s_warm']:.1f} | {steps(m['break_even_steps_cold'])} | "
                     f"{steps(m['break_even_steps_warm'])} |" for name, m in lat.items()]
@@ -78,7 +80,9 @@ def train_md(d: dict) -> list[str]:
             "same losses, gradients and parameters to float tolerance (tests/test_eqrl_agent.py); timed "
             "interleaved in one run, each on its own copy of one agent.", "",
             f"Each speed-up is the median of {full['rounds']} interleaved rounds' ratios (the order "
-            "alternates), with their range in brackets; the compiled one is against the eager one.", "",
+            "alternates), with their range in brackets; the compiled one is against the eager one. Each round also "
+            "times the bmm (its median is the column), and a fraction of bmm is the median over rounds of the update's "
+            "FLOP/s over that round's bmm FLOP/s, with its range.", "",
             "| latent (w dim) | reference updates/s | eager updates/s | vs reference | compiled updates/s | vs eager | "
             "GFLOP/update (reference) | bmm GFLOP/s (critic shapes) | fraction of bmm, eager | fraction of bmm, compiled |",
             "|---|---|---|---|---|---|---|---|---|---|",

@@ -238,7 +238,9 @@ def train_speed(d: Path) -> list[str]:
     return ["## Training speed ([train-bench.md](train-bench.md))", "",
             f"At the metaworld preset (M = 10, batch 256, 200-d latent, {doc['threads']} threads) the SAC update runs at "
             f"{doc['fraction_of_bmm_eager']:.2f} of the batched-matmul rate at its own shapes eager and "
-            f"{doc['fraction_of_bmm_compiled']:.2f} compiled ({full['compiled_speedup']:.2f}× [{lo:.2f}, {hi:.2f}] over "
+            f"{doc['fraction_of_bmm_compiled']:.2f} compiled (median over {full['rounds']} rounds; range "
+            f"{full['fraction_of_bmm_compiled_range'][0]:.2f}–{full['fraction_of_bmm_compiled_range'][1]:.2f}), "
+            f"{full['compiled_speedup']:.2f}× [{lo:.2f}, {hi:.2f}] over "
             f"eager). A run of ≥ {doc['compile_min_steps']:,} steps compiles (`compile_update=auto`): the compile costs "
             f"{doc['compile_s_cold']:.0f} s on a fresh machine and {doc['compile_s_warm']:.0f} s from inductor's cache, "
             f"earned back after about {_steps(doc['break_even_steps_cold'])} and {_steps(doc['break_even_steps_warm'])} steps.",
