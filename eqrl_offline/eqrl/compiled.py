@@ -2,9 +2,10 @@
 elementwise work fused and most of Python's per-op dispatch gone (``reports/train-bench.md``).
 
     auto: on for a CPU run of >= COMPILE_MIN_STEPS gradient steps under fast numerics, where the one-time compile
-          (about 25 s on a fresh machine, 8 s from inductor's on-disk cache) is earned back within the run for the
-          full latent (the tiled latent's cold compile takes about 13,000 steps); off otherwise (and always under
-          ``--numerics reproducible``: inductor's own kernels are not oneMKL's pinned branch)
+          (tens of seconds on a fresh machine, a few from inductor's on-disk cache) is earned back within the run
+          for the full latent (``reports/train-bench.md``: break-even steps; the tiled latent's cold compile takes
+          longer to earn back); off otherwise (and always under ``--numerics reproducible``: inductor's own kernels
+          are not oneMKL's pinned branch)
     on:   always (any device)
     off:  never
 
