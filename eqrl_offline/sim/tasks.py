@@ -29,6 +29,7 @@ STRICT_SUFFIX = "-strict-v3"
 WALL_VARIANTS = {"tight": {"branch_back": 0.045}, "far": {"hand_init_y": 0.45},
                  "far-tight": {"branch_back": 0.045, "hand_init_y": 0.45},
                  "noisy": {"act_noise": 0.1}, "mild-noisy": {"act_noise": 0.05},
+                 "faint-noisy": {"act_noise": 0.03},
                  "far-tight-noisy": {"branch_back": 0.045, "hand_init_y": 0.45, "act_noise": 0.1}}
 
 
