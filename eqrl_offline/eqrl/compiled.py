@@ -26,7 +26,6 @@ import torch
 from eqrl_offline import numerics
 
 COMPILE_MIN_STEPS = 10_000
-MODES = ("auto", "on", "off")
 
 
 def wants_compile(mode: str, train_steps: int, device: torch.device | str) -> bool:

@@ -6,6 +6,7 @@ from __future__ import annotations
 from pathlib import Path
 
 from eqrl_offline.fsutil import write_json_atomic, write_text_atomic
+from eqrl_offline.report.format import break_even_steps
 
 
 def ingest_md(d: dict) -> list[str]:
@@ -41,9 +42,6 @@ def score_md(d: dict) -> list[str]:
 def train_md(d: dict) -> list[str]:
     lat, full = d["latents"], d["latents"]["full"]
 
-    def steps(x):
-        return "never" if x is None else f"{x:,.0f}"
-
     rows = [f"| {name} ({m['w_dim']}) | {m['reference_updates_per_s']:.1f} | {m['updates_per_s']:.1f} | "
             f"**{m['speedup_vs_reference']:.2f}x** [{m['speedup_range'][0]:.2f}, {m['speedup_range'][1]:.2f}] | "
             f"{m['compiled_updates_per_s']:.1f} | **{m['compiled_speedup']:.2f}x** [{m['compiled_speedup_range'][0]:.2f}, "
@@ -52,8 +50,8 @@ def train_md(d: dict) -> list[str]:
             f"{m['fraction_of_bmm_eager_range'][1]:.2f}] | **{m['fraction_of_bmm_compiled']:.2f}** "
             f"[{m['fraction_of_bmm_compiled_range'][0]:.2f}, {m['fraction_of_bmm_compiled_range'][1]:.2f}] |"
             for name, m in lat.items()]
-    compile_rows = [f"| {name} | {m['compile_s_cold']:.1f} | {m['compile_s_warm']:.1f} | {steps(m['break_even_steps_cold'])} | "
-                    f"{steps(m['break_even_steps_warm'])} |" for name, m in lat.items()]
+    compile_rows = [f"| {name} | {m['compile_s_cold']:.1f} | {m['compile_s_warm']:.1f} | {break_even_steps(m['break_even_steps_cold'])} | "
+                    f"{break_even_steps(m['break_even_steps_warm'])} |" for name, m in lat.items()]
     parts = ", ".join(f"{k} {100 * f:.0f} %" for k, f in sorted(full["breakdown"].items(), key=lambda kv: -kv[1]))
     v, lp = d["steps_per_s"], d["loop_steps_per_s"]
     return ["# Train-offline update throughput", "",

@@ -12,6 +12,7 @@ import sys
 from pathlib import Path
 
 from eqrl_offline.fsutil import write_text_atomic
+from eqrl_offline.report.format import break_even_steps
 
 NAME = "FINDINGS.md"
 
@@ -224,10 +225,6 @@ def numerics(d: Path) -> list[str]:
             f"{r['nfe_per_s_batch25']:.2f}× (batch 25) of the CPU's own kernels, which stay the default.", ""]
 
 
-def _steps(x: float | None) -> str:
-    return "never (no faster)" if x is None else f"{x:,.0f}"
-
-
 def train_speed(d: Path) -> list[str]:
     """The SAC update against its matmul bound, eager and compiled (``train-bench.json``)."""
     doc = _load(d, "train-bench.json")
@@ -243,7 +240,7 @@ def train_speed(d: Path) -> list[str]:
             f"{full['compiled_speedup']:.2f}× [{lo:.2f}, {hi:.2f}] over "
             f"eager). A run of ≥ {doc['compile_min_steps']:,} steps compiles (`compile_update=auto`): the compile costs "
             f"{doc['compile_s_cold']:.0f} s on a fresh machine and {doc['compile_s_warm']:.0f} s from inductor's cache, "
-            f"earned back after about {_steps(doc['break_even_steps_cold'])} and {_steps(doc['break_even_steps_warm'])} steps.",
+            f"earned back after about {break_even_steps(doc['break_even_steps_cold'])} and {break_even_steps(doc['break_even_steps_warm'])} steps.",
             ""]
 
 

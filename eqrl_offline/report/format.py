@@ -18,3 +18,8 @@ def delta_pct(value: float, ref: float) -> str:
 def deltas(r: dict, ref: dict) -> tuple[str, str, str]:
     """Success, Rel. NFE and modeled time of row ``r`` against ``ref``: ``(" (+0.05)", " (-45.4%)", " (-12.2%)")``."""
     return delta_abs(r["success"], ref["success"]), delta_pct(r["rel_nfe"], ref["rel_nfe"]), delta_pct(r["time_s"], ref["time_s"])
+
+
+def break_even_steps(x: float | None) -> str:
+    """Gradient steps after which a compiled run is ahead, compile included (None: the compiled update is no faster)."""
+    return "never (no faster)" if x is None else f"{x:,.0f}"
